@@ -1,0 +1,59 @@
+"""Helpers shared by the commands: output paths, progress bars."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from cfkit.errors import OutputError, OutputExists
+
+
+def prepare_output_dir(path: Path, force: bool) -> Path:
+    """Create an output directory; an existing non-empty one is an error unless `force` (then it is emptied)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(path, "it exists and is not a directory")
+    if path.exists() and any(path.iterdir()):
+        if not force:
+            raise OutputExists(path)
+        shutil.rmtree(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(path, exc.strerror or str(exc)) from exc
+    if not os.access(path, os.W_OK):
+        raise OutputError(path, "permission denied")
+    return path
+
+
+def check_output_file(path: Path, suffixes: tuple[str, ...], force: bool = True) -> Path:
+    """Check that `path` can be written: known suffix, existing writable parent, no clobbering unless `force`."""
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise OutputError(path, f"expected a file ending in {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise OutputError(path, "it is a directory")
+    if path.exists() and not force:
+        raise OutputExists(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(path, f"directory {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise OutputError(path, "permission denied")
+    return path
+
+
+def progress():
+    """A rich progress bar on stderr with the columns cfkit's long commands use."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=False,
+    )

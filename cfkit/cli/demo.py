@@ -1,0 +1,35 @@
+"""`cfkit demo`: the whole pipeline on the simulator, in one command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from cfkit.cli.common import prepare_output_dir
+
+
+def register(app: typer.Typer) -> None:
+    app.command(epilog="Example: cfkit demo --out demo")(demo)
+
+
+def demo(
+    out: Path = typer.Option(Path("demo"), "--out", help="Directory for everything the demo makes."),
+    seed: int = typer.Option(0, "--seed", help="Random seed."),
+    force: bool = typer.Option(False, "--force", help="Replace the contents of an existing --out directory."),
+) -> None:
+    """Run cfkit end to end on the simulator and write every result under --out.
+
+    Today: renders a contact sheet of simulated AI-deck frames for each environment.
+    """
+    import cv2
+
+    from cfkit.sim.environments import environment_names
+    from cfkit.sim.preview import contact_sheet, render_previews
+
+    out = prepare_output_dir(out, force)
+    for name in environment_names():
+        frames, notes = render_previews(name, seed, 16)
+        path = out / f"preview-{name}.png"
+        cv2.imwrite(str(path), contact_sheet(frames, notes))
+        typer.echo(f"wrote {path}")

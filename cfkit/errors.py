@@ -1,0 +1,60 @@
+"""User-facing errors.
+
+Every failure a user can cause or fix (bad input, a missing file, a link that does not answer) is a
+`CfkitError` subclass whose one-line message names what is wrong. The CLI prints that line and exits
+with the class's `exit_code`; anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class CfkitError(Exception):
+    """Base class of the errors cfkit reports to users as one line."""
+
+    exit_code = 1
+
+
+class ConfigError(CfkitError):
+    """An option, a recipe or a configuration value is invalid."""
+
+    exit_code = 2
+
+
+class InputError(CfkitError):
+    """An input file or directory is missing, unreadable or not what it should be."""
+
+    exit_code = 2
+
+    def __init__(self, path: str | Path, problem: str):
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class OutputExists(CfkitError):
+    """The output path exists and the command was not told to overwrite it."""
+
+    exit_code = 2
+
+    def __init__(self, path: str | Path, hint: str = "pass --force to overwrite"):
+        self.path = Path(path)
+        super().__init__(f"{self.path} already exists ({hint})")
+
+
+class OutputError(CfkitError):
+    """The output path cannot be written."""
+
+    exit_code = 2
+
+    def __init__(self, path: str | Path, problem: str):
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"cannot write {self.path}: {problem}")
+
+
+class Interrupted(CfkitError):
+    """The user pressed Ctrl-C and the command stopped cleanly."""
+
+    exit_code = 130

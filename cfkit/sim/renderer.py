@@ -1,0 +1,434 @@
+"""Renders what the observer's AI-deck sees: the room, its objects and the target Crazyflie.
+
+Everything is drawn into an undistorted pinhole canvas slightly larger than the image (room faces by
+homography, objects as billboards, drones as convex parts, all with OpenCV's C loops), then one remap
+applies the lens distortion, so a 3D point lands exactly where `CameraCalibration.project` puts it.
+Light effects of the lens and sensor (LED glow and bloom, motion blur, defocus) are added on top and the
+`Sensor` turns radiance into an 8-bit frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from cfkit.geometry.camera import CameraCalibration
+from cfkit.geometry.transforms import Transform
+from cfkit.sim import crazyflie_model as cf
+from cfkit.sim.environments import Environment
+
+_NEAR_M = 0.02
+_PROP_ALPHA = 0.3
+_LED_PEAK = 4.0  # radiance of a lit LED's core at 1 m (a white wall is 1.0): it clips at normal exposure
+_DEFOCUS_PX_DIOPTRE = 0.45  # blur sigma per dioptre of defocus (fixed-focus lens focused at 1 m)
+
+
+@dataclass(frozen=True)
+class TargetView:
+    """A drone to draw.
+
+    Attributes:
+        T_world_body: its pose.
+        leds: on/off of the four LED positions (front-left, front-right, back-left, back-right).
+        velocity_world: its velocity, m/s (motion blur).
+    """
+
+    T_world_body: Transform
+    leds: tuple[bool, bool, bool, bool] = (False, False, False, False)
+    velocity_world: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True)
+class CameraMotion:
+    """Motion of the camera during the exposure, for motion blur.
+
+    Attributes:
+        velocity_world: m/s.
+        angular_velocity_world: rad/s.
+    """
+
+    velocity_world: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    angular_velocity_world: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass
+class RenderResult:
+    """Radiance image and, when asked for, the coverage of the targets (1 where a drone hides the room)."""
+
+    radiance: np.ndarray
+    coverage: np.ndarray | None = None
+
+
+def _line_kernel(dx: float, dy: float) -> np.ndarray:
+    """Normalised box kernel along the blur vector `(dx, dy)` px."""
+    length = float(np.hypot(dx, dy))
+    half = int(np.ceil(length / 2)) + 1
+    size = 2 * half + 1
+    kernel = np.zeros((size, size), np.float32)
+    steps = max(2, int(np.ceil(length * 3)))
+    for t in np.linspace(-0.5, 0.5, steps):
+        x, y = half + t * dx, half + t * dy
+        x0, y0 = int(np.floor(x)), int(np.floor(y))
+        fx, fy = x - x0, y - y0
+        kernel[y0, x0] += (1 - fx) * (1 - fy)
+        kernel[y0, x0 + 1] += fx * (1 - fy)
+        kernel[y0 + 1, x0] += (1 - fx) * fy
+        kernel[y0 + 1, x0 + 1] += fx * fy
+    return kernel / kernel.sum()
+
+
+_BAND_PX = 64
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def _polygon_x_range(uv: np.ndarray, y0: float, y1: float) -> tuple[float, float] | None:
+    """Horizontal extent of a convex polygon within the band `y0 <= y <= y1` (None if it misses it)."""
+    xs = []
+    n = len(uv)
+    for i in range(n):
+        (ax, ay), (bx, by) = uv[i], uv[(i + 1) % n]
+        if y0 <= ay <= y1:
+            xs.append(ax)
+        for yb in (y0, y1):
+            if (ay - yb) * (by - yb) < 0:
+                xs.append(ax + (yb - ay) / (by - ay) * (bx - ax))
+    if not xs:
+        return None
+    return min(xs), max(xs)
+
+
+def _clip_polygon_near(points_cam: np.ndarray, near: float) -> np.ndarray:
+    """Sutherland-Hodgman clip of a 3D polygon to `z >= near`."""
+    out = []
+    n = len(points_cam)
+    for i in range(n):
+        a, b = points_cam[i], points_cam[(i + 1) % n]
+        a_in, b_in = a[2] >= near, b[2] >= near
+        if a_in:
+            out.append(a)
+        if a_in != b_in:
+            t = (near - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out)
+
+
+class Renderer:
+    """Draws radiance images of an environment through a calibrated camera.
+
+    Args:
+        environment: the room.
+        calibration: the observer camera.
+    """
+
+    def __init__(self, environment: Environment, calibration: CameraCalibration):
+        self.environment = environment
+        self.calibration = calibration
+        rays = calibration.pixel_rays
+        fx, fy = calibration.fx, calibration.fy
+        # Canvas: the pinhole image that covers every ray of the distorted image, with a 2 px margin.
+        u_und = fx * rays[..., 0] + calibration.cx
+        v_und = fy * rays[..., 1] + calibration.cy
+        ox = int(np.ceil(-u_und.min())) + 2
+        oy = int(np.ceil(-v_und.min())) + 2
+        self.canvas_size = (int(np.ceil(u_und.max())) + ox + 3, int(np.ceil(v_und.max())) + oy + 3)
+        self.canvas_K = np.array([[fx, 0, calibration.cx + ox], [0, fy, calibration.cy + oy], [0, 0, 1.0]])
+        self._canvas_K_inv = np.linalg.inv(self.canvas_K)
+        self._map_x = (u_und + ox).astype(np.float32)
+        self._map_y = (v_und + oy).astype(np.float32)
+        self._face_mask = np.zeros(self.canvas_size[::-1], np.uint8)
+        self._parts = cf.PARTS
+        self._part_points = np.concatenate([p.points for p in self._parts])
+        self._part_slices = np.cumsum([0] + [len(p.points) for p in self._parts])
+        self._part_centres = np.array([p.points.mean(axis=0) for p in self._parts])
+
+    # --- public API -----------------------------------------------------------------------------------------
+
+    def render(
+        self,
+        T_world_camera: Transform,
+        targets: list[TargetView] | tuple[TargetView, ...] = (),
+        motion: CameraMotion | None = None,
+        exposure_s: float = 0.014,
+        background: bool = True,
+        with_coverage: bool = False,
+    ) -> RenderResult:
+        """Render one radiance image.
+
+        Args:
+            T_world_camera: camera pose (OpenCV optical frame) in the world.
+            targets: drones to draw.
+            motion: camera motion during the exposure (None: still).
+            exposure_s: exposure time, s (length of motion blur).
+            background: draw the room; without it drones float in black (for geometry tests).
+            with_coverage: also return the drones' coverage image.
+
+        Returns:
+            The radiance image (float32, image size) and optionally the coverage.
+        """
+        T_camera_world = T_world_camera.inverse()
+        w, h = self.canvas_size
+        canvas = np.zeros((h, w), np.float32)
+        coverage = np.zeros((h, w), np.float32) if with_coverage else None
+        if background:
+            self._draw_room(canvas, T_world_camera, T_camera_world)
+        layers: list[tuple[float, str, object]] = []
+        if background:
+            for board in self.environment.billboards:
+                depth = float(T_camera_world.apply(board.position)[2])
+                if depth > _NEAR_M:
+                    layers.append((depth, "billboard", board))
+        leds = []
+        for target in targets:
+            T_camera_body = T_camera_world @ target.T_world_body
+            depth = float(T_camera_body.translation[2])
+            if depth > _NEAR_M:
+                layers.append((depth, "target", (target, T_camera_body)))
+        for _, kind, item in sorted(layers, key=lambda layer: -layer[0]):
+            if kind == "billboard":
+                self._draw_billboard(canvas, item, T_world_camera, T_camera_world)
+            else:
+                target, T_camera_body = item
+                leds.extend(self._draw_target(canvas, coverage, target, T_camera_body, T_camera_world, exposure_s))
+        image = cv2.remap(canvas, self._map_x, self._map_y, cv2.INTER_LINEAR)
+        self._add_led_glow(image, leds)
+        if motion is not None:
+            blur = self._camera_blur_px(T_camera_world, motion, exposure_s)
+            if np.hypot(*blur) > 0.7:
+                image = cv2.filter2D(image, -1, _line_kernel(*blur), borderType=cv2.BORDER_REPLICATE)
+        result = RenderResult(image)
+        if coverage is not None:
+            result.coverage = cv2.remap(coverage, self._map_x, self._map_y, cv2.INTER_LINEAR)
+        return result
+
+    # --- room -----------------------------------------------------------------------------------------------
+
+    def _draw_room(self, canvas: np.ndarray, T_world_camera: Transform, T_camera_world: Transform) -> None:
+        env = self.environment
+        h, w = canvas.shape
+        o = T_world_camera.translation
+        R = T_world_camera.rotation
+        eye = np.eye(3)
+        for face in env.faces:
+            poly_cam = _clip_polygon_near(T_camera_world.apply(face.corners), _NEAR_M)
+            if len(poly_cam) < 3:
+                continue
+            uv = (poly_cam @ self.canvas_K.T)[:, :2] / poly_cam[:, 2:3]
+            if uv[:, 0].max() < 0 or uv[:, 1].max() < 0 or uv[:, 0].min() >= w or uv[:, 1].min() >= h:
+                continue
+            # Mip level from the pixel footprint at the visible part's centre.
+            distance = float(np.linalg.norm(poly_cam.mean(axis=0)))
+            footprint_texels = distance / self.canvas_K[0, 0] * env.px_per_m
+            level = int(_clamp(np.floor(np.log2(max(footprint_texels, 1e-6)) + 0.5), 0, len(env.atlas_levels) - 1))
+            ppm = env.px_per_m / 2**level
+            x_off, y_off = face.offsets[level]
+            k, a, b = face.axis, face.axis_a, face.axis_b
+            depth = face.plane - o[k]
+            row_x = (x_off + ppm * face.sign_a * (o[a] - face.ref_a)) * eye[k] + ppm * face.sign_a * depth * eye[a]
+            row_y = (y_off + ppm * face.sign_b * (o[b] - face.ref_b)) * eye[k] + ppm * face.sign_b * depth * eye[b]
+            H = np.stack([row_x, row_y, eye[k]]) @ R @ self._canvas_K_inv
+            atlas = env.atlas_levels[level]
+            mask = self._face_mask
+            mask.fill(0)
+            cv2.fillConvexPoly(mask, np.round(uv * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+            # Warp band by band, each band only as wide as the polygon there: a face's bounding box can be
+            # twice its area.
+            y_top = int(_clamp(np.floor(uv[:, 1].min()) - 1, 0, h))
+            y_bottom = int(_clamp(np.ceil(uv[:, 1].max()) + 2, 0, h))
+            for y0 in range(y_top, y_bottom, _BAND_PX):
+                y1 = min(y0 + _BAND_PX, y_bottom)
+                xs = _polygon_x_range(uv, y0 - 1.0, y1 + 1.0)
+                if xs is None:
+                    continue
+                x0 = int(_clamp(np.floor(xs[0]) - 1, 0, w))
+                x1 = int(_clamp(np.ceil(xs[1]) + 2, 0, w))
+                if x1 <= x0:
+                    continue
+                H_band = H @ np.array([[1.0, 0, x0], [0, 1.0, y0], [0, 0, 1.0]])
+                patch = cv2.warpPerspective(
+                    atlas, H_band, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                    borderMode=cv2.BORDER_REPLICATE,
+                )
+                np.copyto(canvas[y0:y1, x0:x1], patch, where=mask[y0:y1, x0:x1].view(bool))
+
+    def _draw_billboard(self, canvas, board, T_world_camera: Transform, T_camera_world: Transform) -> None:
+        h, w = canvas.shape
+        centre = T_camera_world.apply(board.position)
+        half_diag = 0.5 * (board.width_m + board.height_m)
+        if centre[2] < 0.1 + half_diag * 0.5:
+            return
+        f = self.canvas_K[0, 0]
+        reach = f * half_diag / centre[2]
+        cu = f * centre[0] / centre[2] + self.canvas_K[0, 2]
+        cv = f * centre[1] / centre[2] + self.canvas_K[1, 2]
+        if cu + reach < 0 or cv + reach < 0 or cu - reach >= w or cv - reach >= h:
+            return
+        view = board.position - T_world_camera.translation
+        norm = float(np.hypot(view[0], view[1]))
+        if norm < 1e-6:
+            return
+        right = np.array([view[1] / norm, -view[0] / norm, 0.0])  # view x up, horizontal
+        up = np.array([0.0, 0.0, 1.0])
+        hw, hh = board.width_m / 2, board.height_m / 2
+        corners = np.array([
+            board.position - right * hw + up * hh,
+            board.position + right * hw + up * hh,
+            board.position - right * hw - up * hh,
+            board.position + right * hw - up * hh,
+        ])
+        cam = T_camera_world.apply(corners)
+        if cam[:, 2].min() < 0.1:
+            return
+        uv = (cam @ self.canvas_K.T)[:, :2] / cam[:, 2:3]
+        x0 = int(_clamp(np.floor(uv[:, 0].min()), 0, w))
+        x1 = int(_clamp(np.ceil(uv[:, 0].max()) + 1, 0, w))
+        y0 = int(_clamp(np.floor(uv[:, 1].min()), 0, h))
+        y1 = int(_clamp(np.ceil(uv[:, 1].max()) + 1, 0, h))
+        if x1 <= x0 or y1 <= y0:
+            return
+        sh, sw = board.image.shape[:2]
+        src = np.float32([[0, 0], [sw, 0], [0, sh]])
+        dst = np.float32(uv[:3] - [x0, y0])
+        M = cv2.getAffineTransform(src, dst)
+        warped = cv2.warpAffine(board.image, M, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=(0.0, 0.0))
+        roi = canvas[y0:y1, x0:x1]
+        roi *= 1.0 - warped[..., 1]
+        roi += warped[..., 0]
+
+    # --- target ---------------------------------------------------------------------------------------------
+
+    def _draw_target(self, canvas, coverage, target: TargetView, T_camera_body: Transform,
+                     T_camera_world: Transform, exposure_s: float) -> list[tuple[np.ndarray, float]]:
+        h, w = canvas.shape
+        pts = T_camera_body.apply(self._part_points)
+        if pts[:, 2].min() < _NEAR_M:
+            return []
+        uv = (pts @ self.canvas_K.T)[:, :2] / pts[:, 2:3]
+        distance = float(np.linalg.norm(T_camera_body.translation))
+        # Blur: the target's own motion relative to the camera (camera motion blurs the whole frame later).
+        v_cam = T_camera_world.apply_vector(target.velocity_world)
+        p_cam = T_camera_body.translation
+        z = max(p_cam[2], _NEAR_M)
+        du = self.canvas_K[0, 0] * (v_cam[0] * z - p_cam[0] * v_cam[2]) / (z * z) * exposure_s
+        dv = self.canvas_K[1, 1] * (v_cam[1] * z - p_cam[1] * v_cam[2]) / (z * z) * exposure_s
+        defocus = _DEFOCUS_PX_DIOPTRE * abs(1.0 / distance - 1.0) * self.canvas_K[0, 0] / 184.0
+        margin = int(np.ceil(np.hypot(du, dv) / 2 + 3 * defocus)) + 2
+        x0 = int(np.floor(uv[:, 0].min())) - margin
+        y0 = int(np.floor(uv[:, 1].min())) - margin
+        x1 = int(np.ceil(uv[:, 0].max())) + margin + 1
+        y1 = int(np.ceil(uv[:, 1].max())) + margin + 1
+        if x1 <= 0 or y1 <= 0 or x0 >= w or y0 >= h:
+            return []
+        pw, ph = x1 - x0, y1 - y0
+        ss = int(_clamp(256 // max(pw, ph), 1, 4))
+        body_color = np.zeros((ph * ss, pw * ss), np.uint8)
+        prop_cover = np.zeros_like(body_color)
+        # Supersampled pixel k has its centre at k; canvas pixel c covers supersampled pixels c*ss .. c*ss+ss-1.
+        fixed = np.round(((uv - [x0, y0]) * ss + (ss - 1) / 2) * 16).astype(np.int32)
+        # Camera elevation above the drone's rotor plane, as seen from the drone.
+        camera_in_body = T_camera_body.inverse().translation
+        elevation = float(np.arctan2(camera_in_body[2], np.hypot(camera_in_body[0], camera_in_body[1])))
+        shade = 0.65 + 0.35 * _clamp((np.rad2deg(elevation) + 10.0) / 30.0, 0.0, 1.0)
+        depths = T_camera_body.apply(self._part_centres)[:, 2]
+        for index in np.argsort(-depths):
+            part = self._parts[index]
+            hull = cv2.convexHull(fixed[self._part_slices[index]:self._part_slices[index + 1]])
+            if part.kind == "prop":
+                cv2.fillConvexPoly(prop_cover, hull, 255, cv2.LINE_8, 4)
+                continue
+            albedo = part.albedo
+            if part.kind == "led" and target.leds[part.led]:
+                albedo = 1.0
+            # Every albedo is at least 1/255, so the body's coverage is wherever the colour canvas is not 0.
+            cv2.fillConvexPoly(body_color, hull, max(1, round(albedo * 255)), cv2.LINE_8, 4)
+        body_alpha = cv2.threshold(body_color, 0, 255, cv2.THRESH_BINARY)[1]
+        ambient = self.environment.ambient * shade / 255.0
+        if ss > 1:
+            size = (pw, ph)
+            body_color = cv2.resize(body_color, size, interpolation=cv2.INTER_AREA)
+            body_alpha = cv2.resize(body_alpha, size, interpolation=cv2.INTER_AREA)
+            prop_cover = cv2.resize(prop_cover, size, interpolation=cv2.INTER_AREA)
+        color = body_color.astype(np.float32) * ambient
+        alpha = body_alpha.astype(np.float32) / 255.0
+        prop_a = prop_cover.astype(np.float32) * (_PROP_ALPHA / 255.0)
+        prop_c = prop_a * (0.1 * self.environment.ambient * shade)
+        if camera_in_body[2] > cf.PROP_HEIGHT_BODY_M:  # looking down: the spinning props veil the body
+            color = prop_c + (1.0 - prop_a) * color
+            alpha = prop_a + (1.0 - prop_a) * alpha
+        else:
+            color = color + (1.0 - alpha) * prop_c
+            alpha = alpha + (1.0 - alpha) * prop_a
+        if np.hypot(du, dv) > 0.5:
+            kernel = _line_kernel(du, dv)
+            color = cv2.filter2D(color, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+            alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+        if defocus > 0.3:
+            color = cv2.GaussianBlur(color, (0, 0), defocus, borderType=cv2.BORDER_CONSTANT)
+            alpha = cv2.GaussianBlur(alpha, (0, 0), defocus, borderType=cv2.BORDER_CONSTANT)
+        cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+        sub = (slice(cy0 - y0, cy1 - y0), slice(cx0 - x0, cx1 - x0))
+        roi = canvas[cy0:cy1, cx0:cx1]
+        roi *= 1.0 - alpha[sub]
+        roi += color[sub]
+        if coverage is not None:
+            cov = coverage[cy0:cy1, cx0:cx1]
+            cov *= 1.0 - alpha[sub]
+            cov += alpha[sub]
+        return self._visible_leds(target, T_camera_body, camera_in_body, elevation, distance)
+
+    def _visible_leds(self, target: TargetView, T_camera_body: Transform, camera_in_body: np.ndarray,
+                      elevation: float, distance: float) -> list[tuple[np.ndarray, float]]:
+        """Lit LEDs as (camera-frame position, peak radiance): bright from above, dim from below."""
+        elevation_deg = np.rad2deg(elevation)
+        visibility = _clamp((elevation_deg + 30.0) / 40.0, 0.08, 1.0)
+        toward_camera = camera_in_body[:2] / max(np.linalg.norm(camera_in_body[:2]), 1e-9)
+        out = []
+        for k, on in enumerate(target.leds):
+            if not on:
+                continue
+            v = visibility
+            if cf.LED_POSITIONS_BODY[k, :2] @ toward_camera < 0:  # far side: partly hidden behind the body
+                v *= 0.4 + 0.6 * _clamp(elevation_deg / 25.0, 0.0, 1.0)
+            # The LED is a point source seen through a soft lens: the glow dims with distance but its size does not.
+            peak = _LED_PEAK * cf.LED_EMISSION[k] * v / max(distance, 0.25)
+            out.append((T_camera_body.apply(cf.LED_POSITIONS_BODY[k]), peak))
+        return out
+
+    def _add_led_glow(self, image: np.ndarray, leds: list[tuple[np.ndarray, float]]) -> None:
+        """Add each lit LED as a saturating core with a bloom halo, at its distorted image position."""
+        if not leds:
+            return
+        h, w = image.shape
+        uv = self.calibration.project(np.array([p for p, _ in leds]))
+        half = 8
+        yy, xx = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float32)
+        for (u, v), (_, peak) in zip(uv, leds, strict=True):
+            if not np.isfinite(u):
+                continue
+            cu, cv = round(u), round(v)
+            fu, fv = u - cu, v - cv
+            r2 = (xx - fu) ** 2 + (yy - fv) ** 2
+            spot = peak * (np.exp(-r2 / (2 * 0.8**2)) + 0.05 * np.exp(-r2 / (2 * 2.6**2)))
+            x0, y0 = cu - half, cv - half
+            ix0, iy0 = max(0, x0), max(0, y0)
+            ix1, iy1 = min(w, x0 + 2 * half + 1), min(h, y0 + 2 * half + 1)
+            if ix1 <= ix0 or iy1 <= iy0:
+                continue
+            image[iy0:iy1, ix0:ix1] += spot[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+
+    def _camera_blur_px(
+        self, T_camera_world: Transform, motion: CameraMotion, exposure_s: float
+    ) -> tuple[float, float]:
+        """Image motion at the image centre during the exposure, px (rotation plus translation at 3 m)."""
+        omega = T_camera_world.apply_vector(motion.angular_velocity_world)
+        velocity = T_camera_world.apply_vector(motion.velocity_world)
+        f = self.canvas_K[0, 0]
+        # A world point on the optical axis at depth Z moves as dp/dt = -omega x p - v in the camera frame.
+        du = -f * (omega[1] + velocity[0] / 3.0) * exposure_s
+        dv = f * (omega[0] - velocity[1] / 3.0) * exposure_s
+        return float(du), float(dv)

@@ -1,0 +1,86 @@
+"""The command line, run in-process through the same entry point as the console script."""
+
+import cv2
+import pytest
+
+from cfkit import __version__
+from cfkit.cli import main
+
+
+def run(capsys, *args):
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_version(capsys):
+    code, out, _ = run(capsys, "--version")
+    assert code == 0 and out.strip() == f"cfkit {__version__}"
+
+
+def all_commands():
+    """Every command path of the CLI, found by walking Typer's command tree (new commands are covered too)."""
+    import typer
+
+    from cfkit.cli import app
+
+    paths = []
+
+    def walk(command, path):
+        paths.append(path)
+        for name, sub in getattr(command, "commands", {}).items():
+            walk(sub, [*path, name])
+
+    walk(typer.main.get_command(app), [])
+    return paths
+
+
+@pytest.mark.parametrize("command", all_commands(), ids=lambda c: " ".join(c) or "cfkit")
+def test_every_command_help_shows_an_example(capsys, command):
+    code, out, _ = run(capsys, *command, "--help")
+    assert code == 0
+    assert "Example: cfkit" in out
+
+
+def test_sim_envs_prints_one_name_per_line(capsys):
+    code, out, _ = run(capsys, "sim", "envs")
+    assert code == 0 and out.split() == ["mocap-lab", "office", "warehouse"]
+
+
+def test_preview_writes_an_annotated_sheet(capsys, tmp_path):
+    path = tmp_path / "sheet.png"
+    code, out, _ = run(capsys, "sim", "preview", "--env", "office", "--seed", "2", "--count", "4", "--out",
+                       str(path), "--annotate")
+    assert code == 0 and "wrote" in out
+    sheet = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    assert sheet.shape[0] > 2 * 320 and sheet.shape[1] > 2 * 320  # 2x2 tiles
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--env", "moon"], "unknown environment"),
+        (["--count", "0"], "--count must be between"),
+        (["--count", "many"], "Invalid value for '--count'"),
+        (["--out", "/nonexistent-dir/x.png"], "does not exist"),
+        (["--out", "sheet.bmpx"], "expected a file ending in"),
+    ],
+)
+def test_preview_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, message):
+    if "--out" not in args:
+        args = [*args, "--out", str(tmp_path / "x.png")]
+    code, _out, err = run(capsys, "sim", "preview", *args)
+    assert code == 2
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
+
+
+def test_demo_writes_previews_and_refuses_to_overwrite(capsys, tmp_path):
+    out_dir = tmp_path / "demo"
+    code, _, _ = run(capsys, "demo", "--out", str(out_dir))
+    assert code == 0
+    assert sorted(p.name for p in out_dir.iterdir()) == [
+        "preview-mocap-lab.png", "preview-office.png", "preview-warehouse.png"]
+    code, _, err = run(capsys, "demo", "--out", str(out_dir))
+    assert code == 2 and "already exists" in err
+    assert run(capsys, "demo", "--out", str(out_dir), "--force")[0] == 0
