@@ -58,3 +58,23 @@ class Interrupted(CfkitError):
     """The user pressed Ctrl-C and the command stopped cleanly."""
 
     exit_code = 130
+
+
+class LinkTimeout(CfkitError):
+    """A device (drone, camera, motion capture) did not answer in time."""
+
+    def __init__(self, what: str, uri: str, timeout_s: float, hint: str = ""):
+        self.what = what
+        self.uri = uri
+        self.timeout_s = timeout_s
+        super().__init__(f"{what} at {uri} did not answer within {timeout_s:g} s{f' ({hint})' if hint else ''}")
+
+
+class LinkLost(CfkitError):
+    """A link that was working stopped (radio out of range, server gone, cable pulled)."""
+
+    def __init__(self, what: str, uri: str, reason: str = ""):
+        self.what = what
+        self.uri = uri
+        self.reason = reason
+        super().__init__(f"lost the link to {what} at {uri}{f': {reason}' if reason else ''}")

@@ -1,0 +1,1 @@
+"""The method: the fully convolutional network, targets, losses, training and evaluation."""
