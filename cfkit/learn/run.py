@@ -11,6 +11,7 @@ A run directory holds:
 from __future__ import annotations
 
 import json
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,7 +71,7 @@ def load_trained(run_dir: str | Path) -> TrainedModel:
     try:
         state = torch.load(weights_path, map_location="cpu", weights_only=True)
         model.load_state_dict(state)
-    except Exception as exc:  # torch raises many types for a corrupt or foreign file
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError, pickle.UnpicklingError) as exc:
         raise InputError(weights_path, f"corrupt or incompatible weights ({exc.__class__.__name__})") from exc
     model.eval()
     return TrainedModel(model, variant, (image_size[0], image_size[1]), config, run_dir)
