@@ -1,0 +1,78 @@
+import numpy as np
+import pytest
+
+from cfkit.learn.decode import cell_centres, decode_argmax, decode_barycenter, decode_multi, led_probability
+from cfkit.learn.metrics import (
+    confidence_interval_95,
+    localization_metrics,
+    mann_whitney_greater,
+    p_threshold_px,
+    pearson,
+    precision_at,
+    relative_improvement,
+    roc_auc,
+)
+
+
+def test_cell_centres_follow_the_pixel_centre_convention():
+    u, v = cell_centres(40, 40)
+    assert u[0] == 3.5 and u[-1] == 319 - 3.5 and len(v) == 40
+
+
+def test_argmax_and_barycenter_by_hand():
+    q = np.zeros((40, 40))
+    q[10, 20] = 5.0  # row 10 (v), column 20 (u)
+    assert decode_argmax(q) == (20 * 8 + 3.5, 10 * 8 + 3.5)
+    p = np.zeros((40, 40))
+    p[10, 20] = p[10, 22] = 1.0  # two equal cells: barycentre halfway
+    u, v = decode_barycenter(p)
+    assert (u, v) == pytest.approx((21 * 8 + 3.5, 10 * 8 + 3.5))
+    batch = np.stack([q, np.roll(q, 3, axis=1)])
+    us, _ = decode_argmax(batch)
+    np.testing.assert_allclose(us, [163.5, 187.5])
+
+
+def test_multi_drone_decoding_finds_two_and_drops_weak_blobs():
+    p = np.random.default_rng(0).uniform(0.0, 0.05, (40, 40))
+    p[5:7, 5:7] = 0.9
+    p[30:32, 20:22] = 0.6
+    p[20, 35] = 0.15  # above the 95th percentile but its max is below 0.2
+    found = sorted(decode_multi(p, percentile=99.0))
+    assert len(found) == 2
+    assert found[0] == pytest.approx((5.5 * 8 + 3.5, 5.5 * 8 + 3.5))
+
+
+def test_led_probability_is_the_mean_of_the_sigmoid_map():
+    logits = np.zeros((2, 4, 4))
+    logits[1] = 100.0
+    np.testing.assert_allclose(led_probability(logits), [0.5, 1.0])
+
+
+def test_pearson_p30_median_by_hand():
+    u = np.array([0.0, 100.0, 200.0, 300.0])
+    v = np.array([10.0, 20.0, 30.0, 40.0])
+    u_hat = u + np.array([3.0, 0.0, 40.0, 0.0])
+    v_hat = v + np.array([4.0, 29.0, 0.0, 31.0])
+    m = localization_metrics(u, v, u_hat, v_hat, image_width=320)
+    # errors: 5, 29, 40, 31 -> P30 = 2/4, median = 30
+    assert m["p30"] == 0.5 and m["median_error_px"] == 30.0 and m["count"] == 4
+    assert m["rho_u"] == pytest.approx(np.corrcoef(u, u_hat)[0, 1])
+    assert p_threshold_px(160) == 15.0
+    assert precision_at(np.array([14.9, 15.0]), 15.0) == 0.5  # strictly below
+    assert pearson(np.ones(3), np.arange(3)) != pearson(np.ones(3), np.arange(3))  # NaN for constant input
+
+
+def test_auc_by_hand_with_ties():
+    labels = np.array([0, 0, 1, 1])
+    assert roc_auc(labels, np.array([0.1, 0.4, 0.35, 0.8])) == 0.75
+    assert roc_auc(labels, np.array([0.5, 0.5, 0.5, 0.5])) == 0.5
+    assert roc_auc(labels, np.array([0.0, 0.1, 0.8, 0.9])) == 1.0
+    assert np.isnan(roc_auc(np.ones(3), np.arange(3)))
+
+
+def test_relative_improvement_and_statistics():
+    assert relative_improvement(0.762, 0.683, 0.939) == pytest.approx(0.3086, abs=1e-3)  # the paper's 30.9 %
+    mean, half = confidence_interval_95(np.array([1.0, 2.0, 3.0]))
+    assert mean == 2.0 and half == pytest.approx(2.4842, abs=1e-3)  # t(0.975, 2) * 1 / sqrt(3)
+    assert mann_whitney_greater(np.array([5, 6, 7, 8, 9.0]), np.array([1, 2, 3, 4, 5.5])) < 0.01
+    assert mann_whitney_greater(np.array([1, 2, 3, 4, 5.0]), np.array([5, 6, 7, 8, 9.0])) > 0.9
