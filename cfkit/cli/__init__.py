@@ -55,10 +55,11 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import demo, sim
+    from cfkit.cli import demo, recordings, sim
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
+    recordings.register(app)
 
 
 _register()

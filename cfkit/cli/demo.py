@@ -20,10 +20,13 @@ def demo(
 ) -> None:
     """Run cfkit end to end on the simulator and write every result under --out.
 
-    Today: renders a contact sheet of simulated AI-deck frames for each environment.
+    Today: a contact sheet of simulated AI-deck frames per room (preview-*.png), then two short simulated
+    recordings with their coverage reports (recordings/).
     """
     import cv2
 
+    from cfkit.cli.common import progress
+    from cfkit.record.generate import GenerateConfig, generate
     from cfkit.sim.environments import environment_names
     from cfkit.sim.preview import contact_sheet, render_previews
 
@@ -33,3 +36,10 @@ def demo(
         path = out / f"preview-{name}.png"
         cv2.imwrite(str(path), contact_sheet(frames, notes))
         typer.echo(f"wrote {path}")
+    config = GenerateConfig(out=out / "recordings", sequences=2, duration_s=10.0, fps=10.0, seed=seed)
+    with progress() as bar:
+        task = bar.add_task("recording 2 simulated sequences", total=None)
+        reports = generate(config, lambda done, total: bar.update(task, completed=done, total=total))
+    for report in reports:
+        typer.echo(f"wrote {report.path} ({report.frames} frames, {report.environment}, exposure {report.exposure}; "
+                   f"target in view in {report.coverage['visible']}) and {report.coverage_png.name}")

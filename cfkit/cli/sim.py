@@ -53,3 +53,42 @@ def preview(
     if not cv2.imwrite(str(out), sheet):
         raise OutputError(out, "OpenCV could not write the image")
     typer.echo(f"wrote {out} ({count} frames of {env}, seed {seed})")
+
+
+@app.command(epilog="Example: cfkit sim generate --out recordings --sequences 6 --duration 30 --fps 15 --seed 1")
+def generate(
+    out: Path = typer.Option(..., "--out", help="Output directory: one seq-NNNN.mcap per sequence."),
+    sequences: int = typer.Option(4, "--sequences", help="Number of sequences."),
+    duration: float = typer.Option(30.0, "--duration", help="Length of each sequence, s."),
+    fps: float = typer.Option(10.0, "--fps", help="Camera frame rate, Hz."),
+    seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same files."),
+    env: list[str] = typer.Option(None, "--env", help="Rooms to rotate over (repeat the option); default: all."),
+    led_mode: str = typer.Option("toggle", "--led-mode", help="LED schedule: toggle, on, off or independent."),
+    workers: int = typer.Option(1, "--workers", help="Sequences generated in parallel processes."),
+    force: bool = typer.Option(False, "--force", help="Replace the contents of an existing --out directory."),
+) -> None:
+    """Simulate recording sequences in virtual time (as fast as it renders) and write them as MCAP, with the
+    simulator's ground truth and a coverage report (table and PNG) per sequence."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from cfkit.cli.common import prepare_output_dir, progress
+    from cfkit.record.generate import GenerateConfig
+    from cfkit.record.generate import generate as run_generate
+    from cfkit.sim.environments import environment_names
+
+    config = GenerateConfig(out=out, sequences=sequences, duration_s=duration, fps=fps, seed=seed,
+                            environments=tuple(env) if env else tuple(environment_names()), led_mode=led_mode,
+                            workers=workers)
+    prepare_output_dir(out, force)
+    with progress() as bar:
+        task = bar.add_task(f"generating {sequences} sequences", total=None)
+        reports = run_generate(config, lambda done, total: bar.update(task, completed=done, total=total))
+    table = Table("sequence", "room", "exposure", "frames", "in view", "image cells", "distance [m]", "LED on/off")
+    for report in reports:
+        c = report.coverage
+        distance = f"{c['distance_m'][0]:.2f}-{c['distance_m'][1]:.2f}" if c["distance_m"] else "-"
+        table.add_row(report.path.name, report.environment, report.exposure, str(report.frames), str(c["visible"]),
+                      f"{c['cells_covered']:.0%}", distance, f"{c['led']['on']}/{c['led']['off']}")
+    Console().print(table)
+    typer.echo(f"wrote {len(reports)} recordings and coverage PNGs to {out}")

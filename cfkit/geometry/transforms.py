@@ -10,6 +10,7 @@ A `Transform` named `T_a_b` maps coordinates in frame `b` to frame `a`: `p_a = T
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,9 +18,18 @@ import numpy as np
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
 
+def _stack_last(parts: list) -> np.ndarray:
+    """`np.stack(parts, axis=-1)`, with a fast path for scalars (one quaternion at a time is the common case)."""
+    if all(np.ndim(p) == 0 for p in parts):
+        return np.array([float(p) for p in parts])
+    return np.stack(np.broadcast_arrays(*parts), axis=-1)
+
+
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Scale quaternions to unit length."""
     q = np.asarray(q, dtype=float)
+    if q.ndim == 1:
+        return q / math.sqrt(float(q @ q))
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
@@ -35,20 +45,27 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, dtype=float)
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
+    return _stack_last(
         [
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw,
             aw * bw - ax * bx - ay * by - az * bz,
         ],
-        axis=-1,
     )
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices `(..., 3, 3)` of unit quaternions `(..., 4)`."""
-    x, y, z, w = np.moveaxis(quat_normalize(q), -1, 0)
+    q = quat_normalize(q)
+    if q.ndim == 1:  # the common single-pose case, ten times faster than the broadcasting form
+        x, y, z, w = (float(c) for c in q)
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])
+    x, y, z, w = np.moveaxis(q, -1, 0)
     return np.stack(
         [
             np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
@@ -62,6 +79,8 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """Unit quaternions `(..., 4)` with `w >= 0` of rotation matrices `(..., 3, 3)`."""
     R = np.asarray(R, dtype=float)
+    if R.ndim == 2:
+        return _matrix_to_quat_single(R)
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     # Build all four candidates and keep the numerically best one (largest diagonal term).
     candidates = np.stack(
@@ -83,19 +102,39 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     return np.where(q[..., 3:] < 0, -q, q)
 
 
+def _matrix_to_quat_single(R: np.ndarray) -> np.ndarray:
+    """Shepperd's method for one matrix, in plain floats."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
+    trace = m00 + m11 + m22
+    if trace >= max(m00, m11, m22):
+        s = math.sqrt(1.0 + trace) * 2
+        q = ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, s / 4)
+    elif m00 >= m11 and m00 >= m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2
+        q = (s / 4, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
+    elif m11 >= m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2
+        q = ((m01 + m10) / s, s / 4, (m12 + m21) / s, (m02 - m20) / s)
+    else:
+        s = math.sqrt(1.0 + m22 - m00 - m11) * 2
+        q = ((m02 + m20) / s, (m12 + m21) / s, s / 4, (m10 - m01) / s)
+    out = np.array(q)
+    out /= math.sqrt(float(out @ out))
+    return -out if out[3] < 0 else out
+
+
 def quat_from_euler(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """Quaternions from roll, pitch, yaw in radians (rotation about z, then y, then x: R = Rz Ry Rx)."""
     cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)
     cp, sp = np.cos(np.asarray(pitch) / 2), np.sin(np.asarray(pitch) / 2)
     cy, sy = np.cos(np.asarray(yaw) / 2), np.sin(np.asarray(yaw) / 2)
-    return np.stack(
+    return _stack_last(
         [
             sr * cp * cy - cr * sp * sy,
             cr * sp * cy + sr * cp * sy,
             cr * cp * sy - sr * sp * cy,
             cr * cp * cy + sr * sp * sy,
         ],
-        axis=-1,
     )
 
 

@@ -8,6 +8,7 @@ slowly varying position and attitude disturbances like the ones air flow and est
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -177,13 +178,16 @@ class DroneDynamics:
     def quaternion(self) -> np.ndarray:
         """Attitude `(x, y, z, w)`: thrust axis along acceleration + gravity, heading `yaw`, plus wobble."""
         s = self.state
-        thrust = s.acceleration + np.array([0.0, 0.0, GRAVITY_M_S2])
-        z_body = thrust / np.linalg.norm(thrust)
-        heading = np.array([np.cos(s.yaw), np.sin(s.yaw), 0.0])
-        y_body = np.cross(z_body, heading)
-        y_body /= np.linalg.norm(y_body)
-        x_body = np.cross(y_body, z_body)
-        q = matrix_to_quat(np.stack([x_body, y_body, z_body], axis=1))
+        ax, ay, az = (float(a) for a in s.acceleration)
+        tz = az + GRAVITY_M_S2
+        norm = math.sqrt(ax * ax + ay * ay + tz * tz)
+        zx, zy, zz = ax / norm, ay / norm, tz / norm  # thrust axis = body z
+        hx, hy = math.cos(s.yaw), math.sin(s.yaw)  # heading
+        yx, yy, yz = zy * 0.0 - zz * hy, zz * hx - zx * 0.0, zx * hy - zy * hx  # y = z x heading
+        norm = math.sqrt(yx * yx + yy * yy + yz * yz)
+        yx, yy, yz = yx / norm, yy / norm, yz / norm
+        xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # x = y x z
+        q = matrix_to_quat(np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]]))
         if s.flying:
             q = quat_multiply(q, quat_from_euler(self._wobble_attitude[0], self._wobble_attitude[1], 0.0))
         return q

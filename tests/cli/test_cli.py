@@ -80,7 +80,8 @@ def test_demo_writes_previews_and_refuses_to_overwrite(capsys, tmp_path):
     code, _, _ = run(capsys, "demo", "--out", str(out_dir))
     assert code == 0
     assert sorted(p.name for p in out_dir.iterdir()) == [
-        "preview-mocap-lab.png", "preview-office.png", "preview-warehouse.png"]
+        "preview-mocap-lab.png", "preview-office.png", "preview-warehouse.png", "recordings"]
+    assert sorted(p.name for p in (out_dir / "recordings").glob("*.mcap")) == ["seq-0000.mcap", "seq-0001.mcap"]
     code, _, err = run(capsys, "demo", "--out", str(out_dir))
     assert code == 2 and "already exists" in err
     assert run(capsys, "demo", "--out", str(out_dir), "--force")[0] == 0

@@ -1,0 +1,53 @@
+"""`cfkit info` and `cfkit recover`: look at and repair recordings."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command(epilog="Example: cfkit info recordings/seq-0000.mcap")(info)
+    app.command(epilog="Example: cfkit recover crashed.mcap repaired.mcap")(recover)
+
+
+def info(path: Path = typer.Argument(..., help="A recording (.mcap).")) -> None:
+    """Describe a recording: duration, topics (schema, count, rate), dropped and late frames, metadata,
+    and whether the file was closed cleanly."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from cfkit.io.recording_reader import recording_info
+
+    summary = recording_info(path)
+    console = Console()
+    start = datetime.fromtimestamp(summary.start_ns / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+    state = ("[green]closed cleanly[/green]" if summary.clean
+             else "[yellow]cut off (no summary; `cfkit recover` it)[/yellow]")
+    console.print(f"[bold]{summary.path}[/bold]  {summary.size_bytes / 1e6:.1f} MB, {state}")
+    console.print(f"start {start}, duration {summary.duration_s:.2f} s, {summary.message_count} messages")
+    console.print(f"camera: {summary.frames} frames, {summary.dropped_frames} dropped, {summary.late_frames} late "
+                  "(> 100 ms after capture)")
+    table = Table("topic", "schema", "count", "rate [Hz]")
+    for topic in summary.topics:
+        table.add_row(topic.topic, topic.schema, str(topic.count), f"{topic.rate_hz:.1f}")
+    console.print(table)
+    for name, values in summary.metadata.items():
+        meta = Table("key", "value", title=f"metadata {name}")
+        for key, value in values.items():
+            meta.add_row(key, value if len(value) < 100 else value[:97] + "...")
+        console.print(meta)
+
+
+def recover(
+    source: Path = typer.Argument(..., help="A cut-off (or any) recording."),
+    destination: Path = typer.Argument(..., help="Where to write the repaired, indexed copy (must not exist)."),
+) -> None:
+    """Rewrite a cut-off recording (crash, power loss, full disk) into a valid, indexed MCAP file."""
+    from cfkit.io.recording_reader import recover as recover_file
+
+    count, complete = recover_file(source, destination)
+    note = "the input was complete" if complete else "the input was cut off; everything before the break is saved"
+    typer.echo(f"wrote {destination}: {count} messages saved ({note})")

@@ -1,0 +1,318 @@
+"""The tolerant MCAP reader every stage uses, plus `info` and `recover`.
+
+A clean file (summary and footer present) is read through its index. A cut-off one (crash, power loss,
+full disk) is read record by record up to the break; `Recording.truncated` says so and the reader logs a
+warning naming the file. Messages come decoded, through the FileDescriptorSets the files carry, so
+reading needs no generated code.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
+from mcap_protobuf.decoder import DecoderFactory
+
+from cfkit.errors import InputError, OutputError
+
+log = logging.getLogger(__name__)
+
+_MAGIC = b"\x89MCAP0\r\n"
+# What a damaged file makes the mcap readers raise (struct.error is not an McapError).
+_READ_ERRORS = (McapError, struct.error, EOFError, ValueError)
+# cfkit writes chunks of about 1 MiB; a record claiming more than this is the garbage of a cut-off file.
+_RECORD_SIZE_LIMIT = 256 << 20
+
+
+@dataclass
+class RecordedMessage:
+    """One message of a recording.
+
+    Attributes:
+        topic: channel topic.
+        schema_name: protobuf full name (`foxglove.RawImage`, `cfkit.LedState`, ...).
+        log_time_ns: host receive time.
+        publish_time_ns: source time.
+        sequence: MCAP sequence number (the camera's frame counter on the image topic).
+        data: the serialized message.
+    """
+
+    topic: str
+    schema_name: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+    _schema: Schema | None = field(default=None, repr=False)
+    _decoders: dict | None = field(default=None, repr=False)
+
+    def decode(self):
+        """The protobuf message, built from the schema the file carries."""
+        decoder = self._decoders.get(self._schema.id) if self._decoders is not None else None
+        if decoder is None:
+            decoder = DecoderFactory().decoder_for("protobuf", self._schema)
+            if self._decoders is not None:
+                self._decoders[self._schema.id] = decoder
+        return decoder(self.data)
+
+
+class Recording:
+    """An opened MCAP recording.
+
+    Args:
+        path: the file.
+
+    Raises:
+        InputError: missing, empty, not an MCAP file, or broken before its first message.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(self.path, "no such file" if not self.path.exists() else "not a file")
+        size = self.path.stat().st_size
+        if size == 0:
+            raise InputError(self.path, "empty file (not an MCAP recording)")
+        with open(self.path, "rb") as f:
+            head = f.read(len(_MAGIC))
+        if head != _MAGIC[: len(head)] or len(head) < len(_MAGIC):
+            raise InputError(self.path, "not an MCAP file (bad magic bytes)")
+        self.size = size
+        self.truncated = False
+        self.summary = None
+        try:
+            with open(self.path, "rb") as f:
+                self.summary = SeekingReader(f).get_summary()
+        except _READ_ERRORS:
+            self.summary = None
+        if self.summary is None:
+            self.truncated = True
+        self._decoders: dict = {}
+        self.messages_read = 0
+        self.break_offset: int | None = None
+
+    @property
+    def clean(self) -> bool:
+        """Closed properly: summary, indexes and footer present."""
+        return not self.truncated
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """All metadata records, name -> key/value strings."""
+        if not self.truncated:
+            with open(self.path, "rb") as f:
+                return {m.name: dict(m.metadata) for m in SeekingReader(f).iter_metadata()}
+        found: dict[str, dict[str, str]] = {}
+        for record in self._scan():
+            if isinstance(record, Metadata):
+                found[record.name] = dict(record.metadata)
+        return found
+
+    def messages(self, topics: list[str] | str | None = None) -> Iterator[RecordedMessage]:
+        """Messages in file order (which is log-time order for cfkit's own files), optionally of some topics.
+
+        On a cut-off file this stops at the break, logs a warning and sets `break_offset`.
+        """
+        wanted = {topics} if isinstance(topics, str) else set(topics) if topics is not None else None
+        if not self.truncated:
+            yield from self._indexed(wanted)
+            return
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        for record in self._scan():
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None or (wanted is not None and channel.topic not in wanted):
+                    continue
+                schema = schemas.get(channel.schema_id)
+                self.messages_read += 1
+                yield RecordedMessage(channel.topic, schema.name if schema else "", record.log_time,
+                                      record.publish_time, record.sequence, record.data, schema, self._decoders)
+
+    def _indexed(self, wanted: set[str] | None) -> Iterator[RecordedMessage]:
+        with open(self.path, "rb") as f:
+            reader = SeekingReader(f)
+            for schema, channel, message in reader.iter_messages(topics=list(wanted) if wanted else None,
+                                                                 log_time_order=False):
+                self.messages_read += 1
+                yield RecordedMessage(channel.topic, schema.name if schema else "", message.log_time,
+                                      message.publish_time, message.sequence, message.data, schema, self._decoders)
+
+    def _scan(self) -> Iterator[object]:
+        """Every record up to the end or the first damaged record."""
+        with open(self.path, "rb") as f:
+            reader = StreamReader(f, skip_magic=False, emit_chunks=False, record_size_limit=_RECORD_SIZE_LIMIT)
+            try:
+                yield from reader.records
+            except _READ_ERRORS:
+                self.break_offset = f.tell()
+                log.warning("%s is cut off (no summary; damaged from about byte %d of %d): read the messages before "
+                            "the break", self.path, self.break_offset, self.size)
+
+    def topics(self) -> dict[str, str]:
+        """Topic -> schema name (from the summary, or by scanning a cut-off file)."""
+        if not self.truncated:
+            return {c.topic: self.summary.schemas[c.schema_id].name if c.schema_id in self.summary.schemas else ""
+                    for c in self.summary.channels.values()}
+        schemas: dict[int, str] = {}
+        found: dict[str, str] = {}
+        for record in self._scan():
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                found[record.topic] = schemas.get(record.schema_id, "")
+        return found
+
+
+def open_recording(path: str | Path) -> Recording:
+    """Open a recording for reading (see `Recording`)."""
+    return Recording(path)
+
+
+def recover(source: str | Path, destination: str | Path) -> tuple[int, bool]:
+    """Rewrite a (possibly cut-off) recording into a valid, indexed file.
+
+    Returns:
+        `(messages saved, whether the source was complete)`.
+
+    Raises:
+        InputError: the source is not a readable MCAP file.
+        OutputError: the destination exists or cannot be written.
+    """
+    recording = Recording(source)
+    destination = Path(destination)
+    if destination.exists():
+        raise OutputError(destination, "it already exists")
+    try:
+        out = open(destination, "xb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise OutputError(destination, exc.strerror or str(exc)) from exc
+    count = 0
+    with out:
+        writer = Writer(out)
+        header_written = False
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        for record in _all_records(recording):
+            if not header_written:
+                writer.start(profile="cfkit", library="cfkit recover")
+                header_written = True
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Metadata):
+                writer.add_metadata(record.name, dict(record.metadata))
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    continue
+                if channel.id not in channel_ids:
+                    schema = schemas.get(channel.schema_id)
+                    if schema is not None and schema.id not in schema_ids:
+                        schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                    channel_ids[channel.id] = writer.register_channel(
+                        channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0),
+                        dict(channel.metadata))
+                writer.add_message(channel_ids[channel.id], record.log_time, record.data, record.publish_time,
+                                   record.sequence)
+                count += 1
+        if not header_written:
+            writer.start(profile="cfkit", library="cfkit recover")
+        writer.finish()
+    return count, recording.clean
+
+
+def _all_records(recording: Recording) -> Iterator[object]:
+    """Schema, channel, metadata and message records of a clean or cut-off file, in file order."""
+    if recording.truncated:
+        yield from recording._scan()
+        return
+    with open(recording.path, "rb") as f:
+        reader = SeekingReader(f)
+        yield from reader.iter_metadata()
+        seen_schemas, seen_channels = set(), set()
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in seen_schemas:
+                seen_schemas.add(schema.id)
+                yield schema
+            if channel.id not in seen_channels:
+                seen_channels.add(channel.id)
+                yield channel
+            yield message
+
+
+@dataclass
+class TopicInfo:
+    """One topic of a recording."""
+
+    topic: str
+    schema: str
+    count: int
+    rate_hz: float
+
+
+@dataclass
+class RecordingInfo:
+    """What `cfkit info` reports about a recording."""
+
+    path: Path
+    size_bytes: int
+    clean: bool
+    duration_s: float
+    start_ns: int
+    topics: list[TopicInfo]
+    metadata: dict[str, dict[str, str]]
+    frames: int
+    dropped_frames: int
+    late_frames: int
+    message_count: int
+
+
+LATE_FRAME_NS = 100_000_000  # a frame arriving more than 100 ms after capture is late
+
+
+def recording_info(path: str | Path) -> RecordingInfo:
+    """Duration, topics with schema, count and rate, dropped and late camera frames, metadata, cleanliness.
+
+    Dropped frames are gaps in the camera's frame counter (the image messages' MCAP sequence); late frames
+    arrived more than 100 ms after they were captured.
+    """
+    from cfkit.io.recording import TOPIC_IMAGE
+
+    recording = Recording(path)
+    counts: dict[str, int] = {}
+    schemas: dict[str, str] = {}
+    first = last = None
+    frames = dropped = late = 0
+    previous_sequence = None
+    for message in recording.messages():
+        counts[message.topic] = counts.get(message.topic, 0) + 1
+        schemas[message.topic] = message.schema_name
+        first = message.log_time_ns if first is None else min(first, message.log_time_ns)
+        last = message.log_time_ns if last is None else max(last, message.log_time_ns)
+        if message.topic == TOPIC_IMAGE:
+            frames += 1
+            if previous_sequence is not None and message.sequence > previous_sequence + 1:
+                dropped += message.sequence - previous_sequence - 1
+            previous_sequence = message.sequence
+            if message.log_time_ns - message.publish_time_ns > LATE_FRAME_NS:
+                late += 1
+    duration = (last - first) / 1e9 if first is not None else 0.0
+    topics = [TopicInfo(t, schemas[t], n, n / duration if duration > 0 else float("nan"))
+              for t, n in sorted(counts.items())]
+    return RecordingInfo(recording.path, recording.size, recording.clean, duration, first or 0, topics,
+                         recording.metadata(), frames, dropped, late, sum(counts.values()))

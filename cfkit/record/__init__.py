@@ -1,0 +1,1 @@
+"""Data collection: flight plans, LED schedules, the session loop shared by simulated and real recording."""

@@ -1,0 +1,58 @@
+"""What one recorded sequence writes, topic by topic: shared by `cfkit sim generate` and `cfkit record`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cfkit.geometry.camera import CameraCalibration
+from cfkit.geometry.transforms import Transform
+from cfkit.io import recording as rec
+from cfkit.io.recording import RecordingWriter
+from cfkit.record.plan import DroneSetpoint
+
+
+class SequenceRecorder:
+    """Typed writes of the recording contract onto a `RecordingWriter`.
+
+    Args:
+        writer: an open writer.
+    """
+
+    def __init__(self, writer: RecordingWriter):
+        self.writer = writer
+        self.frames = 0
+
+    def camera_setup(self, calibration: CameraCalibration, T_body_camera: Transform, time_ns: int) -> None:
+        """Calibration on its topic and the camera extrinsics on `/tf` (at start, and again on change)."""
+        self.writer.write(rec.TOPIC_CALIBRATION, rec.calibration_message(calibration, time_ns), time_ns, time_ns)
+        tf = rec.transform_message("observer", rec.CAMERA_FRAME, T_body_camera.translation, T_body_camera.quaternion,
+                                   time_ns)
+        self.writer.write(rec.TOPIC_TF, tf, time_ns, time_ns)
+
+    def frame(self, image: np.ndarray, frame_id: int, capture_ns: int, receive_ns: int) -> None:
+        """One camera frame; `frame_id` becomes the message's MCAP sequence number."""
+        self.writer.write(rec.TOPIC_IMAGE, rec.image_message(image, capture_ns), receive_ns, capture_ns, frame_id)
+        self.frames += 1
+
+    def pose(self, body: str, position: np.ndarray, quaternion: np.ndarray, capture_ns: int, receive_ns: int) -> None:
+        """A motion-capture pose, plus the same as a world -> body transform for 3D viewers."""
+        self.writer.write(rec.pose_topic(body), rec.pose_message(position, quaternion, capture_ns), receive_ns,
+                          capture_ns)
+        self.writer.write(rec.TOPIC_MOCAP_TF, rec.transform_message(rec.WORLD_FRAME, body, position, quaternion,
+                                                                    capture_ns), receive_ns, capture_ns)
+
+    def led(self, bitmask: int, time_ns: int) -> None:
+        """A `led.bitmask` command at the time it was sent."""
+        self.writer.write(rec.TOPIC_LED, rec.led_message(bitmask, time_ns), time_ns, time_ns)
+
+    def setpoint(self, drone: str, setpoint: DroneSetpoint, time_ns: int, mode: str = "POSITION") -> None:
+        """A streamed setpoint (or a high-level command with `mode`)."""
+        self.writer.write(rec.setpoint_topic(drone),
+                          rec.setpoint_message(mode, time_ns, setpoint.position, setpoint.velocity, setpoint.yaw),
+                          time_ns, time_ns)
+
+    def command(self, drone: str, mode: str, time_ns: int, position: np.ndarray | None = None, yaw: float = 0.0,
+                duration_s: float = 0.0) -> None:
+        """A high-level command (`TAKEOFF`, `LAND`, `GO_TO`, `HOVER`, `STOP`)."""
+        self.writer.write(rec.setpoint_topic(drone),
+                          rec.setpoint_message(mode, time_ns, position, None, yaw, duration_s), time_ns, time_ns)
