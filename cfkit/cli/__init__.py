@@ -55,11 +55,12 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import demo, recordings, sim
+    from cfkit.cli import demo, recordings, sim, split
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
     recordings.register(app)
+    split.register(app)
 
 
 _register()

@@ -55,5 +55,5 @@ def progress():
         MofNCompleteColumn(),
         TimeRemainingColumn(),
         console=Console(stderr=True),
-        transient=False,
+        transient=True,  # the bar vanishes when done: what stays is the summary, or the one-line error
     )

@@ -13,13 +13,20 @@ def register(app: typer.Typer) -> None:
     app.command(epilog="Example: cfkit recover crashed.mcap repaired.mcap")(recover)
 
 
-def info(path: Path = typer.Argument(..., help="A recording (.mcap).")) -> None:
-    """Describe a recording: duration, topics (schema, count, rate), dropped and late frames, metadata,
-    and whether the file was closed cleanly."""
+def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset directory.")) -> None:
+    """Describe a recording (duration, topics with schema, count and rate, dropped and late frames,
+    metadata, whether the file was closed cleanly) or a dataset directory (counts per split)."""
     from rich.console import Console
     from rich.table import Table
 
     from cfkit.io.recording_reader import recording_info
+
+    if path.is_dir():
+        from cfkit.dataset.format import open_dataset, summary_lines
+
+        for line in summary_lines(open_dataset(path)):
+            typer.echo(line)
+        return
 
     summary = recording_info(path)
     console = Console()

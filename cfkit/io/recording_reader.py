@@ -8,16 +8,19 @@ reading needs no generated code.
 
 from __future__ import annotations
 
+import io
 import logging
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import lz4.frame
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -27,9 +30,58 @@ log = logging.getLogger(__name__)
 
 _MAGIC = b"\x89MCAP0\r\n"
 # What a damaged file makes the mcap readers raise (struct.error is not an McapError).
-_READ_ERRORS = (McapError, struct.error, EOFError, ValueError)
+_READ_ERRORS = (McapError, struct.error, EOFError, ValueError, zstandard.ZstdError, RuntimeError)
 # cfkit writes chunks of about 1 MiB; a record claiming more than this is the garbage of a cut-off file.
 _RECORD_SIZE_LIMIT = 256 << 20
+
+
+# MCAP record framing (opcode u8, length u64) and the hot records, parsed with struct instead of mcap's
+# stream classes: the bulk of a recording is small pose messages, and this is several times faster.
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQII")
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA = 0x02, 0x03, 0x04, 0x05, 0x06, 0x0C
+_RECORD_TYPES = {_OP_SCHEMA: Schema, _OP_CHANNEL: Channel, _OP_METADATA: Metadata}
+
+
+def _parse_record(opcode: int, payload: bytes) -> object:
+    if opcode == _OP_MESSAGE:
+        channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(payload)
+        return Message(channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=publish_time,
+                       data=payload[_MESSAGE_HEAD.size:])
+    stream = ReadDataStream(io.BytesIO(payload))
+    return _RECORD_TYPES[opcode].read(stream) if opcode != _OP_CHANNEL else Channel.read(stream)
+
+
+def _chunk_records(payload: bytes, channel_ids: set[int] | None = None) -> Iterator[object]:
+    """Schema, channel and message records inside one chunk record (messages only of `channel_ids`, if given)."""
+    _, _, uncompressed_size, _, compression_length = _CHUNK_HEAD.unpack_from(payload)
+    at = _CHUNK_HEAD.size
+    compression = payload[at:at + compression_length].decode()
+    at += compression_length
+    (records_length,) = struct.unpack_from("<Q", payload, at)
+    data = payload[at + 8:at + 8 + records_length]
+    if compression == "zstd":
+        data = zstandard.ZstdDecompressor().decompress(data, max_output_size=uncompressed_size)
+    elif compression == "lz4":
+        data = lz4.frame.decompress(data)
+    elif compression:
+        raise McapError(f"unsupported chunk compression {compression!r}")
+    view = memoryview(data)
+    at, end = 0, len(data)
+    while at < end:
+        opcode, length = _RECORD_HEAD.unpack_from(view, at)
+        at += _RECORD_HEAD.size
+        if opcode == _OP_MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(view, at)
+            if channel_ids is not None and channel_id not in channel_ids:
+                at += length
+                continue
+            yield Message(channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=publish_time,
+                          data=bytes(view[at + _MESSAGE_HEAD.size:at + length]))
+        elif opcode in _RECORD_TYPES:
+            yield _parse_record(opcode, bytes(view[at:at + length]))
+        at += length
 
 
 @dataclass
@@ -124,14 +176,35 @@ class Recording:
         if not self.truncated:
             yield from self._indexed(wanted)
             return
+        yield from self._from_records(self._scan(), wanted)
+
+    def _indexed(self, wanted: set[str] | None) -> Iterator[RecordedMessage]:
+        summary = self.summary
+        channels = summary.channels
+        if not summary.chunk_indexes:  # an unchunked file: its records are all in the data section
+            yield from self._from_records(self._scan(), wanted)
+            return
+        ids = None if wanted is None else {c.id for c in channels.values() if c.topic in wanted}
+        with open(self.path, "rb") as f:
+            for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                f.seek(index.chunk_start_offset)
+                _, length = _RECORD_HEAD.unpack(f.read(_RECORD_HEAD.size))
+                for record in _chunk_records(f.read(length), ids):
+                    if not isinstance(record, Message):
+                        continue
+                    channel = channels.get(record.channel_id)
+                    if channel is None or (wanted is not None and channel.topic not in wanted):
+                        continue
+                    schema = summary.schemas.get(channel.schema_id)
+                    self.messages_read += 1
+                    yield RecordedMessage(channel.topic, schema.name if schema else "", record.log_time,
+                                          record.publish_time, record.sequence, record.data, schema, self._decoders)
+
+    def _from_records(self, records: Iterator[object], wanted: set[str] | None) -> Iterator[RecordedMessage]:
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        for record in self._scan():
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message):
+        for record in records:
+            if isinstance(record, Message):
                 channel = channels.get(record.channel_id)
                 if channel is None or (wanted is not None and channel.topic not in wanted):
                     continue
@@ -139,24 +212,38 @@ class Recording:
                 self.messages_read += 1
                 yield RecordedMessage(channel.topic, schema.name if schema else "", record.log_time,
                                       record.publish_time, record.sequence, record.data, schema, self._decoders)
-
-    def _indexed(self, wanted: set[str] | None) -> Iterator[RecordedMessage]:
-        with open(self.path, "rb") as f:
-            reader = SeekingReader(f)
-            for schema, channel, message in reader.iter_messages(topics=list(wanted) if wanted else None,
-                                                                 log_time_order=False):
-                self.messages_read += 1
-                yield RecordedMessage(channel.topic, schema.name if schema else "", message.log_time,
-                                      message.publish_time, message.sequence, message.data, schema, self._decoders)
+            elif isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
 
     def _scan(self) -> Iterator[object]:
-        """Every record up to the end or the first damaged record."""
+        """Every schema, channel, metadata and message record up to the end or the first damaged record."""
         with open(self.path, "rb") as f:
-            reader = StreamReader(f, skip_magic=False, emit_chunks=False, record_size_limit=_RECORD_SIZE_LIMIT)
+            f.seek(len(_MAGIC))
+            offset = len(_MAGIC)
             try:
-                yield from reader.records
+                while True:
+                    head = f.read(_RECORD_HEAD.size)
+                    if len(head) < _RECORD_HEAD.size:
+                        if head:
+                            raise EOFError
+                        break
+                    opcode, length = _RECORD_HEAD.unpack(head)
+                    if length > _RECORD_SIZE_LIMIT:
+                        raise ValueError(f"record length {length}")
+                    payload = f.read(length)
+                    if len(payload) < length:
+                        raise EOFError
+                    if opcode == _OP_CHUNK:
+                        yield from _chunk_records(payload)
+                    elif opcode in _RECORD_TYPES:
+                        yield _parse_record(opcode, payload)
+                    elif opcode == _OP_FOOTER:
+                        break
+                    offset += _RECORD_HEAD.size + length
             except _READ_ERRORS:
-                self.break_offset = f.tell()
+                self.break_offset = offset
                 log.warning("%s is cut off (no summary; damaged from about byte %d of %d): read the messages before "
                             "the break", self.path, self.break_offset, self.size)
 

@@ -29,6 +29,7 @@ from cfkit.record.session import SequenceRecorder
 
 log = logging.getLogger(__name__)
 
+PHYSICS_HZ = 200.0
 VIRTUAL_EPOCH_NS = 1_704_067_200 * 10**9  # 2024-01-01T00:00:00Z; sequence i starts i hours later
 SEQUENCE_SPACING_NS = 3600 * 10**9
 CAMERA_LATENCY_NS = 25_000_000  # AI-deck capture to host (SPI + WiFi), as typical for the stock streamer
@@ -75,6 +76,8 @@ class GenerateConfig:
             raise ConfigError("--duration and --fps must be positive")
         if self.fps > 100:
             raise ConfigError(f"--fps {self.fps} is above what the simulated camera delivers (100)")
+        if self.mocap_hz > PHYSICS_HZ or self.setpoint_hz > PHYSICS_HZ:
+            raise ConfigError(f"motion capture and setpoint rates must not exceed the {PHYSICS_HZ:g} Hz physics rate")
         unknown = [e for e in self.environments if e not in environment_names()]
         if unknown or not self.environments:
             raise ConfigError(f"unknown environment {unknown[0] if unknown else '(none)'!r}; choose from "
@@ -130,10 +133,14 @@ def generate_sequence(config: GenerateConfig, index: int, on_frame: Callable[[],
     )
     coverage = Coverage(world.calibration.width, world.calibration.height)
     t0_ns = VIRTUAL_EPOCH_NS + index * SEQUENCE_SPACING_NS
-    dt = 1.0 / config.mocap_hz
-    steps = round(config.duration_s * config.mocap_hz)
-    frame_every = config.mocap_hz / config.fps
-    setpoint_every = max(1, round(config.mocap_hz / config.setpoint_hz))
+    # Physics at a fixed 200 Hz; motion capture, setpoints and frames each on their own clock, so frames fall
+    # between motion-capture samples as they do in the lab.
+    dt = 1.0 / PHYSICS_HZ
+    steps = round(config.duration_s * PHYSICS_HZ)
+    frame_every = PHYSICS_HZ / config.fps
+    mocap_every = PHYSICS_HZ / config.mocap_hz
+    setpoint_every = PHYSICS_HZ / config.setpoint_hz
+    next_mocap = next_setpoint = 0.0
     latency_rng = np.random.default_rng(seeds[2].spawn(1)[0])
     pending_leds: list[tuple[float, int]] = []
     next_frame, frame_id = 0.0, 0
@@ -149,16 +156,19 @@ def generate_sequence(config: GenerateConfig, index: int, on_frame: Callable[[],
                 pending_leds.append((switch_t + LED_DELAY_S, bitmask))
             while pending_leds and pending_leds[0][0] <= t:
                 world.led_bitmask = pending_leds.pop(0)[1]
-            if step % setpoint_every == 0:
+            if step >= next_setpoint - 1e-9:
+                next_setpoint += setpoint_every
                 for name, drone, setpoint in (("target", world.target, plan.target_setpoint(t)),
                                               ("observer", world.observer, plan.observer_setpoint(t))):
                     drone.set_position_setpoint(setpoint.position, setpoint.yaw, setpoint.velocity)
                     recorder.setpoint(name, setpoint, now_ns)
             if step:
                 world.step(dt)
-            for name, drone in (("target", world.target), ("observer", world.observer)):
-                recorder.pose(name, drone.position, drone.quaternion, now_ns, now_ns + MOCAP_LATENCY_NS)
-            if step >= next_frame:
+            if step >= next_mocap - 1e-9:
+                next_mocap += mocap_every
+                for name, drone in (("target", world.target), ("observer", world.observer)):
+                    recorder.pose(name, drone.position, drone.quaternion, now_ns, now_ns + MOCAP_LATENCY_NS)
+            if step >= next_frame - 1e-9:
                 next_frame += frame_every
                 scene = world.scene()
                 image = world.render(scene)

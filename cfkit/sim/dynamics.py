@@ -22,6 +22,7 @@ from cfkit.geometry.transforms import (
 )
 
 GRAVITY_M_S2 = 9.81
+_WOBBLE_SMOOTHING_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,10 @@ class DroneDynamics:
         self.params = params or DynamicsParams()
         self.state = DroneState(position=np.array(position, dtype=float), yaw=float(yaw), flying=flying)
         self._rng = rng or np.random.default_rng(0)
+        # Wobble: an Ornstein-Uhlenbeck process (the *_drive states) smoothed by a 0.1 s low-pass, so poses
+        # are smooth at motion-capture time scales, as a real airframe's inertia makes them.
+        self._drive_position = np.zeros(3)
+        self._drive_attitude = np.zeros(2)
         self._wobble_position = np.zeros(3)
         self._wobble_attitude = np.zeros(2)
         self._target_position = self.state.position.copy()
@@ -156,8 +161,11 @@ class DroneDynamics:
         spread = np.sqrt(1 - decay * decay)
         kick_position = spread * p.wobble_position_m * self._rng.standard_normal(3)
         kick_attitude = spread * p.wobble_attitude_rad * self._rng.standard_normal(2)
-        self._wobble_position = decay * self._wobble_position + kick_position
-        self._wobble_attitude = decay * self._wobble_attitude + kick_attitude
+        self._drive_position = decay * self._drive_position + kick_position
+        self._drive_attitude = decay * self._drive_attitude + kick_attitude
+        smooth = min(1.0, dt / _WOBBLE_SMOOTHING_S)
+        self._wobble_position += smooth * (self._drive_position - self._wobble_position)
+        self._wobble_attitude += smooth * (self._drive_attitude - self._wobble_attitude)
 
     def land_now(self) -> None:
         """Cut the motors and put the drone on the floor below it (emergency stop or a completed landing)."""

@@ -1,0 +1,52 @@
+"""`cfkit split`: recordings to the labelled, unlabelled and test sets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command(epilog="Example: cfkit split recordings/ --recipe datasets/sim-mini.yaml --out data/sim-mini")(split)
+
+
+def split(
+    inputs: list[Path] = typer.Argument(None, help="Recordings (.mcap) or directories of them."),
+    recipe: Path = typer.Option(None, "--recipe", help="Recipe YAML (see datasets/); options below override it."),
+    out: Path = typer.Option(None, "--out", help="Dataset directory to write."),
+    labeled: int = typer.Option(None, "--labeled", help="Frames with position labels in T_l."),
+    test_fraction: float = typer.Option(None, "--test-fraction", help="Share of sequences held out as Q."),
+    size: int = typer.Option(None, "--size", help="Resize frames to SIZE x SIZE px (multiple of 8)."),
+    seed: int = typer.Option(None, "--seed", help="Seed of the partition."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out directory."),
+    summary: Path = typer.Option(None, "--summary", help="Only print the counts of an existing dataset directory."),
+) -> None:
+    """Label every frame from the recorded poses and LED commands, partition by sequence into T_l (few
+    position-labelled frames), T_u (the other training frames) and Q (held-out sequences), and write the
+    dataset directory (images.npy, labels.npz, manifest.json, coverage.png)."""
+    from cfkit.dataset.format import open_dataset, summary_lines
+    from cfkit.errors import ConfigError
+
+    if summary is not None:
+        for line in summary_lines(open_dataset(summary)):
+            typer.echo(line)
+        return
+    from cfkit.cli.common import progress
+    from cfkit.dataset.build import build_dataset
+    from cfkit.dataset.recipe import SplitConfig, load_recipe
+
+    if not inputs:
+        raise ConfigError("give the recordings (files or directories) to split, or --summary DIR")
+    if out is None:
+        raise ConfigError("--out DIR is required")
+    config = load_recipe(recipe) if recipe else SplitConfig(name=out.name)
+    config = config.override(labeled=labeled, test_fraction=test_fraction, size=size, seed=seed)
+    with progress() as bar:
+        task = bar.add_task("labelling recordings", total=None)
+        result = build_dataset(inputs, config, out, force, lambda done, total: bar.update(task, completed=done,
+                                                                                          total=total))
+    for line in summary_lines(open_dataset(result.path)):
+        typer.echo(line)
+    frames = result.manifest["frames"]
+    typer.echo(f"wrote {result.path} in {result.seconds:.1f} s ({frames / result.seconds:.0f} frames/s)")

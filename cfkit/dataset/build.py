@@ -1,0 +1,279 @@
+"""`cfkit split`: recordings in, a dataset directory out.
+
+The partition is by sequence, never by frame: a fraction of the sequences becomes the test set `Q`; `T_l`
+is `labeled` frames with the target in view drawn from the training sequences; `T_u` is every other
+training frame (its position labels are kept, flagged by `split == 1`, so the UB strategy can use them).
+Everything derives from the inputs and the seed: same inputs and seed, same dataset.
+
+The directory is written under a temporary name and renamed at the end, so a failed or interrupted split
+never leaves a half-written dataset where a complete one is expected.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cfkit import __version__
+from cfkit.dataset.format import (
+    FORMAT_VERSION,
+    IMAGES_FILE,
+    LABELS_FILE,
+    MANIFEST_FILE,
+    SPLIT_CODES,
+    NpyFrameWriter,
+    coverage_png,
+)
+from cfkit.dataset.labels import EXCLUDED_BAD_IMAGE, label_frames, read_sequence
+from cfkit.dataset.recipe import SplitConfig
+from cfkit.errors import ConfigError, InputError, OutputError, OutputExists
+
+log = logging.getLogger(__name__)
+
+
+def find_recordings(inputs: list[str | Path]) -> list[Path]:
+    """Recordings named directly or found in directories (sorted, each once).
+
+    Raises:
+        InputError: an input does not exist, or nothing was found.
+    """
+    found: list[Path] = []
+    for item in inputs:
+        path = Path(item)
+        if path.is_dir():
+            found += sorted(path.glob("*.mcap"))
+        elif path.is_file():
+            found.append(path)
+        else:
+            raise InputError(path, "no such file or directory")
+    unique = list(dict.fromkeys(p.resolve() for p in found))
+    if not unique:
+        raise InputError(Path(inputs[0]) if inputs else Path("."), "no .mcap recordings found")
+    return unique
+
+
+@dataclass
+class SplitResult:
+    """What `build_dataset` made."""
+
+    path: Path
+    manifest: dict
+    seconds: float
+
+
+def build_dataset(
+    inputs: list[str | Path],
+    config: SplitConfig,
+    out: str | Path,
+    force: bool = False,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> SplitResult:
+    """Build a dataset directory from recordings.
+
+    Args:
+        inputs: recordings or directories of recordings.
+        config: the recipe (with command-line overrides applied).
+        out: the dataset directory to write.
+        force: replace an existing `out`.
+        on_progress: called as `(recordings done, recordings total)`.
+
+    Raises:
+        InputError: unreadable or unsuitable recordings (missing topics, different image sizes, ...).
+        ConfigError: impossible counts (more labelled frames than the training sequences hold, too few
+            sequences for a test set).
+        OutputExists: `out` exists and `force` is not set.
+    """
+    started = time.perf_counter()
+    out = Path(out)
+    if out.exists() and not force:
+        raise OutputExists(out)
+    files = find_recordings(inputs)
+    if len(files) < 2:
+        raise ConfigError(f"need at least 2 recordings to hold sequences out for testing, got {len(files)}")
+    tmp = out.with_name(out.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    try:
+        tmp.mkdir(parents=True)
+    except OSError as exc:
+        raise OutputError(out, exc.strerror or str(exc)) from exc
+    try:
+        manifest = _build(files, config, tmp, on_progress)
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return SplitResult(out, manifest, time.perf_counter() - started)
+
+
+def _build(files: list[Path], config: SplitConfig, out: Path, on_progress) -> dict:
+    columns: dict[str, list[np.ndarray]] = {k: [] for k in
+                                            ("u", "v", "visible", "led", "sequence", "exposure", "distance", "pose",
+                                             "timestamp", "frame_id")}
+    sources, exclusions, checks = [], {}, []
+    exposures: list[str] = []
+    calibration = recorded_size = writer = None
+    for index, (path, seq) in enumerate(zip(files, _prefetch(read_sequence, files), strict=True)):
+        if recorded_size is None:
+            recorded_size = seq.image_size
+            size = (config.size, config.size) if config.size else recorded_size
+            calibration = seq.calibration.scaled(size[1], size[0]) if config.size else seq.calibration
+            writer = NpyFrameWriter(out / IMAGES_FILE, size)
+        elif seq.image_size != recorded_size:
+            raise InputError(path, f"frames are {seq.image_size[1]}x{seq.image_size[0]} but {files[0].name} has "
+                                   f"{recorded_size[1]}x{recorded_size[0]}: split recordings of one image size")
+        if seq.truncated:
+            log.warning("%s is cut off: using its %d frames before the break", path, len(seq.images))
+        scaled = seq.calibration.scaled(calibration.width, calibration.height) if config.size else seq.calibration
+        labels = label_frames(seq, scaled, config.max_mocap_gap_s, config.led_guard_s, config.visible_range_m)
+        keep = np.flatnonzero(labels.keep)
+        for i in keep:
+            image = seq.images[i]
+            if image.shape != (calibration.height, calibration.width):
+                image = cv2.resize(image, (calibration.width, calibration.height), interpolation=cv2.INTER_AREA)
+            writer.append(image)
+        exposure = seq.metadata.get("exposure", "unknown")
+        if exposure not in exposures:
+            exposures.append(exposure)
+        n = len(keep)
+        columns["u"].append(labels.u[keep])
+        columns["v"].append(labels.v[keep])
+        columns["visible"].append(labels.visible[keep])
+        columns["led"].append(labels.led[keep])
+        columns["sequence"].append(np.full(n, index, np.int32))
+        columns["exposure"].append(np.full(n, exposures.index(exposure), np.int8))
+        columns["distance"].append(labels.distance[keep])
+        columns["pose"].append(labels.pose[keep])
+        columns["timestamp"].append(seq.capture_ns[keep])
+        columns["frame_id"].append(seq.frame_ids[keep])
+        excluded = {reason: count for reason, count in labels.excluded.items() if count}
+        if seq.bad_images:
+            excluded[EXCLUDED_BAD_IMAGE] = seq.bad_images
+        if excluded:
+            exclusions[str(path)] = excluded
+        if seq.ground_truth:
+            checks.append(_check_against_ground_truth(seq, labels, config))
+        sources.append({
+            "path": str(path), "sha256": seq.sha256, "sequence": index, "frames": len(seq.images),
+            "kept": n, "truncated": seq.truncated, "sequence_id": seq.metadata.get("sequence_id", path.stem),
+            "exposure": exposure, "led_mode": seq.metadata.get("led_mode", ""),
+            "environment": seq.metadata.get("environment", ""), "simulated": seq.metadata.get("simulated") == "true",
+        })
+        del seq
+        if on_progress is not None:
+            on_progress(index + 1, len(files))
+    writer.close()
+    arrays = {k: np.concatenate(v) for k, v in columns.items()}
+    arrays["u"] = arrays["u"].astype(np.float32)
+    arrays["v"] = arrays["v"].astype(np.float32)
+    arrays["distance"] = arrays["distance"].astype(np.float32)
+    arrays["pose"] = arrays["pose"].astype(np.float32)
+    arrays["split"] = _partition(arrays, len(files), config)
+    np.savez(out / LABELS_FILE, **arrays)
+    manifest = _manifest(config, sources, exclusions, checks, arrays, calibration, exposures)
+    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2))
+    coverage_png(arrays, calibration, out / "coverage.png", config.name)
+    return manifest
+
+
+def _prefetch(function, items: list, ahead: int = 2):
+    """`map(function, items)` computed `ahead` items in advance on threads: decompression and hashing release
+    the GIL, so reading the next recording overlaps labelling this one (without holding all of them in memory)."""
+    with ThreadPoolExecutor(max_workers=ahead) as pool:
+        pending = [pool.submit(function, item) for item in items[:ahead]]
+        for i in range(len(items)):
+            result = pending.pop(0).result()
+            if i + ahead < len(items):
+                pending.append(pool.submit(function, items[i + ahead]))
+            yield result
+
+
+def _partition(arrays: dict[str, np.ndarray], sequences: int, config: SplitConfig) -> np.ndarray:
+    rng = np.random.default_rng(config.seed)
+    order = rng.permutation(sequences)
+    test_count = max(1, min(sequences - 1, round(sequences * config.test_fraction)))
+    test = set(order[:test_count].tolist())
+    is_test = np.isin(arrays["sequence"], list(test))
+    split = np.where(is_test, SPLIT_CODES["Q"], SPLIT_CODES["T_u"]).astype(np.uint8)
+    candidates = np.flatnonzero(~is_test & arrays["visible"])
+    if config.labeled > len(candidates):
+        raise ConfigError(f"labeled = {config.labeled} but the {sequences - test_count} training sequences hold only "
+                          f"{len(candidates)} frames with the target in view; lower --labeled or add recordings")
+    split[rng.choice(candidates, config.labeled, replace=False)] = SPLIT_CODES["T_l"]
+    return split
+
+
+def _check_against_ground_truth(seq, labels, config: SplitConfig) -> dict:
+    """Label error against the simulator's own projection (at the recorded resolution) and LED agreement."""
+    gt = seq.ground_truth
+    errors, led_agree, led_total = [], 0, 0
+    calibration = seq.calibration
+    recorded = label_frames(seq, calibration, config.max_mocap_gap_s, config.led_guard_s, config.visible_range_m) \
+        if config.size else labels
+    for i, frame_id in enumerate(seq.frame_ids):
+        if int(frame_id) not in gt or not recorded.keep[i]:
+            continue
+        u, v, visible, led = gt[int(frame_id)]
+        if visible and recorded.visible[i]:
+            errors.append(float(np.hypot(recorded.u[i] - u, recorded.v[i] - v)))
+        if recorded.led[i] != -1:
+            led_total += 1
+            led_agree += int(recorded.led[i] == led)
+    errors = np.array(errors)
+    return {
+        "path": str(seq.path), "frames": len(errors),
+        "median_error_px": float(np.median(errors)) if errors.size else None,
+        "p99_error_px": float(np.percentile(errors, 99)) if errors.size else None,
+        "led_agreement": led_agree / led_total if led_total else None,
+    }
+
+
+def _manifest(config, sources, exclusions, checks, arrays, calibration, exposures) -> dict:
+    split = arrays["split"]
+    counts = {}
+    for name, code in SPLIT_CODES.items():
+        mask = split == code
+        counts[name] = {
+            "frames": int(mask.sum()),
+            "visible": int((mask & arrays["visible"]).sum()),
+            "led_on": int((mask & (arrays["led"] == 1)).sum()),
+            "led_off": int((mask & (arrays["led"] == 0)).sum()),
+            "led_unknown": int((mask & (arrays["led"] == -1)).sum()),
+            "by_exposure": {e: int((mask & (arrays["exposure"] == i)).sum()) for i, e in enumerate(exposures)},
+            "sequences": sorted({int(s) for s in arrays["sequence"][mask]}),
+        }
+    check = None
+    if checks:
+        medians = [c["median_error_px"] for c in checks if c["median_error_px"] is not None]
+        p99 = [c["p99_error_px"] for c in checks if c["p99_error_px"] is not None]
+        agreement = [c["led_agreement"] for c in checks if c["led_agreement"] is not None]
+        check = {"per_file": checks, "median_error_px": float(np.median(medians)) if medians else None,
+                 "worst_p99_error_px": float(max(p99)) if p99 else None,
+                 "min_led_agreement": float(min(agreement)) if agreement else None}
+    return {
+        "format_version": FORMAT_VERSION,
+        "cfkit_version": __version__,
+        "name": config.name,
+        "description": config.description,
+        "recipe": config.to_dict(),
+        "seed": config.seed,
+        "image_size": [calibration.height, calibration.width],
+        "calibration": calibration.to_dict(),
+        "exposures": exposures,
+        "sources": sources,
+        "counts": counts,
+        "frames": len(split),
+        "excluded": exclusions,
+        "ground_truth_check": check,
+    }

@@ -1,0 +1,185 @@
+"""The dataset directory contract (written by `cfkit split`, readable with numpy alone).
+
+- `images.npy`: uint8 `[N, H, W]`, opened memory-mapped.
+- `labels.npz`: one row per frame: `u`, `v` (float32, px; NaN where the pose is unknown), `visible` (bool),
+  `led` (int8: 1 on, 0 off, -1 unknown), `split` (uint8: 0 `T_l`, 1 `T_u`, 2 `Q`), `sequence` (int32, index
+  into the manifest's `sources`), `exposure` (int8, index into the manifest's `exposures`), `distance`
+  (float32, m), `pose` (float32 `[N, 7]`: the target's position (m) and quaternion `(x, y, z, w)` in the
+  camera frame), `timestamp` (int64, capture time, ns), `frame_id` (int64, the camera's frame counter).
+- `manifest.json`: format version, recipe, seed, each source file with its sha256, counts per split and
+  per exposure / LED state, image size, calibration, what was excluded and why, and (for simulated data)
+  how the labels compare with the simulator's ground truth.
+- `coverage.png`: where the labelled targets are in the image.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cfkit.errors import InputError
+from cfkit.geometry.camera import CameraCalibration
+
+FORMAT_VERSION = 1
+IMAGES_FILE = "images.npy"
+LABELS_FILE = "labels.npz"
+MANIFEST_FILE = "manifest.json"
+SPLIT_CODES = {"T_l": 0, "T_u": 1, "Q": 2}
+LABEL_KEYS = ("u", "v", "visible", "led", "split", "sequence", "exposure", "distance", "pose", "timestamp",
+              "frame_id")
+
+
+class NpyFrameWriter:
+    """Appends uint8 frames to an `.npy` file whose length is only known at the end.
+
+    The header is written with room to spare and rewritten with the final shape on `close()`, so frames
+    stream to disk without being held in memory and without a second copy.
+    """
+
+    _HEADER_BYTES = 128
+
+    def __init__(self, path: Path, frame_shape: tuple[int, int]):
+        self.path = Path(path)
+        self.frame_shape = tuple(int(s) for s in frame_shape)
+        self.count = 0
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._file.write(self._header(0))
+
+    def _header(self, count: int) -> bytes:
+        shape = (count, *self.frame_shape)
+        text = f"{{'descr': '|u1', 'fortran_order': False, 'shape': {shape}, }}"
+        body = text.ljust(self._HEADER_BYTES - 10 - 1) + "\n"
+        return b"\x93NUMPY\x01\x00" + len(body).to_bytes(2, "little") + body.encode("latin1")
+
+    def append(self, frame: np.ndarray) -> None:
+        if frame.shape != self.frame_shape or frame.dtype != np.uint8:
+            raise ValueError(f"frame must be uint8 {self.frame_shape}, got {frame.dtype} {frame.shape}")
+        self._file.write(np.ascontiguousarray(frame).tobytes())
+        self.count += 1
+
+    def close(self) -> None:
+        if self._file.closed:
+            return
+        self._file.seek(0)
+        self._file.write(self._header(self.count))
+        self._file.close()
+
+
+@dataclass
+class DatasetDir:
+    """An opened dataset directory: memory-mapped images, labels in memory, the manifest.
+
+    Attributes:
+        path: the directory.
+        images: uint8 `[N, H, W]` memory map.
+        labels: name -> array (`LABEL_KEYS`).
+        manifest: the parsed `manifest.json`.
+    """
+
+    path: Path
+    images: np.ndarray
+    labels: dict[str, np.ndarray]
+    manifest: dict
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.images.shape[1], self.images.shape[2]
+
+    @property
+    def calibration(self) -> CameraCalibration:
+        return CameraCalibration.from_dict(self.manifest["calibration"])
+
+    def indices(self, split: str) -> np.ndarray:
+        """Frame indices of `T_l`, `T_u` or `Q`."""
+        return np.flatnonzero(self.labels["split"] == SPLIT_CODES[split])
+
+    @property
+    def sha256(self) -> str:
+        """Hash of the manifest (which holds the hashes of the source recordings): identifies the dataset."""
+        import hashlib
+
+        return hashlib.sha256((self.path / MANIFEST_FILE).read_bytes()).hexdigest()
+
+
+def open_dataset(path: str | Path) -> DatasetDir:
+    """Open a dataset directory, checking that it is complete and of this format version.
+
+    Raises:
+        InputError: missing files, another format version, inconsistent arrays.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError(path, "not a dataset directory (no such directory)")
+    for name in (MANIFEST_FILE, IMAGES_FILE, LABELS_FILE):
+        if not (path / name).is_file():
+            raise InputError(path, f"not a complete dataset directory: {name} is missing")
+    try:
+        manifest = json.loads((path / MANIFEST_FILE).read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(path / MANIFEST_FILE, f"corrupt manifest ({exc})") from exc
+    version = manifest.get("format_version")
+    if version != FORMAT_VERSION:
+        raise InputError(path, f"dataset format version {version} but this cfkit reads version {FORMAT_VERSION}; "
+                               "re-run cfkit split")
+    try:
+        images = np.load(path / IMAGES_FILE, mmap_mode="r")
+        with np.load(path / LABELS_FILE) as npz:
+            labels = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise InputError(path, f"corrupt dataset arrays ({exc})") from exc
+    missing = [k for k in LABEL_KEYS if k not in labels]
+    if missing:
+        raise InputError(path / LABELS_FILE, f"lacks {', '.join(missing)}")
+    if images.ndim != 3 or images.dtype != np.uint8 or any(len(v) != len(images) for v in labels.values()):
+        raise InputError(path, f"images.npy ({images.dtype} {images.shape}) and labels.npz do not match")
+    return DatasetDir(path, images, labels, manifest)
+
+
+def coverage_png(labels: dict[str, np.ndarray], calibration: CameraCalibration, path: Path, title: str) -> None:
+    """Scatter of the labelled positions per split over the image."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.2))
+    fig.subplots_adjust(left=0.05, right=0.98, bottom=0.12, top=0.85, wspace=0.25)
+    for ax, (name, code) in zip(axes, SPLIT_CODES.items(), strict=True):
+        mask = (labels["split"] == code) & labels["visible"]
+        ax.scatter(labels["u"][mask], labels["v"][mask], s=2, alpha=0.4,
+                   c=np.where(labels["led"][mask] == 1, "tab:orange", "tab:blue"))
+        ax.set_xlim(0, calibration.width)
+        ax.set_ylim(calibration.height, 0)
+        ax.set_aspect("equal")
+        ax.set_title(f"{name}: {int(mask.sum())} frames with the target in view")
+        ax.set_xlabel("u [px]")
+    axes[0].set_ylabel("v [px]")
+    fig.suptitle(f"{title}: labelled target positions (orange: LEDs on, blue: off or unknown)")
+    fig.savefig(path, dpi=72)
+    plt.close(fig)
+
+
+def summary_lines(dataset: DatasetDir) -> list[str]:
+    """The counts `cfkit split --summary` and `cfkit info DIR` print."""
+    m = dataset.manifest
+    lines = [f"{dataset.path}: {m['name']} (format {m['format_version']}), {m['frames']} frames of "
+             f"{m['image_size'][1]}x{m['image_size'][0]}, {len(m['sources'])} sequences, seed {m['seed']}"]
+    if m.get("description"):
+        lines.append(m["description"])
+    for name, c in m["counts"].items():
+        exposures = ", ".join(f"{k} {v}" for k, v in c["by_exposure"].items())
+        lines.append(f"  {name:4s} {c['frames']:6d} frames ({c['visible']} with the target in view) in "
+                     f"{len(c['sequences'])} sequences; LEDs on {c['led_on']}, off {c['led_off']}, unknown "
+                     f"{c['led_unknown']}; exposure {exposures}")
+    excluded = sum(sum(v.values()) for v in m["excluded"].values())
+    lines.append(f"  excluded {excluded} frames" + (
+        ": " + "; ".join(f"{Path(k).name}: " + ", ".join(f"{n} {r}" for r, n in v.items())
+                        for k, v in m["excluded"].items()) if excluded else ""))
+    check = m.get("ground_truth_check")
+    if check and check["median_error_px"] is not None:
+        lines.append(f"  labels vs simulator ground truth: median {check['median_error_px']:.3f} px, worst p99 "
+                     f"{check['worst_p99_error_px']:.3f} px, LED agreement >= {check['min_led_agreement']:.3%}")
+    return lines
