@@ -123,6 +123,7 @@ class AideckServer:
         self.send_timeout_s = send_timeout_s
         self.stats = AideckServerStats()
         self._listener: socket.socket | None = None
+        self._address: tuple[str, int] | None = None
         self._client: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -131,11 +132,10 @@ class AideckServer:
 
     @property
     def address(self) -> tuple[str, int]:
-        """The bound `(host, port)` (after `start()`)."""
-        if self._listener is None:
+        """The bound `(host, port)` (after `start()`; still known after `stop()`)."""
+        if self._address is None:
             raise RuntimeError("the AI-deck server is not started")
-        host, port = self._listener.getsockname()[:2]
-        return host, port
+        return self._address
 
     @property
     def uri(self) -> str:
@@ -156,6 +156,7 @@ class AideckServer:
             raise
         listener.listen(1)  # one client, as the ESP32
         self._listener = listener
+        self._address = listener.getsockname()[:2]
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, name="aideck-server", daemon=True)
         self._thread.start()

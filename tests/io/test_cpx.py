@@ -212,7 +212,7 @@ def test_lp_flag_is_not_a_delimiter():
 
 
 def test_a_header_mid_frame_starts_a_new_frame_and_counts_the_lost_one():
-    a, pa = raw_frame(100, 50, 1)
+    _, pa = raw_frame(100, 50, 1)
     b, pb = raw_frame(100, 50, 2)
     parser = ImageStreamParser()
     got = parser.feed(b"".join(pa[:3]) + b"".join(pb))
