@@ -1,0 +1,215 @@
+"""The simulated motion capture's local stream (`sim://HOST:PORT`) and `SimMocap`, its client.
+
+Wire format: TCP, UTF-8 JSON, one object per line (`\\n`-terminated). The server sends a hello line when a client
+connects, then one line per frame:
+
+    {"cfkit_mocap": 1, "rate_hz": 100.0}
+    {"seq": 17, "time_ns": 1712345678901234567, "bodies": {"target": [x, y, z, qx, qy, qz, qw], ...}}
+
+Positions in metres (world frame), quaternions `(x, y, z, w)`; `time_ns` is the simulator's sampling time on the
+host clock. A body the simulated system did not track is absent from `bodies`; a frame it lost is never sent
+(`seq` jumps). Any number of clients may connect; each gets every frame from its connection on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import time
+from collections.abc import Mapping, Sequence
+from typing import Self
+from urllib.parse import urlsplit
+
+import numpy as np
+
+from cfkit.errors import ConfigError, LinkLost, LinkTimeout
+from cfkit.io.ports import MocapFrame, RigidBodyPose
+
+PROTOCOL_VERSION = 1
+SIM_URI_FORM = "sim://HOST:PORT"
+MAX_LINE = 1 << 16  # a frame of a few bodies is ~100 bytes a body; a longer line is not this protocol
+_WHAT = "simulated motion capture"
+
+
+class MocapStreamError(ValueError):
+    """A line that is not this protocol."""
+
+
+def encode_hello(rate_hz: float) -> bytes:
+    """The line a server sends first."""
+    return json.dumps({"cfkit_mocap": PROTOCOL_VERSION, "rate_hz": float(rate_hz)}).encode() + b"\n"
+
+
+def encode_frame(seq: int, time_ns: int, bodies: Mapping[str, Sequence[float]]) -> bytes:
+    """One frame line; `bodies` maps names to `[x, y, z, qx, qy, qz, qw]` (non-finite bodies are left out)."""
+    clean = {name: [float(v) for v in pose] for name, pose in bodies.items()
+             if len(pose) == 7 and all(math.isfinite(v) for v in pose)}
+    return json.dumps({"seq": int(seq), "time_ns": int(time_ns), "bodies": clean},
+                      separators=(",", ":"), allow_nan=False).encode() + b"\n"
+
+
+def decode_frame(line: bytes, receive_time_ns: int) -> tuple[int, MocapFrame]:
+    """Parse a frame line into its sequence number and a `MocapFrame`.
+
+    Raises:
+        MocapStreamError: not a frame line of this protocol.
+    """
+    try:
+        obj = json.loads(line)
+        seq, time_ns, raw = int(obj["seq"]), int(obj["time_ns"]), obj["bodies"]
+        bodies = {}
+        for name, pose in raw.items():
+            values = [float(v) for v in pose]
+            if len(values) != 7 or not all(math.isfinite(v) for v in values):
+                raise ValueError(f"body {name!r} is not 7 finite numbers")
+            bodies[str(name)] = RigidBodyPose(str(name), np.array(values[:3]), np.array(values[3:]))
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise MocapStreamError(f"not a cfkit mocap frame line: {exc}") from None
+    return seq, MocapFrame(bodies, time_ns, receive_time_ns)
+
+
+def parse_sim_uri(uri: str) -> tuple[str, int]:
+    """`sim://HOST:PORT` -> host, port.
+
+    Raises:
+        ConfigError: malformed.
+    """
+    parts = urlsplit(uri)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme != "sim" or not parts.hostname or not port or parts.path not in ("", "/") or parts.query:
+        raise ConfigError(f"mocap URI {uri!r} is malformed; expected {SIM_URI_FORM}")
+    return parts.hostname, port
+
+
+class SimMocap:
+    """Client of the simulated motion capture's stream (`cfkit sim serve`).
+
+    Args:
+        uri: `sim://HOST:PORT`.
+
+    Raises:
+        ConfigError: a malformed URI.
+    """
+
+    def __init__(self, uri: str):
+        self.uri = uri
+        self.host, self.port = parse_sim_uri(uri)
+        self.rate_hz: float | None = None
+        self.frames = 0
+        self.missing_frames = 0  # seq gaps: frames the simulated system lost
+        self.empty_frames = 0
+        self._sock: socket.socket | None = None
+        self._buf = bytearray()
+        self._last_seq: int | None = None
+
+    def open(self, timeout_s: float = 5.0) -> None:
+        """Connect and read the server's hello.
+
+        Raises:
+            LinkTimeout: no server accepted or said hello within `timeout_s` (refusals are retried until then).
+            LinkLost: the server is not a cfkit mocap stream.
+        """
+        if self._sock is not None:
+            raise RuntimeError(f"{self.uri} is already open")
+        deadline = time.monotonic() + timeout_s
+        why = "nothing accepted the connection"
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LinkTimeout(_WHAT, self.uri, timeout_s, why)
+            try:
+                self._sock = socket.create_connection((self.host, self.port), timeout=remaining)
+                break
+            except socket.gaierror as exc:
+                raise ConfigError(f"mocap URI {self.uri!r}: cannot resolve {self.host!r} ({exc.strerror})") from None
+            except OSError as exc:
+                why = exc.strerror or str(exc)
+                time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+        try:
+            line = self._line(deadline)
+            if line is None:
+                raise LinkTimeout(_WHAT, self.uri, timeout_s, "connected, but no hello from the server")
+            try:
+                hello = json.loads(line)
+                if hello.get("cfkit_mocap") != PROTOCOL_VERSION:
+                    raise ValueError(f"protocol {hello.get('cfkit_mocap')!r}")
+                self.rate_hz = float(hello["rate_hz"])
+            except (ValueError, TypeError, KeyError, AttributeError) as exc:
+                reason = f"not a cfkit mocap stream version {PROTOCOL_VERSION} ({exc})"
+                raise LinkLost(_WHAT, self.uri, reason) from None
+        except BaseException:
+            self.close()
+            raise
+
+    def read(self, timeout_s: float = 1.0) -> MocapFrame:
+        """The next frame with at least one body.
+
+        Raises:
+            LinkTimeout: none within `timeout_s` (frames without bodies do not count).
+            LinkLost: the server closed the stream or sent something that is not this protocol.
+        """
+        if self._sock is None:
+            raise RuntimeError(f"{self.uri} is not open")
+        deadline = time.monotonic() + timeout_s
+        while True:
+            line = self._line(deadline)
+            if line is None:
+                raise LinkTimeout(_WHAT, self.uri, timeout_s, "no frame with a rigid body")
+            try:
+                seq, frame = decode_frame(line, time.time_ns())
+            except MocapStreamError as exc:
+                raise LinkLost(_WHAT, self.uri, str(exc)) from None
+            if self._last_seq is not None and seq > self._last_seq + 1:
+                self.missing_frames += seq - self._last_seq - 1
+            self._last_seq = seq
+            if not frame.bodies:
+                self.empty_frames += 1
+                continue
+            self.frames += 1
+            return frame
+
+    def close(self) -> None:
+        """Close the connection (idempotent)."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        self._buf.clear()
+
+    def __enter__(self) -> Self:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _line(self, deadline: float) -> bytes | None:
+        """The next line, None at the deadline.
+
+        Raises:
+            LinkLost: the server closed the connection, or a line is too long.
+        """
+        while True:
+            end = self._buf.find(b"\n")
+            if end >= 0:
+                line = bytes(self._buf[:end])
+                del self._buf[: end + 1]
+                return line
+            if len(self._buf) > MAX_LINE:
+                raise LinkLost(_WHAT, self.uri, f"a line longer than {MAX_LINE} bytes: not a cfkit mocap stream")
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            self._sock.settimeout(remaining)
+            try:
+                data = self._sock.recv(65536)
+            except TimeoutError:
+                return None
+            except OSError as exc:
+                raise LinkLost(_WHAT, self.uri, exc.strerror or str(exc)) from None
+            if not data:
+                raise LinkLost(_WHAT, self.uri, "the server closed the connection")
+            self._buf.extend(data)

@@ -1,0 +1,243 @@
+"""Simulated motion capture: streams the drones' poses on `sim://127.0.0.1:<port>` (see `cfkit.io.mocap_stream`).
+
+`pose_source()` returns the poses of "now" (`{"target": T_world_target, "observer": T_world_observer}` as
+`Transform`s or `(position, quaternion_xyzw)` pairs); the server samples it at `rate_hz` and sends one line per
+frame to every connected client. Dropouts (`MocapDropouts`) remove a body for a stretch of time, or every body
+(no frame at all), or single frames at random: what is not tracked is not sent, never interpolated.
+
+Example:
+    with MocapServer(lambda: {"target": world.target.pose, "observer": world.observer.pose}) as server:
+        print(server.uri)  # sim://127.0.0.1:<port>
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import select
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Self
+
+import numpy as np
+
+from cfkit.geometry.transforms import Transform
+from cfkit.io.mocap_stream import encode_frame, encode_hello
+
+log = logging.getLogger(__name__)
+
+_MAX_PENDING = 1 << 20  # bytes queued for a client that does not read before it is dropped
+
+
+@dataclass(frozen=True)
+class MocapDropouts:
+    """Where the simulated system loses track.
+
+    Attributes:
+        every_s: a dropout starts every so many seconds of serving (None: never).
+        duration_s: how long each dropout lasts, s.
+        whole_frames: a dropout loses every body, so no frame is sent at all; otherwise one body (picked at random,
+            seeded) is missing from the frames.
+        frame_loss: probability that any single frame is lost, independently.
+        seed: seeds the body choice and the frame losses.
+    """
+
+    every_s: float | None = None
+    duration_s: float = 0.3
+    whole_frames: bool = False
+    frame_loss: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.every_s is not None and not self.every_s > 0:
+            raise ValueError(f"dropout every_s must be positive, got {self.every_s}")
+        if not self.duration_s >= 0 or not 0 <= self.frame_loss < 1:
+            raise ValueError("dropout duration must be >= 0 and frame_loss in [0, 1)")
+
+
+def _pose(value: Any) -> list[float]:
+    if isinstance(value, Transform):
+        return [*value.translation, *value.quaternion]
+    position, quaternion = value
+    return [*np.asarray(position, dtype=float).reshape(3), *np.asarray(quaternion, dtype=float).reshape(4)]
+
+
+class MocapServer:
+    """Serves `pose_source()` at `rate_hz` to any number of TCP clients.
+
+    Args:
+        pose_source: returns `{name: Transform | (position, quaternion_xyzw)}` for "now" (called from the server
+            thread; make it thread-safe).
+        host: interface to bind; 127.0.0.1 unless told otherwise.
+        port: TCP port; 0 picks a free one (see `address` after `start()`).
+        rate_hz: frames per second (100-200 Hz is what real systems stream).
+        dropouts: simulated tracking losses.
+    """
+
+    def __init__(
+        self,
+        pose_source: Callable[[], Mapping[str, Any]],
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        rate_hz: float = 100.0,
+        dropouts: MocapDropouts | None = None,
+    ):
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        self.pose_source = pose_source
+        self.host = host
+        self.port = port
+        self.rate_hz = rate_hz
+        self.dropouts = dropouts or MocapDropouts()
+        self.seq = 0
+        # (seq, time_ns, names sent) of recent frames; None for names when the whole frame was lost.
+        self.history: deque[tuple[int, int, frozenset[str] | None]] = deque(maxlen=10_000)
+        self._rng = np.random.default_rng(self.dropouts.seed)
+        self._listener: socket.socket | None = None
+        self._address: tuple[str, int] | None = None
+        self._clients: dict[socket.socket, bytearray] = {}
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.client_connected = threading.Event()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound `(host, port)` (after `start()`; still known after `stop()`)."""
+        if self._address is None:
+            raise RuntimeError("the mocap server is not started")
+        return self._address
+
+    @property
+    def uri(self) -> str:
+        """`sim://host:port`, what `SimMocap` takes."""
+        host, port = self.address
+        return f"sim://{host}:{port}"
+
+    def start(self) -> tuple[str, int]:
+        """Bind, listen and start serving in a background thread; returns the bound address."""
+        if self._thread is not None:
+            raise RuntimeError("the mocap server is already started")
+        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            listener.bind((self.host, self.port))
+        except OSError:
+            listener.close()
+            raise
+        listener.listen(8)
+        listener.setblocking(False)
+        self._listener = listener
+        self._address = listener.getsockname()[:2]
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._serve, name="mocap-server", daemon=True)
+        self._thread.start()
+        return self._address
+
+    def stop(self) -> None:
+        """Stop serving and close every socket (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        for client in list(self._clients):
+            client.close()
+        self._clients.clear()
+        if self._listener is not None:
+            self._listener.close()
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _serve(self) -> None:
+        period = 1.0 / self.rate_hz
+        start = next_t = time.monotonic()
+        drop = self.dropouts
+        next_dropout = start + drop.every_s if drop.every_s else None
+        dropout_until = -1.0
+        missing: str | None = None
+        while not self._stop.is_set():
+            self._poll_sockets(max(0.0, next_t - time.monotonic()))
+            now = time.monotonic()
+            if now < next_t:
+                continue
+            next_t = max(next_t + period, now)
+            if next_dropout is not None and now >= next_dropout:
+                dropout_until, next_dropout = now + drop.duration_s, next_dropout + drop.every_s
+                missing = None  # picked below among the bodies of this frame
+            time_ns = time.time_ns()
+            try:
+                poses = {str(name): _pose(value) for name, value in self.pose_source().items()}
+            except Exception:  # the source is the caller's code: report it, keep the server up
+                log.exception("mocap server: pose_source failed")
+                continue
+            seq, self.seq = self.seq, self.seq + 1
+            in_dropout = now < dropout_until
+            lost = (in_dropout and drop.whole_frames) or (drop.frame_loss and self._rng.random() < drop.frame_loss)
+            if lost:
+                self.history.append((seq, time_ns, None))
+                continue
+            if in_dropout and poses:
+                if missing is None:
+                    missing = sorted(poses)[int(self._rng.integers(len(poses)))]
+                poses.pop(missing, None)
+            self.history.append((seq, time_ns, frozenset(poses)))
+            self._broadcast(encode_frame(seq, time_ns, poses))
+
+    def _poll_sockets(self, timeout: float) -> None:
+        """Accept clients, notice closed ones, flush pending bytes; waits at most `timeout` s."""
+        readable, writable, _ = select.select(
+            [self._listener, *self._clients], [c for c, p in self._clients.items() if p], [], timeout
+        )
+        for sock in readable:
+            if sock is self._listener:
+                with contextlib.suppress(BlockingIOError, InterruptedError):
+                    client, _ = self._listener.accept()
+                    client.setblocking(False)
+                    self._clients[client] = bytearray(encode_hello(self.rate_hz))
+                    self.client_connected.set()
+            else:
+                try:
+                    data = sock.recv(4096)
+                except (BlockingIOError, InterruptedError):
+                    continue
+                except OSError:
+                    data = b""
+                if not data:
+                    self._drop(sock)
+        for sock in writable:
+            if sock in self._clients:
+                self._flush(sock)
+
+    def _broadcast(self, line: bytes) -> None:
+        for sock in list(self._clients):
+            self._clients[sock].extend(line)
+            self._flush(sock)
+
+    def _flush(self, sock: socket.socket) -> None:
+        pending = self._clients[sock]
+        try:
+            sent = sock.send(pending)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError:
+            self._drop(sock)
+            return
+        del pending[:sent]
+        if len(pending) > _MAX_PENDING:
+            log.warning("mocap server: dropping a client that does not read")
+            self._drop(sock)
+
+    def _drop(self, sock: socket.socket) -> None:
+        self._clients.pop(sock, None)
+        sock.close()
+        if not self._clients:
+            self.client_connected.clear()
