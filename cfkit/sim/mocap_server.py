@@ -66,6 +66,42 @@ def _pose(value: Any) -> list[float]:
     return [*np.asarray(position, dtype=float).reshape(3), *np.asarray(quaternion, dtype=float).reshape(4)]
 
 
+def sample_poses(pose_source: Callable[[], Mapping[str, Any]]) -> dict[str, list[float]]:
+    """`pose_source()` as `{name: [x, y, z, qx, qy, qz, qw]}`."""
+    return {str(name): _pose(value) for name, value in pose_source().items()}
+
+
+class DropoutSchedule:
+    """Decides, frame by frame, what the simulated system tracks (shared by the simulated mocap servers).
+
+    Args:
+        dropouts: the losses to simulate.
+        start: monotonic time the schedule starts, s.
+    """
+
+    def __init__(self, dropouts: MocapDropouts, start: float):
+        self.dropouts = dropouts
+        self._rng = np.random.default_rng(dropouts.seed)
+        self._next = start + dropouts.every_s if dropouts.every_s else None
+        self._until = -1.0
+        self._missing: str | None = None
+
+    def tracked(self, now: float, names: Mapping[str, Any]) -> list[str] | None:
+        """The names tracked at monotonic time `now` among `names` (in their order), or None: frame lost."""
+        drop = self.dropouts
+        if self._next is not None and now >= self._next:
+            self._until, self._next = now + drop.duration_s, self._next + drop.every_s
+            self._missing = None  # picked among the bodies of the first frame of the dropout
+        in_dropout = now < self._until
+        if (in_dropout and drop.whole_frames) or (drop.frame_loss and self._rng.random() < drop.frame_loss):
+            return None
+        if in_dropout and names:
+            if self._missing is None:
+                self._missing = sorted(names)[int(self._rng.integers(len(names)))]
+            return [name for name in names if name != self._missing]
+        return list(names)
+
+
 class MocapServer:
     """Serves `pose_source()` at `rate_hz` to any number of TCP clients.
 
@@ -97,7 +133,6 @@ class MocapServer:
         self.seq = 0
         # (seq, time_ns, names sent) of recent frames; None for names when the whole frame was lost.
         self.history: deque[tuple[int, int, frozenset[str] | None]] = deque(maxlen=10_000)
-        self._rng = np.random.default_rng(self.dropouts.seed)
         self._listener: socket.socket | None = None
         self._address: tuple[str, int] | None = None
         self._clients: dict[socket.socket, bytearray] = {}
@@ -159,38 +194,25 @@ class MocapServer:
 
     def _serve(self) -> None:
         period = 1.0 / self.rate_hz
-        start = next_t = time.monotonic()
-        drop = self.dropouts
-        next_dropout = start + drop.every_s if drop.every_s else None
-        dropout_until = -1.0
-        missing: str | None = None
+        next_t = time.monotonic()
+        schedule = DropoutSchedule(self.dropouts, next_t)
         while not self._stop.is_set():
             self._poll_sockets(max(0.0, next_t - time.monotonic()))
             now = time.monotonic()
             if now < next_t:
                 continue
             next_t = max(next_t + period, now)
-            if next_dropout is not None and now >= next_dropout:
-                dropout_until, next_dropout = now + drop.duration_s, next_dropout + drop.every_s
-                missing = None  # picked below among the bodies of this frame
             time_ns = time.time_ns()
             try:
-                poses = {str(name): _pose(value) for name, value in self.pose_source().items()}
+                poses = sample_poses(self.pose_source)
             except Exception:  # the source is the caller's code: report it, keep the server up
                 log.exception("mocap server: pose_source failed")
                 continue
             seq, self.seq = self.seq, self.seq + 1
-            in_dropout = now < dropout_until
-            lost = (in_dropout and drop.whole_frames) or (drop.frame_loss and self._rng.random() < drop.frame_loss)
-            if lost:
-                self.history.append((seq, time_ns, None))
-                continue
-            if in_dropout and poses:
-                if missing is None:
-                    missing = sorted(poses)[int(self._rng.integers(len(poses)))]
-                poses.pop(missing, None)
-            self.history.append((seq, time_ns, frozenset(poses)))
-            self._broadcast(encode_frame(seq, time_ns, poses))
+            tracked = schedule.tracked(now, poses)
+            self.history.append((seq, time_ns, None if tracked is None else frozenset(tracked)))
+            if tracked is not None:
+                self._broadcast(encode_frame(seq, time_ns, {name: poses[name] for name in tracked}))
 
     def _poll_sockets(self, timeout: float) -> None:
         """Accept clients, notice closed ones, flush pending bytes; waits at most `timeout` s."""
