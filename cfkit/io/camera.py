@@ -10,11 +10,11 @@ The stock streamer sends neither a frame counter nor a timestamp, so both are re
   The GAP8 sends the header right after the capture ends, so the header's arrival is the closest observable
   instant to the exposure; `latency_s` (default 0) is the capture-to-header delay (readout, half the exposure,
   WiFi latency) when it has been measured for a setup.
-- `frame_id` counts frame slots: +1 per frame, plus one per frame that started but never arrived whole, plus
-  the frames the source should have sent while the link was down or silent, estimated from the frame period
-  (the configured `fps`, else the median of recent header intervals). So a gap in `frame_id` is a drop and
-  `dropped_frames` is the sum of the gaps (plus frames that arrived but did not decode or did not fit the
-  queue).
+- `frame_id` counts frame slots: +1 per frame, plus one per frame that started but never arrived whole, plus,
+  across a reconnection, the frames the source sent while the link was down or silent, estimated from the
+  frame period (the configured `fps`, else the median of recent header intervals on one connection). So a
+  gap in `frame_id` is a drop and `dropped_frames` is the sum of the gaps (plus frames that arrived but did
+  not decode or did not fit the queue).
 """
 
 from __future__ import annotations
@@ -179,7 +179,7 @@ class CpxCamera:
             LinkTimeout: no frame within `timeout_s` (the client keeps reconnecting in the background).
             LinkLost: the link is down and reconnecting gave up after `give_up_after_s`.
         """
-        if self._thread is None:
+        if self._thread is None or self._closed:
             raise RuntimeError(f"{self.uri} is not open")
         try:
             frame = self._queue.get(timeout=timeout_s)
@@ -255,6 +255,20 @@ class CpxCamera:
         return None, "closed"
 
     def _run(self) -> None:
+        try:
+            self._read_loop()
+        except BaseException as exc:
+            # A bug, not a link problem: make read() fail loudly instead of timing out forever.
+            self._lost = f"the reader thread failed ({type(exc).__name__}: {exc})"
+            self._put(None)
+            raise
+        finally:
+            with self._lock:
+                if self._sock is not None:
+                    self._sock.close()
+                    self._sock = None
+
+    def _read_loop(self) -> None:
         parser = self._parser
         sock = self._sock
         while not self._stop.is_set():
@@ -282,10 +296,6 @@ class CpxCamera:
             now_ns = time.time_ns()
             for message in parser.commit(n, now_ns):
                 self._deliver(message)
-        with self._lock:
-            if self._sock is not None:
-                self._sock.close()
-                self._sock = None
 
     def _reconnect(self) -> socket.socket | None:
         """Reconnect with backoff; None once stopped or after `give_up_after_s`."""
@@ -325,13 +335,17 @@ class CpxCamera:
             self._incomplete_seen = incomplete
             if self._last_header_ns is not None:
                 dt = t - self._last_header_ns
-                same_run = self._conn == self._last_conn and advance == 1
-                if same_run and dt > 0:
-                    self._intervals.append(dt)
-                period = self._period_ns()
-                if period:
-                    # Count a missed slot only past 1.75 periods: a late frame is not a lost one.
-                    advance = max(advance, int(dt / period + 0.25))
+                if self._conn == self._last_conn:
+                    # On one connection TCP loses nothing and the streamer skips no capture: every frame that
+                    # is not here was seen incomplete, and a long interval is a slow frame, not a lost one.
+                    if advance == 1 and dt > 0:
+                        self._intervals.append(dt)
+                else:
+                    period = self._period_ns()
+                    if period:
+                        # Frames the source sent while the link was down. A slot counts as missed only past
+                        # 1.75 periods, so the reconnection's own delay is not a lost frame.
+                        advance = max(advance, int(dt / period + 0.25))
             self._dropped_slots += advance - 1
             self._last_id += advance
             self._last_header_ns = t
