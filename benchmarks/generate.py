@@ -22,7 +22,7 @@ import numpy as np
 
 from cfkit.geometry import CameraCalibration, camera_extrinsics
 from cfkit.io.recording import RecordingWriter, SequenceMetadata
-from cfkit.record.generate import GenerateConfig, generate_sequence
+from cfkit.sim.generate import GenerateConfig, generate_sequence
 from cfkit.record.session import SequenceRecorder
 
 

@@ -26,7 +26,7 @@ def demo(
     import cv2
 
     from cfkit.cli.common import progress
-    from cfkit.record.generate import GenerateConfig, generate
+    from cfkit.sim.generate import GenerateConfig, generate
     from cfkit.sim.environments import environment_names
     from cfkit.sim.preview import contact_sheet, render_previews
 

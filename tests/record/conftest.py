@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from cfkit.record.generate import GenerateConfig, generate_sequence
+from cfkit.sim.generate import GenerateConfig, generate_sequence
 
 
 @pytest.fixture(scope="session")
