@@ -1,0 +1,110 @@
+"""`cfkit eval`: the paper's metrics on a split of a dataset, and the per-frame predictions behind them.
+
+Writes into the run directory `eval.json` (for the test split; `eval-<split>.json` for another) with
+`rho_u`, `rho_v`, `p30` (fraction; the threshold scaled by width / 320), `median_error_px`, `led_auc`,
+`count`, and the same under `subsets` for `led_on`, `led_off` and each exposure; and `predictions.npz` (per
+frame: `u`, `v`, `u_hat`, `v_hat`, `led`, `led_prob`, `visible`, `exposure`, `sequence`, `index` into the
+dataset) from which every figure can be recomputed. Position metrics use the frames with the target in view;
+the LED AUC those with the target in view and a known LED state.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cfkit.dataset.format import DatasetDir, open_dataset
+from cfkit.errors import ConfigError, InputError
+from cfkit.learn.decode import decode_argmax, decode_barycenter, led_probability, sigmoid
+from cfkit.learn.metrics import localization_metrics, roc_auc
+from cfkit.learn.run import CONFIG_FILE, load_trained
+
+SPLIT_ALIASES = {"test": "Q", "Q": "Q", "T_l": "T_l", "T_u": "T_u"}
+DECODERS = ("argmax", "barycenter")
+
+
+def predict(model: torch.nn.Module, images: np.ndarray, batch: int = 128) -> tuple[np.ndarray, np.ndarray]:
+    """Position and LED logits `[N, h, w]` each, for uint8 frames `[N, H, W]` (fp32, no gradient)."""
+    position, led = [], []
+    with torch.inference_mode():
+        for start in range(0, len(images), batch):
+            x = torch.from_numpy(np.asarray(images[start:start + batch], dtype=np.float32) / 255.0)[:, None]
+            logits = model(x.contiguous(memory_format=torch.channels_last))
+            position.append(logits[:, 0].float().numpy())
+            led.append(logits[:, 1].float().numpy())
+    return np.concatenate(position), np.concatenate(led)
+
+
+def metrics_of(predictions: dict[str, np.ndarray], width: int, exposures: list[str]) -> dict:
+    """eval.json's figures from a predictions table (also used to recompute them from predictions.npz)."""
+    def block(mask: np.ndarray) -> dict:
+        visible = mask & predictions["visible"]
+        figures = localization_metrics(predictions["u"][visible], predictions["v"][visible],
+                                       predictions["u_hat"][visible], predictions["v_hat"][visible], width)
+        known = visible & (predictions["led"] >= 0)
+        figures["led_auc"] = roc_auc(predictions["led"][known] == 1, predictions["led_prob"][known])
+        return figures
+
+    everything = np.ones(len(predictions["u"]), bool)
+    result = block(everything)
+    result["subsets"] = {"led_on": block(predictions["led"] == 1), "led_off": block(predictions["led"] == 0)}
+    for index, name in enumerate(exposures):
+        result["subsets"][f"exposure_{name}"] = block(predictions["exposure"] == index)
+    return result
+
+
+def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str = "test",
+             decode: str = "argmax") -> dict:
+    """Evaluate a run on a split; writes eval.json and predictions.npz into the run directory.
+
+    Raises:
+        InputError: not a run, corrupt weights, a dataset of another image size, an empty split.
+        ConfigError: unknown split or decoder.
+    """
+    run_dir = Path(run_dir)
+    if split not in SPLIT_ALIASES:
+        raise ConfigError(f"unknown split {split!r}; choose from test, Q, T_l, T_u")
+    if decode not in DECODERS:
+        raise ConfigError(f"unknown decoder {decode!r}; choose from {', '.join(DECODERS)}")
+    if not (run_dir / CONFIG_FILE).is_file():
+        raise InputError(run_dir, f"not a run directory: it has no {CONFIG_FILE}")
+    config = json.loads((run_dir / CONFIG_FILE).read_text())
+    dataset = dataset if isinstance(dataset, DatasetDir) else open_dataset(dataset)
+    height, width = dataset.image_size
+    if list(config["image_size"]) != [height, width]:
+        raise InputError(dataset.path, f"has {width}x{height} frames but the run was trained on "
+                                       f"{config['image_size'][1]}x{config['image_size'][0]}")
+    rows = dataset.indices(SPLIT_ALIASES[split])
+    if len(rows) == 0:
+        raise InputError(dataset.path, f"split {split} is empty")
+    labels = dataset.labels
+    if config["strategy"] == "dummy":
+        mean = json.loads((run_dir / "dummy.json").read_text())
+        u_hat, v_hat = np.full(len(rows), mean["u"]), np.full(len(rows), mean["v"])
+        led_prob = np.full(len(rows), 0.5)
+    else:
+        model = load_trained(run_dir).model.to(memory_format=torch.channels_last)
+        position, led_logits = predict(model, dataset.images[rows])
+        if decode == "argmax":
+            u_hat, v_hat = decode_argmax(position)
+        else:
+            u_hat, v_hat = decode_barycenter(sigmoid(position))
+        led_prob = led_probability(led_logits)
+    predictions = {
+        "u": labels["u"][rows].astype(np.float64), "v": labels["v"][rows].astype(np.float64),
+        "u_hat": np.asarray(u_hat, np.float64), "v_hat": np.asarray(v_hat, np.float64),
+        "led": labels["led"][rows], "led_prob": np.asarray(led_prob, np.float64),
+        "visible": labels["visible"][rows], "exposure": labels["exposure"][rows],
+        "sequence": labels["sequence"][rows], "index": rows,
+    }
+    result = metrics_of(predictions, width, dataset.manifest.get("exposures", []))
+    result.update({"split": SPLIT_ALIASES[split], "decode": decode, "strategy": config["strategy"],
+                   "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256})
+    name = "eval.json" if SPLIT_ALIASES[split] == "Q" else f"eval-{SPLIT_ALIASES[split]}.json"
+    (run_dir / name).write_text(json.dumps(result, indent=2))
+    np.savez(run_dir / ("predictions.npz" if name == "eval.json" else f"predictions-{SPLIT_ALIASES[split]}.npz"),
+             **predictions)
+    return result

@@ -1,0 +1,387 @@
+"""`cfkit train`: the paper's training (section IV-D) for the strategies of its main table.
+
+Strategies (`STRATEGIES`):
+- `ledp`: LED-P, `L = (1 - lambda) L_task + lambda L_pretext`; mini-batches from `T_l` (or its subsample) and
+  `T_u`; `L_task` on the `T_l` samples of each batch, `L_pretext` on every sample with a known LED state.
+- `bas`: the baseline, `L_task` alone on `T_l` (or its subsample).
+- `ub`: the upper bound, `L_task` alone on `T_l` and `T_u` with all their position labels.
+- `dummy`: no network, always the mean `T_l` position.
+
+`--labeled N` / `--labeled-fraction F` subsample `T_l` with the run's seed (BAS-30 and LED-P-30 of one seed use
+the same 30 %); the frames of `T_l` left out are not used at all, as in the paper's "30% T_l u T_u".
+
+Adam, learning rate 1e-2 divided by 5 at 25, 50 and 75 % of the epochs (the paper's 200 epochs: 1e-2 to 8e-5).
+An epoch is one pass over the strategy's training frames. On the CPU, bf16 autocast with channels-last
+memory roughly doubles the speed; see `benchmarks/train_speed.py`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cfkit import __version__
+from cfkit.dataset.format import DatasetDir, open_dataset
+from cfkit.errors import ConfigError, InputError, Interrupted, OutputExists
+from cfkit.learn.augment import AugmentConfig, BatchAugmenter
+from cfkit.learn.losses import losses, target_maps
+from cfkit.learn.model import VARIANTS, LedPretextFCN, check_input_size, macs_per_frame, parameter_count
+from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE
+
+log = logging.getLogger(__name__)
+
+STRATEGIES = ("ledp", "bas", "ub", "dummy")
+DEFAULT_LAMBDA = 0.001  # the paper's best for 100 and 300 labels (0.0005 for 1000)
+CHECKPOINT_FILE = "checkpoint.pt"
+DUMMY_FILE = "dummy.json"
+LABELED_FILE = "labeled_indices.npy"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (saved as `config.json`).
+
+    Attributes:
+        dataset: dataset directory.
+        out: run directory.
+        strategy: `ledp`, `bas`, `ub` or `dummy`.
+        lam: pretext weight lambda (default 0.001 for `ledp`; always 0 for the others).
+        labeled: use this many `T_l` frames (None: all).
+        labeled_fraction: or this fraction of `T_l`.
+        epochs: passes over the training frames.
+        batch: mini-batch size.
+        lr: initial learning rate.
+        seed: seeds the subsample, initialisation, batches and augmentation.
+        device: `cpu`, `cuda` or `auto`.
+        precision: `bf16` (autocast) or `fp32`.
+        variant: model variant (`reference` or `paper`).
+        augment: augmentation settings.
+    """
+
+    dataset: str
+    out: str
+    strategy: str = "ledp"
+    lam: float | None = None
+    labeled: int | None = None
+    labeled_fraction: float | None = None
+    epochs: int = 200
+    batch: int = 64
+    lr: float = 1e-2
+    seed: int = 0
+    device: str = "auto"
+    precision: str = "bf16"
+    variant: str = "reference"
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ConfigError(f"unknown strategy {self.strategy!r}; choose from {', '.join(STRATEGIES)}")
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"unknown model variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
+        if self.precision not in ("bf16", "fp32"):
+            raise ConfigError(f"--precision must be fp32 or bf16, got {self.precision!r}")
+        if self.device not in ("cpu", "cuda", "auto"):
+            raise ConfigError(f"--device must be cpu, cuda or auto, got {self.device!r}")
+        if self.labeled is not None and self.labeled_fraction is not None:
+            raise ConfigError("give --labeled or --labeled-fraction, not both")
+        if self.labeled_fraction is not None and not 0 < self.labeled_fraction <= 1:
+            raise ConfigError(f"--labeled-fraction must be in (0, 1], got {self.labeled_fraction}")
+        if self.labeled is not None and self.labeled < 1:
+            raise ConfigError(f"--labeled must be at least 1, got {self.labeled}")
+        if self.epochs < 1 or self.batch < 1 or self.lr <= 0:
+            raise ConfigError("--epochs and --batch must be at least 1 and the learning rate positive")
+        lam = self.lam if self.lam is not None else (DEFAULT_LAMBDA if self.strategy == "ledp" else 0.0)
+        if self.strategy != "ledp" and lam != 0.0:
+            raise ConfigError(f"--lambda applies to ledp only; {self.strategy} trains on the task loss alone")
+        if not 0.0 <= lam < 1.0:
+            raise ConfigError(f"--lambda must be in [0, 1), got {lam}")
+        object.__setattr__(self, "lam", lam)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TrainConfig:
+        data = dict(data)
+        data["augment"] = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                           for k, v in data.get("augment", {}).items()})
+        return cls(**{k: v for k, v in data.items() if k in cls.__dataclass_fields__})
+
+
+def learning_rate(config: TrainConfig, epoch: int) -> float:
+    """The paper's schedule: divide by 5 at 25, 50 and 75 % of the epochs (epoch counts from 0)."""
+    quarter = min(3, math.floor(4 * epoch / config.epochs))
+    return config.lr / 5**quarter
+
+
+def resolve_device(name: str) -> torch.device:
+    """`auto` picks CUDA when present; asking for CUDA without a GPU is an error."""
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda but no CUDA GPU is available (use --device cpu or auto)")
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def keep_large_allocations() -> None:
+    """Stop glibc from returning each freed activation to the OS and faulting it in again on the next step.
+
+    A 64x8x320x320 activation is 210 MB; with the default thresholds about half of a CPU training step is
+    spent in page faults. Raising both thresholds (as MALLOC_MMAP_THRESHOLD_ / MALLOC_TRIM_THRESHOLD_ would)
+    removes that. No effect where glibc is not the allocator.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 1 << 30)  # M_MMAP_THRESHOLD: up to 1 GiB from the heap, not mmap
+        libc.mallopt(-1, 1 << 31)  # M_TRIM_THRESHOLD: keep up to 2 GiB of free heap
+
+
+@dataclass
+class TrainingData:
+    """The frames one run trains on, in memory (uint8), with their labels."""
+
+    images: torch.Tensor  # [N, H, W] uint8
+    u: torch.Tensor  # px, NaN where no usable position label
+    v: torch.Tensor
+    labelled: torch.Tensor  # bool: the position label is used
+    led: torch.Tensor  # int: 1, 0, -1
+    labeled_rows: np.ndarray  # dataset rows of the labelled frames used
+    rows: np.ndarray  # dataset rows of all frames used
+
+
+def select_labeled(dataset: DatasetDir, config: TrainConfig) -> np.ndarray:
+    """Rows of `T_l` this run uses: all, or a seeded subsample (the same for every strategy of a seed)."""
+    rows = dataset.indices("T_l")
+    if len(rows) == 0:
+        raise InputError(dataset.path, "the dataset has no T_l frames (position-labelled training set)")
+    count = len(rows)
+    if config.labeled is not None:
+        count = config.labeled
+    elif config.labeled_fraction is not None:
+        count = max(1, round(config.labeled_fraction * len(rows)))
+    if count > len(rows):
+        raise ConfigError(f"--labeled {count} but T_l holds only {len(rows)} frames")
+    rng = np.random.default_rng([config.seed, 1])
+    return np.sort(rng.choice(rows, count, replace=False)) if count < len(rows) else rows
+
+
+def training_data(dataset: DatasetDir, config: TrainConfig) -> TrainingData:
+    """Gather a strategy's training frames into memory."""
+    labels = dataset.labels
+    labeled_rows = select_labeled(dataset, config)
+    if config.strategy == "bas" or config.strategy == "dummy":
+        rows = labeled_rows
+        labelled_rows = set(labeled_rows.tolist())
+    elif config.strategy == "ledp":
+        rows = np.sort(np.concatenate([labeled_rows, dataset.indices("T_u")]))
+        labelled_rows = set(labeled_rows.tolist())
+    else:  # ub: every training frame with its position label
+        rows = np.sort(np.concatenate([dataset.indices("T_l"), dataset.indices("T_u")]))
+        labelled_rows = set(rows.tolist())
+    labelled = np.array([r in labelled_rows for r in rows])
+    visible = labels["visible"][rows]
+    u = np.where(labelled & visible, labels["u"][rows], np.nan).astype(np.float32)
+    v = np.where(labelled & visible, labels["v"][rows], np.nan).astype(np.float32)
+    images = torch.from_numpy(np.ascontiguousarray(dataset.images[rows]))
+    return TrainingData(images, torch.from_numpy(u), torch.from_numpy(v), torch.from_numpy(labelled),
+                        torch.from_numpy(labels["led"][rows].astype(np.int64)), labeled_rows, rows)
+
+
+@dataclass
+class EpochReport:
+    """One epoch's figures (a line of `metrics.jsonl`)."""
+
+    epoch: int
+    loss: float
+    loss_task: float
+    loss_pretext: float
+    lr: float
+    samples: int
+    samples_per_s: float
+    seconds: float
+
+
+def describe(config: TrainConfig) -> dict:
+    """What `--dry-run` prints: the model's size and cost and the training set sizes."""
+    dataset = open_dataset(config.dataset)
+    height, width = dataset.image_size
+    data_rows = training_data(dataset, config).rows if config.strategy != "dummy" else select_labeled(dataset, config)
+    labeled = select_labeled(dataset, config)
+    model = LedPretextFCN(config.variant)
+    return {
+        "variant": config.variant,
+        "parameters": parameter_count(model),
+        "macs_per_frame": macs_per_frame(config.variant, height, width),
+        "image_size": [height, width],
+        "output_size": [height // 8, width // 8],
+        "training_frames": int(len(data_rows)),
+        "labelled_frames": int(len(labeled)) if config.strategy != "ub" else int(len(data_rows)),
+        "batches_per_epoch": math.ceil(len(data_rows) / config.batch),
+        "epochs": config.epochs,
+        "lambda": config.lam,
+        "learning_rates": sorted({learning_rate(config, e) for e in range(config.epochs)}, reverse=True),
+    }
+
+
+def _write_atomic(path: Path, data: bytes | str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    if isinstance(data, str):
+        tmp.write_text(data)
+    else:
+        tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _save_checkpoint(path: Path, model, optimizer, epoch: int, generators: dict[str, torch.Generator]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
+                "generators": {k: g.get_state() for k, g in generators.items()}}, tmp)
+    os.replace(tmp, path)
+
+
+def train(
+    config: TrainConfig,
+    resume: bool = False,
+    on_batch: Callable[[int, int, dict], None] | None = None,
+    on_epoch: Callable[[EpochReport], None] | None = None,
+) -> Path:
+    """Train one run and write its run directory.
+
+    Args:
+        config: the run.
+        resume: continue an interrupted run in `config.out` from its checkpoint.
+        on_batch: called as `(batch, batches per epoch, figures)` after every batch.
+        on_epoch: called with each epoch's report.
+
+    Returns:
+        The run directory.
+
+    Raises:
+        OutputExists: the run directory exists and `resume` is not set.
+        InputError / ConfigError: bad dataset or options.
+        Interrupted: Ctrl-C; the last finished epoch is saved and `resume` continues from it.
+    """
+    out = Path(config.out)
+    dataset = open_dataset(config.dataset)
+    height, width = dataset.image_size
+    try:
+        check_input_size(height, width)
+    except ValueError as exc:
+        raise InputError(dataset.path, str(exc)) from exc
+    device = resolve_device(config.device)
+    start_epoch = 0
+    if resume:
+        if not (out / CONFIG_FILE).is_file():
+            raise InputError(out, "nothing to resume: not a run directory")
+        saved = TrainConfig.from_dict(json.loads((out / CONFIG_FILE).read_text())["train"])
+        if replace(saved, device=config.device) != replace(config, device=config.device):
+            raise ConfigError(f"--resume with other options than {out}/{CONFIG_FILE}; drop the changed options")
+    elif out.exists():
+        raise OutputExists(out, "use another --out, or --resume to continue it")
+    else:
+        out.mkdir(parents=True)
+    run_config = {
+        "train": config.to_dict(), "variant": config.variant, "image_size": [height, width],
+        "strategy": config.strategy, "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256,
+        "dataset_name": dataset.manifest.get("name"), "cfkit_version": __version__, "torch_version": torch.__version__,
+        "device": str(device),
+    }
+    if not resume:
+        _write_atomic(out / CONFIG_FILE, json.dumps(run_config, indent=2))
+    torch.manual_seed(config.seed)
+    data = training_data(dataset, config)
+    np.save(out / LABELED_FILE, data.labeled_rows)
+    if config.strategy == "dummy":
+        mean = {"u": float(np.nanmean(dataset.labels["u"][data.labeled_rows])),
+                "v": float(np.nanmean(dataset.labels["v"][data.labeled_rows]))}
+        _write_atomic(out / DUMMY_FILE, json.dumps(mean))
+        return out
+    keep_large_allocations()
+    model = LedPretextFCN(config.variant).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    augmenter = BatchAugmenter(height, width, config.augment, seed=config.seed)
+    batches = torch.Generator().manual_seed(config.seed + 7)
+    generators = {"augment": augmenter.generator, "batches": batches}
+    if resume and (out / CHECKPOINT_FILE).is_file():
+        state = torch.load(out / CHECKPOINT_FILE, map_location=device, weights_only=True)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        for name, g in generators.items():
+            g.set_state(state["generators"][name])
+        start_epoch = state["epoch"] + 1
+        _truncate_metrics(out / METRICS_FILE, start_epoch)
+        log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, config.epochs)
+    channels_last = device.type == "cpu"
+    model = model.to(memory_format=torch.channels_last) if channels_last else model
+    use_bf16 = config.precision == "bf16"
+    n = len(data.rows)
+    per_epoch = math.ceil(n / config.batch)
+    epoch = start_epoch
+    try:
+        for epoch in range(start_epoch, config.epochs):
+            lr = learning_rate(config, epoch)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            model.train()
+            started = time.perf_counter()
+            order = torch.randperm(n, generator=batches)
+            sums = {"loss": 0.0, "task": 0.0, "pretext": 0.0}
+            for b in range(per_epoch):
+                index = order[b * config.batch:(b + 1) * config.batch]
+                images = data.images[index].float().div_(255.0)[:, None]
+                images, u, v = augmenter(images, data.u[index], data.v[index])
+                targets = target_maps(u, v, height, width)
+                images = images.to(device, non_blocking=True)
+                if channels_last:
+                    images = images.contiguous(memory_format=torch.channels_last)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
+                    logits = model(images)
+                terms = losses(logits, targets.to(device), data.labelled[index].to(device), data.led[index].to(device),
+                               config.lam)
+                optimizer.zero_grad(set_to_none=True)
+                terms.total.backward()
+                optimizer.step()
+                weight = len(index)
+                sums["loss"] += float(terms.total.detach()) * weight
+                sums["task"] += terms.task * weight
+                sums["pretext"] += terms.pretext * weight
+                if on_batch is not None:
+                    elapsed = time.perf_counter() - started
+                    on_batch(b + 1, per_epoch, {"epoch": epoch + 1, "loss_task": terms.task,
+                                                "loss_pretext": terms.pretext,
+                                                "samples_per_s": min(n, (b + 1) * config.batch) / max(elapsed, 1e-9)})
+            seconds = time.perf_counter() - started
+            report = EpochReport(epoch + 1, sums["loss"] / n, sums["task"] / n, sums["pretext"] / n, lr, n,
+                                 n / seconds, seconds)
+            with open(out / METRICS_FILE, "a") as f:
+                f.write(json.dumps(asdict(report)) + "\n")
+            _save_checkpoint(out / CHECKPOINT_FILE, model, optimizer, epoch, generators)
+            if on_epoch is not None:
+                on_epoch(report)
+    except KeyboardInterrupt as exc:
+        raise Interrupted(f"stopped during epoch {epoch + 1}; epochs 1-{epoch} are saved in {out}: continue with "
+                          "the same command and --resume") from exc
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    tmp = out / (WEIGHTS_FILE + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, out / WEIGHTS_FILE)
+    return out
+
+
+def _truncate_metrics(path: Path, epochs_done: int) -> None:
+    if not path.is_file():
+        return
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    kept = [line for line in lines if json.loads(line)["epoch"] <= epochs_done]
+    _write_atomic(path, "".join(line + "\n" for line in kept))
