@@ -78,3 +78,14 @@ class LinkLost(CfkitError):
         self.uri = uri
         self.reason = reason
         super().__init__(f"lost the link to {what} at {uri}{f': {reason}' if reason else ''}")
+
+
+class DroneRefused(CfkitError):
+    """A drone answered but refused a command (arming while locked, taking off while crashed, ...)."""
+
+    def __init__(self, what: str, uri: str, command: str, reason: str):
+        self.what = what
+        self.uri = uri
+        self.command = command
+        self.reason = reason
+        super().__init__(f"{what} at {uri} refused to {command}: {reason}")
