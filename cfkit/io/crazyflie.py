@@ -112,7 +112,8 @@ class CflibLink:
 
         Raises:
             LinkTimeout: nothing answered, or the connection did not complete in time (no cflib thread is left).
-            ConfigError: no cflib driver takes this URI.
+            ConfigError: no cflib driver takes this URI, or the driver refused it (no Crazyradio, no such
+                simulated drone).
         """
         if self._cf is not None:
             return
@@ -155,6 +156,10 @@ class CflibLink:
             message = stage["failed"]
             if message is not None and "No driver found" in message:
                 raise ConfigError(f"{self.uri}: no cflib link driver takes this URI")
+            if message is not None and message.startswith("Couldn't load link driver"):
+                # The driver refused in connect(): no dongle, no such simulated drone, a malformed address.
+                reason = _first_line(message).removeprefix("Couldn't load link driver:").strip()
+                raise ConfigError(f"cannot open {self.uri}: {reason}")
             hint = stage["reached"] if message is None else _first_line(message)
             if message is not None and "refused" in message.lower():
                 hint = "connection refused: nothing listens there"
@@ -199,9 +204,18 @@ class CflibLink:
         # Resend timers of unanswered requests would fire into a closed link; cancel them first.
         for timer in list(getattr(cf, "_answer_patterns", {}).values()):
             timer.cancel()
+        from cflib.crtp.crtpstack import CRTPPacket
+
+        # close_link joins cflib's incoming thread, which sits up to 1 s in the driver's receive queue once the
+        # drone falls silent. Null packets (ignored by every handler) in that queue let it see the stop at once.
+        wake = getattr(cf.link, "in_queue", None)
         closer = threading.Thread(target=cf.close_link, name="cfkit-cflib-close", daemon=True)
         closer.start()
-        closer.join(5.0)
+        deadline = time.monotonic() + 5.0
+        while closer.is_alive() and time.monotonic() < deadline:
+            if wake is not None:
+                wake.put(CRTPPacket(0xFF))
+            closer.join(0.02)
         if closer.is_alive():
             logger.warning("cflib did not close the link to %s within 5 s", self.uri)
         from cflib.crazyflie.param import _ExtendedTypeFetcher
@@ -221,10 +235,13 @@ class CflibLink:
         # Leaving on an error while flying: land before cflib's close cuts the motors in the air.
         if exc_type is not None and self._cf is not None and self._lost is None:
             try:
-                if self.state().is_flying:
-                    self.land(2.0)
-                    deadline = time.monotonic() + 4.0
-                    while time.monotonic() < deadline and self.state().is_flying:
+                state = self.state()
+                if state.is_flying:
+                    duration = float(np.clip(state.position[2] / 0.5, 1.0, 4.0))  # about 0.5 m/s down
+                    self.land(duration)
+                    deadline = time.monotonic() + duration + 1.0
+                    # `is_flying` stays set 2 s after the motors stop: a drone within 5 cm of the floor is down.
+                    while time.monotonic() < deadline and self.state().position[2] > 0.05:
                         with self._state_cond:
                             self._state_cond.wait(0.1)
             except (LinkLost, LinkTimeout) as e:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import queue
 import random
 import threading
+import time
 
 import cflib.crtp
 from cflib.crtp.crtpdriver import CRTPDriver
@@ -136,6 +137,11 @@ class SimLinkDriver(CRTPDriver):
         self._carry(raw, self._up, self._uplink)
 
     def receive_packet(self, wait=0):
+        if self._closed:
+            # cflib's incoming thread polls a closed link until close_link stops it: answer at once (a short
+            # pause, not a busy loop) so that close_link does not wait out a 1 s receive timeout.
+            time.sleep(0.005)
+            return None
         try:
             if wait == 0:
                 return self._in.get(False)
@@ -172,6 +178,7 @@ class SimLinkDriver(CRTPDriver):
         if self._line is not None:
             self._line.close()
         self._error_cb = None
+        self._in.put(CRTPPacket(0xFF))  # wake a reader blocked in receive_packet; a null packet is ignored
 
     # -- the emulated radio
 

@@ -78,17 +78,24 @@ PARAM_CORE = 0x20
 PARAM_RONLY = 0x40
 
 FP16_MAX = 65504.0
+FLOAT32_MAX = 3.4028234663852886e38
 
 
 def pack_value(fmt: str, value: float) -> bytes:
     """Pack `value` as the firmware would store it in a C variable of that type.
 
     Integers are truncated toward zero and saturated (a C cast of an out-of-range float is undefined; the
-    simulator must not raise), half floats saturate at +-65504, NaN becomes 0 for integer types.
+    simulator must not raise), half floats saturate at +-65504, floats overflow to infinity, NaN becomes 0
+    for integer types.
     """
     code = fmt[-1]
-    if code in "fd":
+    if code == "d":
         return struct.pack(fmt, float(value))
+    if code == "f":
+        v = float(value)
+        if math.isfinite(v) and abs(v) > FLOAT32_MAX:
+            v = math.copysign(math.inf, v)  # what a C double-to-float conversion gives
+        return struct.pack(fmt, v)
     if code == "e":
         v = float(value)
         if math.isfinite(v):

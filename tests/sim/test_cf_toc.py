@@ -47,13 +47,35 @@ def test_the_variables_cfkit_needs_are_there():
     cf = SimCrazyflie(SimWorld(flying=False))
     logs = {v.full_name for v in cf.log_toc.entries}
     params = {p.full_name for p in cf.param_toc.entries}
-    assert {"stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw", "stateEstimate.vx",
-            "stateEstimate.vy", "stateEstimate.vz", "stabilizer.roll", "stabilizer.pitch", "stabilizer.yaw",
-            "pm.vbat", "supervisor.info", "kalman.varPX", "kalman.varPY", "kalman.varPZ",
-            "kalman.stateX"} <= logs
-    assert {"led.bitmask", "stabilizer.estimator", "stabilizer.controller", "stabilizer.stop",
-            "kalman.resetEstimation", "commander.enHighLevel", "hlCommander.groupmask", "locSrv.extPosStdDev",
-            "locSrv.extQuatStdDev"} <= params
+    assert {
+        "stateEstimate.x",
+        "stateEstimate.y",
+        "stateEstimate.z",
+        "stateEstimate.yaw",
+        "stateEstimate.vx",
+        "stateEstimate.vy",
+        "stateEstimate.vz",
+        "stabilizer.roll",
+        "stabilizer.pitch",
+        "stabilizer.yaw",
+        "pm.vbat",
+        "supervisor.info",
+        "kalman.varPX",
+        "kalman.varPY",
+        "kalman.varPZ",
+        "kalman.stateX",
+    } <= logs
+    assert {
+        "led.bitmask",
+        "stabilizer.estimator",
+        "stabilizer.controller",
+        "stabilizer.stop",
+        "kalman.resetEstimation",
+        "commander.enHighLevel",
+        "hlCommander.groupmask",
+        "locSrv.extPosStdDev",
+        "locSrv.extQuatStdDev",
+    } <= params
 
 
 def test_bad_tables_are_refused():

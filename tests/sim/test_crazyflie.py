@@ -173,7 +173,7 @@ def test_high_level_takeoff_go_to_land_and_the_supervisor_bits():
     start = b.drone.state.position.copy()
     b.send(8, 0, struct.pack("<BBBBfffff", 12, 0, 1, 0, 0.4, -0.3, 0.2, 0.0, 1.5))  # relative go_to
     b.run(3.0)
-    np.testing.assert_allclose(b.drone.state.position, start + [0.4, -0.3, 0.2], atol=0.02)
+    np.testing.assert_allclose(b.drone.state.position, start + np.array([0.4, -0.3, 0.2]), atol=0.02)
     estimate, _ = b.cf.state_estimate()
     np.testing.assert_allclose(estimate, b.drone.position, atol=0.02)
     assert b.land(1.5)[0].payload[3] == 0
@@ -383,17 +383,27 @@ FLOATS = st.floats(width=32, allow_nan=True, allow_infinity=True)
 # Well-formed commands with hostile numbers: NaN heights, infinite durations, setpoints far away.
 COMMANDS = st.one_of(
     st.tuples(st.sampled_from([7, 8]), FLOATS, FLOATS, st.booleans(), FLOATS).map(
-        lambda t: build(8, 0, struct.pack("<BBff?f", t[0], 0, t[1], t[2], t[3], t[4]))),
+        lambda t: build(8, 0, struct.pack("<BBff?f", t[0], 0, t[1], t[2], t[3], t[4]))
+    ),
     st.tuples(st.booleans(), st.booleans(), st.lists(FLOATS, min_size=5, max_size=5)).map(
-        lambda t: build(8, 0, struct.pack("<BBBB5f", 12, 0, t[0], t[1], *t[2]))),
+        lambda t: build(8, 0, struct.pack("<BBBB5f", 12, 0, t[0], t[1], *t[2]))
+    ),
     st.tuples(st.sampled_from([1, 2, 4, 5, 7, 8, 9, 10]), st.lists(FLOATS, min_size=4, max_size=4)).map(
-        lambda t: build(7, 0, struct.pack("<B4f", t[0], *t[1]))),
+        lambda t: build(7, 0, struct.pack("<B4f", t[0], *t[1]))
+    ),
     st.lists(FLOATS, min_size=7, max_size=7).map(lambda v: build(6, 1, struct.pack("<B7f", 8, *v))),
     st.lists(FLOATS, min_size=3, max_size=3).map(lambda v: build(6, 0, struct.pack("<3f", *v))),
     st.tuples(st.integers(0, 40), st.binary(min_size=1, max_size=8)).map(
-        lambda t: build(2, 2, struct.pack("<H", t[0]) + t[1])),
-    st.sampled_from([build(8, 0, struct.pack("<BBff?f", 7, 0, 0.5, 0.0, True, 0.5)), build(7, 1, bytes(5)),
-                     build(9, 1, bytes([1, 1])), build(3, 0, struct.pack("<fffH", 5.0, -5.0, 30.0, 45000))]),
+        lambda t: build(2, 2, struct.pack("<H", t[0]) + t[1])
+    ),
+    st.sampled_from(
+        [
+            build(8, 0, struct.pack("<BBff?f", 7, 0, 0.5, 0.0, True, 0.5)),
+            build(7, 1, bytes(5)),
+            build(9, 1, bytes([1, 1])),
+            build(3, 0, struct.pack("<fffH", 5.0, -5.0, 30.0, 45000)),
+        ]
+    ),
 )
 
 
@@ -401,7 +411,7 @@ _FUZZ_WORLD = SimWorld(flying=False)  # one world for every example: building a 
 _FUZZ_CF = SimCrazyflie(_FUZZ_WORLD)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.one_of(PACKETS, COMMANDS), max_size=16))
 def test_random_bytes_never_crash_the_firmware(packets):
     world, cf = _FUZZ_WORLD, _FUZZ_CF

@@ -30,8 +30,10 @@ def test_null_packets():
     assert parse(b"") is None
 
 
-@given(st.sampled_from(["<B", "<H", "<I", "<b", "<h", "<i", "<f", "<e", "<Q", "<q", "<d"]),
-       st.floats(allow_nan=True, allow_infinity=True))
+@given(
+    st.sampled_from(["<B", "<H", "<I", "<b", "<h", "<i", "<f", "<e", "<Q", "<q", "<d"]),
+    st.floats(allow_nan=True, allow_infinity=True),
+)
 def test_pack_value_never_raises_and_saturates(fmt, value):
     raw = pack_value(fmt, value)
     assert len(raw) == struct.calcsize(fmt)

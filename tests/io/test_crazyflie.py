@@ -1,0 +1,272 @@
+"""CflibLink, the real Crazyflie adapter, driven against the simulated Crazyflies (UDP and in-process)."""
+
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from cfkit.errors import ConfigError, DroneRefused, LinkLost, LinkTimeout
+from cfkit.io.crazyflie import CflibLink, default_cache_dir, open_crazyflie
+from cfkit.io.ports import CrazyflieLink
+from cfkit.leds import ALL_ON
+from cfkit.sim.crazyflie import SimCrazyflieConfig
+from tests.sim.helpers import cflib_threads, running_sim, wait_until
+
+
+def test_is_a_crazyflie_link_and_touches_nothing_until_opened(tmp_path):
+    link = CflibLink("radio://0/80/2M/E7E7E7E7E7", cache_dir=tmp_path / "cache")
+    assert isinstance(link, CrazyflieLink)
+    assert not (tmp_path / "cache").exists()
+    link.close()  # closing an unopened link is fine
+    with pytest.raises(ConfigError, match="not a Crazyflie URI"):
+        CflibLink("E7E7E7E7E7")
+    assert default_cache_dir().parts[-2:] == ("cfkit", "cflib")
+
+
+def test_library_code_does_not_import_the_simulator_or_cflib():
+    code = (
+        "import sys, cfkit.io.crazyflie, cfkit.io.ports\n"
+        "bad = [m for m in sys.modules if m.startswith(('cfkit.sim', 'cflib'))]\n"
+        "assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_full_session_through_the_in_process_driver(tmp_path):
+    with (
+        running_sim(udp=False) as sim,
+        open_crazyflie(sim.service.simlink_uris["target"], timeout_s=5.0, cache_dir=tmp_path) as link,
+    ):
+        state = link.state()
+        np.testing.assert_allclose(state.position, sim.world.target.state.position, atol=0.02)
+        assert abs(state.yaw - np.pi) < 0.05 and 3.9 < state.battery_v < 4.3
+        link.set_led_bitmask(ALL_ON)
+        assert sim.world.led_bitmask == ALL_ON and link.get_param("led.bitmask") == str(ALL_ON)
+        started = time.monotonic()
+        link.reset_estimator(timeout_s=4.0, period_ms=50)
+        assert time.monotonic() - started < 3.0
+        link.arm()
+        link.takeoff(0.5, 0.7)
+        assert wait_until(lambda: link.state().is_flying and abs(link.state().position[2] - 0.5) < 0.03, 4.0)
+        goal = sim.world.target.state.position + np.array([0.3, 0.2, 0.1])
+        link.go_to(goal, 2.5, 0.7)
+        assert wait_until(lambda: np.linalg.norm(link.state().position - goal) < 0.04, 4.0)
+        assert wait_until(lambda: abs(link.state().yaw - 2.5) < 0.05, 2.0)  # yaw is slower (120 deg/s)
+        link.send_external_pose(sim.world.target.state.position, [0, 0, 0, 1])
+        assert wait_until(lambda: sim.service.crazyflies["target"].ext_pose_count == 1, 1.0)
+        link.land(0.7)
+        assert wait_until(lambda: not sim.world.target.state.flying and sim.world.target.state.position[2] == 0.0, 4.0)
+        link.close()  # idempotent
+
+
+def test_streamed_velocity_then_notify_stop_hands_back_to_the_high_level_commander(tmp_path):
+    with (
+        running_sim(udp=False, roles=("target",)) as sim,
+        CflibLink(sim.service.simlink_uris["target"], cache_dir=tmp_path) as link,
+    ):
+        link.takeoff(0.4, 0.8)
+        assert wait_until(lambda: abs(sim.world.target.state.position[2] - 0.4) < 0.03, 3.0)
+        x0 = sim.world.target.state.position[0]
+        for _ in range(15):
+            link.send_velocity_setpoint([0.4, 0.0, 0.0], 0.0)
+            time.sleep(0.05)
+        assert sim.world.target.state.position[0] > x0 + 0.1
+        link.send_notify_setpoint_stop()
+        link.land(1.0)
+        assert wait_until(lambda: not sim.world.target.state.flying, 3.0)
+        assert sim.service.crazyflies["target"].state.name != "LOCKED"
+
+
+def test_parameter_errors_are_config_errors(tmp_path):
+    with (
+        running_sim(udp=False, roles=("target",)) as sim,
+        CflibLink(sim.service.simlink_uris["target"], cache_dir=tmp_path) as link,
+    ):
+        with pytest.raises(ConfigError, match=r"no parameter 'led\.nope'"):
+            link.set_param("led.nope", 1)
+        with pytest.raises(ConfigError, match="read-only"):
+            link.set_param("firmware.revision0", 1)
+        with pytest.raises(ConfigError, match="uint8"):
+            link.set_led_bitmask(256)
+        with pytest.raises(ConfigError, match="finite"):
+            link.takeoff(float("nan"), 1.0)
+
+
+def test_reconnects_use_the_toc_cache(tmp_path):
+    with running_sim(udp=False, roles=("target",)) as sim:
+        cf = sim.service.crazyflies["target"]
+        uri = sim.service.simlink_uris["target"]
+        with CflibLink(uri, cache_dir=tmp_path):
+            fetched = cf.toc_item_requests
+        assert fetched == len(cf.log_toc) + len(cf.param_toc)
+        assert len(list(tmp_path.glob("*.json"))) == 2  # log and param TOCs, under distinct CRCs
+        with CflibLink(uri, cache_dir=tmp_path):
+            assert cf.toc_item_requests == fetched  # nothing fetched again
+
+
+def test_open_times_out_where_nothing_answers(tmp_path):
+    before = cflib_threads()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:  # bound, so no ICMP: just silence
+        silent.bind(("127.0.0.1", 0))
+        link = CflibLink(f"udp://127.0.0.1:{silent.getsockname()[1]}", cache_dir=tmp_path)
+        started = time.monotonic()
+        with pytest.raises(LinkTimeout, match=r"udp://127.0.0.1:\d+ did not answer within 1 s"):
+            link.open(1.0)
+        assert time.monotonic() - started < 3.5  # the deadline plus cflib's own close
+    assert wait_until(lambda: cflib_threads() == before, 2.0), cflib_threads()
+
+
+def test_open_fails_fast_where_the_port_is_closed(tmp_path):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    started = time.monotonic()
+    with pytest.raises(LinkTimeout, match="connection refused"):
+        CflibLink(f"udp://127.0.0.1:{port}", cache_dir=tmp_path).open(5.0)
+    assert time.monotonic() - started < 4.0
+
+
+class DropFirstReplyProxy:
+    """A UDP relay between cflib and a simulated Crazyflie that loses the drone's first reply.
+
+    Stock cflib never resends the link-source request over UDP, so one lost datagram stalls its connect.
+    """
+
+    def __init__(self, server_port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.upstream = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.upstream.connect(("127.0.0.1", server_port))
+        self.upstream.settimeout(0.1)
+        self.client = None
+        self.dropped = 0
+        self.stop = threading.Event()
+        self.threads = [
+            threading.Thread(target=self._up, daemon=True),
+            threading.Thread(target=self._down, daemon=True),
+        ]
+        for t in self.threads:
+            t.start()
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def _up(self):
+        while not self.stop.is_set():
+            try:
+                data, self.client = self.sock.recvfrom(64)
+                self.upstream.send(data)
+            except OSError:
+                pass
+
+    def _down(self):
+        while not self.stop.is_set():
+            try:
+                data = self.upstream.recv(64)
+            except OSError:
+                continue
+            if self.dropped == 0:
+                self.dropped = 1
+                continue
+            if self.client is not None:
+                self.sock.sendto(data, self.client)
+
+    def close(self):
+        self.stop.set()
+        for t in self.threads:
+            t.join(1.0)
+        self.sock.close()
+        self.upstream.close()
+
+
+def test_open_times_out_when_the_first_reply_is_lost(tmp_path):
+    with running_sim(roles=("target",)) as sim:
+        before = cflib_threads()
+        proxy = DropFirstReplyProxy(sim.service.servers["target"].port)
+        try:
+            started = time.monotonic()
+            with pytest.raises(LinkTimeout, match="did not answer within 1 s"):
+                CflibLink(f"udp://127.0.0.1:{proxy.port}", cache_dir=tmp_path).open(1.0)
+            assert time.monotonic() - started < 3.5
+            assert proxy.dropped == 1
+        finally:
+            proxy.close()
+        assert wait_until(lambda: cflib_threads() == before, 2.0), cflib_threads()
+
+
+def test_stale_state_is_a_timeout_and_a_dead_link_is_lost(tmp_path):
+    with running_sim(roles=("target",)) as sim:
+        link = CflibLink(sim.service.endpoints()["target"], cache_dir=tmp_path, stale_after_s=0.3)
+        link.open(5.0)
+        try:
+            link.state()
+            sim.runtime.stop()  # the firmware stops logging (the link itself stays up)
+            assert wait_until(lambda: _raises(link.state, LinkTimeout), 1.5)
+            sim.runtime.start()
+            assert wait_until(lambda: not _raises(link.state, LinkTimeout), 1.5)
+            sim.service.servers["target"].stop()  # the drone is gone
+            assert wait_until(lambda: _raises(link.state, LinkLost), 3.0)
+            with pytest.raises(LinkLost, match="lost the link to Crazyflie at udp://"):
+                link.set_led_bitmask(0x80)
+            with pytest.raises(LinkLost):
+                link.send_position_setpoint([0, 0, 0.5], 0.0)
+            assert not link.stats().connected
+        finally:
+            link.close()
+            link.close()
+
+
+def _raises(fn, error) -> bool:
+    try:
+        fn()
+    except error:
+        return True
+    return False
+
+
+def test_low_battery_is_visible(tmp_path):
+    configs = {"target": SimCrazyflieConfig(battery_charge=0.02)}
+    with (
+        running_sim(udp=False, roles=("target",), configs=configs) as sim,
+        CflibLink(sim.service.simlink_uris["target"], cache_dir=tmp_path) as link,
+    ):
+        assert link.state().battery_v < 3.2
+
+
+def test_arming_a_brushless_and_refusal_once_locked(tmp_path):
+    configs = {"target": SimCrazyflieConfig(require_arming=True)}
+    with (
+        running_sim(udp=False, roles=("target",), configs=configs) as sim,
+        CflibLink(sim.service.simlink_uris["target"], cache_dir=tmp_path) as link,
+    ):
+        assert not link.state().supervisor & 0b10
+        link.takeoff(0.5, 1.0)  # not armed: the motors stay off
+        assert not wait_until(lambda: sim.world.target.state.flying, 0.3)
+        link.arm()
+        assert link.state().supervisor & 0b10
+        link.arm(False)
+        assert not link.state().supervisor & 0b10
+        link._live().supervisor.send_emergency_stop()
+        assert wait_until(lambda: link.state().is_locked_or_crashed, 1.0)
+        with pytest.raises(DroneRefused, match="refused to arm: it is locked"):
+            link.arm()
+
+
+def test_leaving_on_an_error_lands_first(tmp_path):
+    with running_sim(udp=False, roles=("target",)) as sim:
+        with (
+            pytest.raises(RuntimeError, match="boom"),
+            CflibLink(sim.service.simlink_uris["target"], cache_dir=tmp_path) as link,
+        ):
+            link.takeoff(0.5, 0.8)
+            assert wait_until(lambda: sim.world.target.state.position[2] > 0.45, 3.0)
+            raise RuntimeError("boom")
+        cf = sim.service.crazyflies["target"]
+        assert sim.world.target.state.position[2] == 0.0 and cf.state.name != "LOCKED"
+        assert cf._falling_vz is None  # landed, not dropped
