@@ -25,6 +25,7 @@ import numpy as np
 
 from cfkit.geometry.transforms import quat_to_euler, quat_to_matrix
 from cfkit.sim.cf_log import LogBlocks
+from cfkit.sim.cf_params import ParamStore
 from cfkit.sim.cf_planner import Segment, wrap_angle
 from cfkit.sim.cf_state import Battery, Estimator
 from cfkit.sim.cf_toc import LogVar, ParamVar, Toc
@@ -35,14 +36,12 @@ from cfkit.sim.crtp import (
     LOG_UINT16,
     MAX_PAYLOAD,
     PARAM_FLOAT,
-    PARAM_TYPES,
     PARAM_UINT8,
     PARAM_UINT16,
     PARAM_UINT32,
     Port,
     build,
     decompress_quaternion,
-    pack_value,
     parse,
 )
 from cfkit.sim.dynamics import GRAVITY_M_S2, DroneDynamics
@@ -107,13 +106,6 @@ HL_TAKEOFF_VEL, HL_LAND_VEL, HL_GO_TO_2 = 9, 10, 12
 
 LOC_EMERGENCY_STOP, LOC_EMERGENCY_STOP_WATCHDOG, LOC_EXT_POSE, LOC_EXT_POSE_PACKED = 3, 4, 8, 9
 
-# misc channel (2:3) commands, `param.h`
-MISC_SETBYNAME, MISC_VALUE_UPDATED, MISC_GET_EXTENDED_TYPE, MISC_PERSISTENT_STORE = 0, 1, 2, 3
-MISC_PERSISTENT_GET_STATE, MISC_PERSISTENT_CLEAR, MISC_GET_DEFAULT_VALUE = 4, 5, 6
-MISC_GET_EXTENDED_TYPE_V2, MISC_GET_DEFAULT_VALUE_V2 = 7, 8
-EXTENDED_PERSISTENT = 1
-
-
 @dataclass(frozen=True)
 class SimCrazyflieConfig:
     """How a simulated Crazyflie is built.
@@ -177,8 +169,8 @@ class SimCrazyflie:
         self.toc_item_requests = 0  # TOC entries fetched by clients (a client with a TOC cache fetches none)
         self.log_toc = Toc(self._log_vars())
         self.param_toc = Toc(self._param_vars())
+        self.params = ParamStore(self.param_toc)
         self.log_blocks = LogBlocks(self.log_toc)
-        self._eeprom: dict[int, float] = {}
         with self.lock:
             self._boot()
 
@@ -192,11 +184,8 @@ class SimCrazyflie:
         self.battery = Battery(charge=float(np.clip(cfg.battery_charge, 0.0, 1.0)),
                                flight_time_s=cfg.battery_flight_time_s)
         self.estimator = Estimator(self._rng, cfg.estimate_noise_m)
-        self.params: dict[int, float] = {}
-        for i, p in enumerate(self.param_toc.entries):
-            self.params[i] = self._eeprom.get(i, p.default)
-        if self.role == "target":
-            self.params[self.param_toc.id_of("led.bitmask")] = self.world.led_bitmask
+        # The target's led.bitmask starts as the world's LEDs, so that the two always agree.
+        self.params.boot({"led.bitmask": self.world.led_bitmask} if self.role == "target" else None)
         self.log_blocks.reset()
         self.armed = False
         self._auto_arm_pending = not cfg.require_arming
@@ -330,7 +319,7 @@ class SimCrazyflie:
     def param(self, full_name: str) -> float:
         """Current value of a parameter (simulator-side inspection, e.g. in tests)."""
         with self.lock:
-            return self.params[self.param_toc.id_of(full_name)]
+            return self.params[full_name]
 
     # ------------------------------------------------------------------ param side effects
 
@@ -344,10 +333,10 @@ class SimCrazyflie:
 
     def _on_reset_estimation(self, value: float) -> None:
         if value:
-            ids = [self.param_toc.id_of(f"kalman.initial{a}") for a in "XYZ"]
-            self.estimator.reset(self.dynamics.position, np.array([self.params[i] for i in ids]))
+            initial = np.array([self.params[f"kalman.initial{axis}"] for axis in "XYZ"])
+            self.estimator.reset(self.dynamics.position, initial)
             # The Kalman task clears the flag itself (without telling the client), as `estimator_kalman.c` does.
-            self.params[self.param_toc.id_of("kalman.resetEstimation")] = 0
+            self.params.set_quietly("kalman.resetEstimation", 0)
             self._refresh_estimate()
 
     # ------------------------------------------------------------------ receive: bytes in, replies out
@@ -433,85 +422,7 @@ class SimCrazyflie:
     def _param(self, channel: int, data: bytes) -> list:
         if channel == 0:
             return [(Port.PARAM, 0, reply)] if (reply := self._toc_reply(self.param_toc, data, log=False)) else []
-        if channel == 1:  # read
-            ident = struct.unpack_from("<H", data)[0]
-            p = self.param_toc.get(ident)
-            if p is None:
-                return [(Port.PARAM, 1, struct.pack("<HB", ident, errno.ENOENT))]
-            return [(Port.PARAM, 1, struct.pack("<HB", ident, 0) + pack_value(p.fmt, self.params[ident]))]
-        if channel == 2:  # write: the echo is how cflib learns the new value
-            ident = struct.unpack_from("<H", data)[0]
-            p = self.param_toc.get(ident)
-            if p is None:
-                return [(Port.PARAM, 2, struct.pack("<HB", ident, errno.ENOENT))]
-            if p.readonly:
-                return []
-            value = struct.unpack_from(p.fmt, data, 2)[0]
-            self._write_param(ident, value)
-            return [(Port.PARAM, 2, data)]
-        if channel == 3:
-            return self._param_misc(data)
-        return []
-
-    def _write_param(self, ident: int, value: float) -> None:
-        p = self.param_toc.entries[ident]
-        self.params[ident] = value
-        if p.on_write is not None:
-            p.on_write(value)
-
-    def _param_misc(self, data: bytes) -> list:
-        cmd = data[0]
-        if cmd == MISC_SETBYNAME:
-            parts = data[1:].split(b"\0", 2)
-            group, name, rest = parts[0], parts[1], parts[2]
-            naming = group + b"\0" + name + b"\0"
-            err = self._set_by_name(group.decode("ascii", "replace"), name.decode("ascii", "replace"), rest)
-            return [(Port.PARAM, 3, bytes([cmd]) + naming + bytes([err]))]
-        ident = struct.unpack_from("<H", data, 1)[0]
-        p = self.param_toc.get(ident)
-        head = data[:3]
-        if cmd in (MISC_GET_EXTENDED_TYPE, MISC_GET_EXTENDED_TYPE_V2):
-            ext = EXTENDED_PERSISTENT if p is not None and p.persistent else 0
-            if cmd == MISC_GET_EXTENDED_TYPE:
-                return [(Port.PARAM, 3, head + bytes([ext]))]
-            return [(Port.PARAM, 3, head + (bytes([0, ext]) if p is not None else bytes([errno.ENOENT])))]
-        if cmd in (MISC_GET_DEFAULT_VALUE, MISC_GET_DEFAULT_VALUE_V2):
-            if p is None or p.readonly:
-                return [(Port.PARAM, 3, head + bytes([errno.ENOENT]))]
-            value = pack_value(p.fmt, p.default)
-            return [(Port.PARAM, 3, head + (bytes([0]) + value if cmd == MISC_GET_DEFAULT_VALUE_V2 else value))]
-        if cmd == MISC_PERSISTENT_STORE:
-            if p is None or not p.persistent:
-                return [(Port.PARAM, 3, head + bytes([errno.ENOENT]))]
-            self._eeprom[ident] = self.params[ident]
-            return [(Port.PARAM, 3, head + bytes([0]))]
-        if cmd == MISC_PERSISTENT_CLEAR:
-            if p is None or not p.persistent:
-                return [(Port.PARAM, 3, head + bytes([errno.ENOENT]))]
-            self._eeprom.pop(ident, None)
-            return [(Port.PARAM, 3, head + bytes([0]))]
-        if cmd == MISC_PERSISTENT_GET_STATE:
-            if p is None or not p.persistent:
-                return [(Port.PARAM, 3, head + bytes([errno.ENOENT]))]
-            default = pack_value(p.fmt, p.default)
-            if ident in self._eeprom:
-                return [(Port.PARAM, 3, head + bytes([1]) + default + pack_value(p.fmt, self._eeprom[ident]))]
-            return [(Port.PARAM, 3, head + bytes([0]) + default)]
-        return []
-
-    def _set_by_name(self, group: str, name: str, rest: bytes) -> int:
-        try:
-            ident = self.param_toc.id_of(f"{group}.{name}")
-        except KeyError:
-            return errno.ENOENT
-        p = self.param_toc.entries[ident]
-        if p.readonly:
-            return errno.EACCES
-        if not rest or rest[0] & 0x0F != p.type_code or rest[0] & 0x0F not in PARAM_TYPES:
-            return errno.EINVAL
-        value = struct.unpack_from(p.fmt, rest, 1)[0]
-        self._write_param(ident, value)
-        return 0
+        return [(Port.PARAM, ch, payload) for ch, payload in self.params.handle(channel, data)]
 
     # ------------------------------------------------------------------ setpoints
 
@@ -653,11 +564,11 @@ class SimCrazyflie:
         return [(Port.SETPOINT_HL, 0, head + bytes([err]))]
 
     def _in_group(self, mask: int) -> bool:
-        return mask == 0 or bool(mask & int(self.params[self.param_toc.id_of("hlCommander.groupmask")]))
+        return mask == 0 or bool(mask & int(self.params["hlCommander.groupmask"]))
 
     def _hl_command(self, cmd: int, data: bytes) -> int:
         if cmd == HL_SET_GROUP_MASK:
-            self.params[self.param_toc.id_of("hlCommander.groupmask")] = data[1]
+            self.params.set_quietly("hlCommander.groupmask", data[1])
             return 0
         known = (HL_STOP, HL_GO_TO, HL_TAKEOFF_2, HL_LAND_2, HL_TAKEOFF_VEL, HL_LAND_VEL, HL_GO_TO_2)
         if cmd not in known:
@@ -774,7 +685,7 @@ class SimCrazyflie:
         if quaternion is not None and np.all(np.isfinite(quaternion)) and np.linalg.norm(quaternion) > 0:
             self.ext_quaternion = quaternion / np.linalg.norm(quaternion)
         self.ext_pose_count += 1
-        std = self.params[self.param_toc.id_of("locSrv.extPosStdDev")]
+        std = self.params["locSrv.extPosStdDev"]
         self.estimator.external_position(position, self.dynamics.position, std, self.world.time_s)
 
     def _supervisor(self, channel: int, data: bytes) -> list:
@@ -980,15 +891,14 @@ class SimCrazyflie:
         if self.state == S.READY_TO_FLY:
             if self.is_flying:
                 self._set_state(S.FLYING)
-            elif self.config.require_arming and since * 1000 > self.params[self.param_toc.id_of(
-                    "supervisor.prefltTimeout")]:
+            elif self.config.require_arming and since * 1000 > self.params["supervisor.prefltTimeout"]:
                 self._request_arming(False)  # armed but never took off: disarm, as the firmware does
         elif self.state == S.FLYING and not self.is_flying:
             self._set_state(S.LANDED)
         elif self.state == S.LANDED:
             if self.is_flying:
                 self._set_state(S.FLYING)
-            elif since * 1000 > self.params[self.param_toc.id_of("supervisor.landedTimeout")]:
+            elif since * 1000 > self.params["supervisor.landedTimeout"]:
                 # Reset: disarm; an auto-arming Crazyflie arms again once the checks pass.
                 self.armed = False
                 self._auto_arm_pending = not self.config.require_arming

@@ -125,6 +125,10 @@ def stock_cflib_flight(uri: str, cache_dir: str, world: SimWorld | None = None) 
         cf.param.set_value("led.bitmask", 0x9B)
         assert echoed.wait(2.0)
         assert cf.param.get_value("led.bitmask") == str(0x9B)
+        read_back = threading.Event()
+        cf.param.add_update_callback(group="led", name="bitmask", cb=lambda name, value: read_back.set())
+        cf.param.request_param_update("led.bitmask")  # a fresh 2:1 read from the drone, not cflib's cached echo
+        assert read_back.wait(2.0) and cf.param.get_value("led.bitmask") == str(0x9B)
         if world is not None:
             assert world.led_bitmask == 0x9B
 

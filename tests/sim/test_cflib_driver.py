@@ -100,3 +100,17 @@ def test_stopping_the_simulator_loses_the_connection(tmp_path):
 def test_cflib_link_on_an_unknown_simulated_name_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="no simulated Crazyflie named 'ghost'"):
         CflibLink("simlink://ghost", cache_dir=tmp_path).open(3.0)
+
+
+@pytest.mark.slow
+def test_cflibs_own_reset_estimator_converges(tmp_path):
+    # cflib's helper logs the variances every 500 ms and wants 10 calm samples: at least 5 s.
+    from cflib.utils.reset_estimator import reset_estimator
+
+    init_cflib()
+    with (
+        running_sim(udp=False, roles=("target",)) as sim,
+        SyncCrazyflie(sim.service.simlink_uris["target"], cf=Crazyflie(rw_cache=str(tmp_path))) as scf,
+    ):
+        scf.wait_for_params()
+        run_with_deadline(lambda: reset_estimator(scf), 15)
