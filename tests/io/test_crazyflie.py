@@ -270,3 +270,21 @@ def test_leaving_on_an_error_lands_first(tmp_path):
         cf = sim.service.crazyflies["target"]
         assert sim.world.target.state.position[2] == 0.0 and cf.state.name != "LOCKED"
         assert cf._falling_vz is None  # landed, not dropped
+
+
+def test_a_parameter_write_without_echo_times_out(tmp_path):
+    from cfkit.sim import cflib_driver
+    from cfkit.sim.link_faults import LinkFaults
+
+    with running_sim(udp=False, roles=("target",)) as sim:
+        uri = sim.service.simlink_uris["target"]
+        link = CflibLink(uri, cache_dir=tmp_path)
+        link.open(5.0)
+        try:
+            cflib_driver.set_faults(uri, LinkFaults(loss=1.0, arq=False))  # every packet vanishes; cflib resends
+            started = time.monotonic()
+            with pytest.raises(LinkTimeout, match=r"parameter led\.bitmask.*did not answer within 0.5 s"):
+                link.set_param("led.bitmask", 0x81, timeout_s=0.5)
+            assert time.monotonic() - started < 1.0
+        finally:
+            link.close()

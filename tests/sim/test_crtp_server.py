@@ -92,7 +92,7 @@ def test_latency_shows_in_cflibs_link_statistics(tmp_path):
         CflibLink(sim.service.endpoints()["target"], cache_dir=tmp_path) as link,
     ):
         assert wait_until(lambda: link.stats().latency_ms == link.stats().latency_ms, 3.0)  # not NaN
-        assert 9.5 < link.stats().latency_ms < 40  # two ways of 5 ms
+        assert 9.5 < link.stats().latency_ms < 60  # two ways of 5 ms (a p95: scheduling jitter shows)
 
 
 def test_stopping_the_server_loses_the_connection(tmp_path):
