@@ -55,12 +55,13 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import demo, recordings, sim, split
+    from cfkit.cli import demo, learn, recordings, sim, split
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
     recordings.register(app)
     split.register(app)
+    learn.register(app)
 
 
 _register()

@@ -1,8 +1,8 @@
 """Target maps and the two loss terms of the paper (section III).
 
-- Target map q: a disk of radius 4 px (at 320 px; scaled with the image) with a soft edge around the target
-  point, at input resolution, averaged down to the output grid (so an output cell holds the fraction of its
-  8 x 8 pixels the disk covers).
+- Target map q: a disk of radius 4 px with a soft edge around the target point, at input resolution (whatever
+  the image size: the output cells are 8 x 8 input pixels at any size), averaged down to the output grid (so
+  an output cell holds the fraction of its pixels the disk covers, up to about 0.8).
 - `L_task` = mean over cells of (sigmoid(q_logits) - q)^2, over the position-labelled samples of the batch,
   normalised by their count.
 - `L_pretext` = BCE(mean over cells of sigmoid(l_logits), l), over the samples whose LED state is known,
@@ -20,7 +20,7 @@ import torch.nn.functional as F
 
 from cfkit.learn.model import STRIDE
 
-DISK_RADIUS_PX_AT_320 = 4.0
+DISK_RADIUS_PX = 4.0
 DISK_EDGE_PX = 1.0  # width of the soft edge (tanh scale), px at input resolution
 
 
@@ -29,7 +29,7 @@ def target_maps(u: torch.Tensor, v: torch.Tensor, height: int, width: int, strid
 
     A NaN point (target position unknown or absent) gives an all-zero map.
     """
-    radius = DISK_RADIUS_PX_AT_320 * width / 320.0
+    radius = DISK_RADIUS_PX
     ys = torch.arange(height, dtype=torch.float32)
     xs = torch.arange(width, dtype=torch.float32)
     du = (xs[None, None, :] - u[:, None, None].float()) ** 2

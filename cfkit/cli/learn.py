@@ -1,0 +1,101 @@
+"""`cfkit train` and `cfkit eval`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command(epilog="Example: cfkit train data/sim-mini --strategy ledp --labeled-fraction 0.3 --epochs 40 "
+                       "--out runs/ledp-30")(train)
+    app.command("eval", epilog="Example: cfkit eval runs/ledp-30 data/sim-mini")(evaluate)
+
+
+def train(
+    dataset: Path = typer.Argument(..., help="Dataset directory (from cfkit split)."),
+    strategy: str = typer.Option("ledp", "--strategy", help="ledp, bas, ub or dummy."),
+    lam: float = typer.Option(None, "--lambda", help="Pretext weight lambda (ledp; default 0.001)."),
+    labeled: int = typer.Option(None, "--labeled", help="Use N frames of T_l (seeded subsample)."),
+    labeled_fraction: float = typer.Option(None, "--labeled-fraction", help="Use this fraction of T_l (0.3: BAS-30, "
+                                                                            "LED-P-30)."),
+    epochs: int = typer.Option(200, "--epochs", help="Passes over the training frames (the paper: 200)."),
+    batch: int = typer.Option(64, "--batch", help="Mini-batch size."),
+    seed: int = typer.Option(0, "--seed", help="Seed of subsample, initialisation, batches, augmentation."),
+    device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
+    precision: str = typer.Option("bf16", "--precision", help="bf16 (autocast) or fp32."),
+    variant: str = typer.Option("reference", "--variant", help="Model variant: reference or paper."),
+    out: Path = typer.Option(None, "--out", help="Run directory to write (must not exist unless --resume)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its checkpoint."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the model's parameters and MACs per frame and "
+                                                          "the training set, then stop."),
+) -> None:
+    """Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
+    model.pt); Ctrl-C leaves a checkpoint that --resume continues."""
+    from rich.console import Console
+
+    from cfkit.errors import ConfigError
+    from cfkit.learn.train import TrainConfig, describe
+    from cfkit.learn.train import train as run_training
+
+    if out is None and not dry_run:
+        raise ConfigError("--out RUN is required")
+    config = TrainConfig(dataset=str(dataset), out=str(out or "dry-run"), strategy=strategy, lam=lam, labeled=labeled,
+                         labeled_fraction=labeled_fraction, epochs=epochs, batch=batch, seed=seed, device=device,
+                         precision=precision, variant=variant)
+    if dry_run:
+        info = describe(config)
+        typer.echo(f"model {info['variant']}: {info['parameters']:,} parameters, "
+                   f"{info['macs_per_frame'] / 1e6:.1f} M MACs per {info['image_size'][1]}x{info['image_size'][0]} "
+                   f"frame, output {info['output_size'][1]}x{info['output_size'][0]}")
+        typer.echo(f"{strategy}: {info['training_frames']} training frames ({info['labelled_frames']} position-"
+                   f"labelled), {info['batches_per_epoch']} batches x {info['epochs']} epochs, lambda {info['lambda']}, "
+                   f"learning rates {', '.join(f'{lr:g}' for lr in info['learning_rates'])}")
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[figures]}"),
+                  TimeRemainingColumn(), console=console, transient=True) as bar:
+        task = bar.add_task(f"{strategy} epoch 1/{epochs}", total=epochs, figures="")
+
+        def on_batch(b: int, per_epoch: int, figures: dict) -> None:
+            bar.update(task, completed=figures["epoch"] - 1 + b / per_epoch,
+                       description=f"{strategy} epoch {figures['epoch']}/{epochs}",
+                       figures=f"task {figures['loss_task']:.2e} pretext {figures['loss_pretext']:.3f} "
+                               f"{figures['samples_per_s']:.0f} samples/s")
+
+        path = run_training(config, resume=resume, on_batch=on_batch)
+    lines = (path / "metrics.jsonl").read_text().splitlines() if (path / "metrics.jsonl").exists() else []
+    last = json.loads(lines[-1]) if lines else None
+    summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {last['loss_pretext']:.3f}, " \
+              f"{last['samples_per_s']:.0f} samples/s" if last else ""
+    typer.echo(f"wrote {path}{summary}")
+
+
+def evaluate(
+    run: Path = typer.Argument(..., help="Run directory (from cfkit train)."),
+    dataset: Path = typer.Argument(..., help="Dataset directory."),
+    split: str = typer.Option("test", "--split", help="test (Q), T_l or T_u."),
+    decode: str = typer.Option("argmax", "--decode", help="argmax or barycenter."),
+) -> None:
+    """Compute the paper's metrics on a split: writes eval.json and predictions.npz into the run."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from cfkit.learn.evaluate import evaluate as run_eval
+
+    result = run_eval(run, dataset, split, decode)
+    table = Table("frames", "rho_u", "rho_v", "P30", "median error", "LED AUC", title=f"{run} on {split} ({decode})")
+
+    def row(name: str, r: dict) -> None:
+        table.add_row(f"{name} ({r['count']})", f"{r['rho_u']:.3f}", f"{r['rho_v']:.3f}", f"{r['p30']:.1%}",
+                      f"{r['median_error_px']:.1f} px", f"{r['led_auc']:.3f}")
+
+    row("all", result)
+    for name, sub in result["subsets"].items():
+        if sub["count"]:
+            row(name, sub)
+    Console().print(table)

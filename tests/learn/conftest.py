@@ -1,0 +1,17 @@
+from pathlib import Path
+
+import pytest
+
+from cfkit.dataset.build import build_dataset
+from cfkit.dataset.recipe import SplitConfig
+from cfkit.sim.generate import GenerateConfig, generate
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """A tiny simulated dataset: 4 short sequences in the office, 96x96, every training frame labelled."""
+    root = tmp_path_factory.mktemp("tiny")
+    generate(GenerateConfig(out=root / "rec", sequences=4, duration_s=8.0, fps=10.0, seed=2,
+                            environments=("office",), led_mode="toggle"))
+    result = build_dataset([root / "rec"], SplitConfig(name="tiny", labeled=120, size=96, seed=0), root / "ds")
+    return result.path

@@ -1,0 +1,155 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from cfkit.cli import main
+from cfkit.errors import ConfigError, InputError, OutputExists
+from cfkit.learn.evaluate import evaluate, metrics_of
+from cfkit.learn.train import TrainConfig, train
+
+
+def config(dataset, out, **kw):
+    return TrainConfig(dataset=str(dataset), out=str(out), **{"epochs": 2, "seed": 0, **kw})
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_dataset, tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    bas = train(config(tiny_dataset, root / "bas", strategy="bas", epochs=60))
+    dummy = train(config(tiny_dataset, root / "dummy", strategy="dummy"))
+    return {"bas": bas, "dummy": dummy, "root": root}
+
+
+def test_tiny_training_beats_dummy_twice_over(trained, tiny_dataset):
+    bas = evaluate(trained["bas"], tiny_dataset)
+    dummy = evaluate(trained["dummy"], tiny_dataset)
+    assert bas["count"] == dummy["count"] > 50
+    assert bas["p30"] >= 2 * dummy["p30"] and bas["p30"] > 0.3, (bas["p30"], dummy["p30"])
+
+
+def test_run_directory_contract(trained):
+    run = trained["bas"]
+    config_json = json.loads((run / "config.json").read_text())
+    assert config_json["variant"] == "reference" and config_json["image_size"] == [96, 96]
+    assert len(config_json["dataset_manifest_sha256"]) == 64 and config_json["train"]["epochs"] == 60
+    state = torch.load(run / "model.pt", weights_only=True)
+    assert "layers.0.weight" in state
+    lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [m["epoch"] for m in lines] == list(range(1, 61))
+    assert {"loss", "loss_task", "loss_pretext", "lr", "samples_per_s"} <= set(lines[0])
+    assert lines[-1]["loss_task"] < lines[0]["loss_task"]
+
+
+def test_eval_figures_equal_those_recomputed_from_predictions(trained, tiny_dataset):
+    result = evaluate(trained["bas"], tiny_dataset)
+    with np.load(trained["bas"] / "predictions.npz") as p:
+        predictions = {k: p[k] for k in p.files}
+    assert set(predictions) >= {"u", "v", "u_hat", "v_hat", "led", "led_prob", "sequence", "index"}
+    again = metrics_of(predictions, 96, json.loads((tiny_dataset / "manifest.json").read_text())["exposures"])
+    for key in ("rho_u", "rho_v", "p30", "median_error_px", "led_auc", "count"):
+        assert again[key] == pytest.approx(result[key], nan_ok=True)
+    by_hand = np.mean(np.hypot(predictions["u_hat"] - predictions["u"], predictions["v_hat"] - predictions["v"])[
+        predictions["visible"]] < 30 * 96 / 320)
+    assert result["p30"] == pytest.approx(by_hand)
+    assert set(result["subsets"]) >= {"led_on", "led_off"}
+    assert json.loads((trained["bas"] / "eval.json").read_text())["p30"] == result["p30"]
+
+
+def test_resume_continues_from_the_checkpoint(tiny_dataset, tmp_path):
+    full = train(config(tiny_dataset, tmp_path / "full", strategy="ledp", epochs=4))
+    partial = config(tiny_dataset, tmp_path / "partial", strategy="ledp", epochs=4)
+    calls = []
+
+    def stop_in_epoch_three(batch, per_epoch, figures):
+        calls.append(figures["epoch"])
+        if figures["epoch"] == 3:
+            raise KeyboardInterrupt
+
+    from cfkit.errors import Interrupted
+
+    with pytest.raises(Interrupted, match="--resume"):
+        train(partial, on_batch=stop_in_epoch_three)
+    assert len((tmp_path / "partial" / "metrics.jsonl").read_text().splitlines()) == 2
+    train(partial, resume=True)
+    a = torch.load(full / "model.pt", weights_only=True)
+    b = torch.load(tmp_path / "partial" / "model.pt", weights_only=True)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)  # the same run as without the stop
+    epochs = [json.loads(x)["epoch"] for x in (tmp_path / "partial" / "metrics.jsonl").read_text().splitlines()]
+    assert epochs == [1, 2, 3, 4]
+
+
+def test_bad_inputs(tiny_dataset, tmp_path, trained):
+    with pytest.raises(OutputExists):
+        train(config(tiny_dataset, trained["bas"], strategy="bas"))
+    broken = tmp_path / "broken"
+    shutil.copytree(tiny_dataset, broken)
+    (broken / "labels.npz").unlink()
+    with pytest.raises(InputError, match="labels.npz is missing"):
+        train(config(broken, tmp_path / "r1"))
+    old = tmp_path / "old"
+    shutil.copytree(tiny_dataset, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    manifest["format_version"] = 0
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(InputError, match="format version 0"):
+        train(config(old, tmp_path / "r2"))
+    no_tl = tmp_path / "no-tl"
+    shutil.copytree(tiny_dataset, no_tl)
+    with np.load(no_tl / "labels.npz") as z:
+        labels = {k: z[k] for k in z.files}
+    labels["split"] = np.where(labels["split"] == 0, 1, labels["split"]).astype(np.uint8)
+    np.savez(no_tl / "labels.npz", **labels)
+    with pytest.raises(InputError, match="no T_l"):
+        train(config(no_tl, tmp_path / "r3"))
+    corrupt = tmp_path / "corrupt"
+    shutil.copytree(trained["bas"], corrupt)
+    (corrupt / "model.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="corrupt or incompatible weights"):
+        evaluate(corrupt, tiny_dataset)
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="no CUDA GPU"):
+            train(config(tiny_dataset, tmp_path / "r4", device="cuda"))
+    with pytest.raises(ConfigError, match="unknown strategy"):
+        config(tiny_dataset, tmp_path / "r5", strategy="magic")
+    with pytest.raises(ConfigError, match="applies to ledp only"):
+        config(tiny_dataset, tmp_path / "r6", strategy="bas", lam=0.1)
+
+
+def test_image_size_the_model_cannot_take_and_mismatched_eval(tiny_dataset, tmp_path, trained):
+    odd = tmp_path / "odd"
+    shutil.copytree(tiny_dataset, odd)
+    images = np.load(odd / "images.npy")
+    np.save(odd / "images.npy", np.ascontiguousarray(images[:, :, :90]))
+    with pytest.raises(InputError, match="multiples of 8"):
+        train(config(odd, tmp_path / "r"))
+    with pytest.raises(InputError, match="trained on 96x96"):
+        evaluate(trained["bas"], odd)
+
+
+def run(capsys, *args):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_train_dry_run_eval_and_errors(capsys, tiny_dataset, tmp_path, trained):
+    code, out, _ = run(capsys, "train", tiny_dataset, "--strategy", "ledp", "--labeled-fraction", "0.3", "--dry-run")
+    assert code == 0 and "21,802 parameters" in out and "M MACs" in out and "36 position-labelled" in out
+    code, out, _ = run(capsys, "train", tiny_dataset, "--strategy", "bas", "--epochs", "1", "--out", tmp_path / "cli")
+    assert code == 0 and (tmp_path / "cli" / "model.pt").is_file()
+    code, out, _ = run(capsys, "eval", trained["bas"], tiny_dataset)
+    assert code == 0 and "P30" in out and "led_on" in out
+    for args, message in [
+        (["train", tiny_dataset, "--device", "cuda", "--out", tmp_path / "x"], "no CUDA GPU"),
+        (["train", tmp_path / "missing", "--out", tmp_path / "y"], "not a dataset directory"),
+        (["eval", tmp_path / "missing", tiny_dataset], "not a run directory"),
+        (["train", tiny_dataset, "--precision", "fp8", "--out", tmp_path / "z"], "--precision"),
+    ]:
+        if "cuda" in args and torch.cuda.is_available():
+            continue
+        code, _, err = run(capsys, *args)
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (args, err)
