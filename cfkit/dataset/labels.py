@@ -14,6 +14,7 @@ The simulator's `/sim/ground_truth` is read only to check these labels, never to
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,7 +53,7 @@ class SequenceData:
     sha256: str
     metadata: dict[str, str]
     truncated: bool
-    calibration: CameraCalibration
+    calibration: CameraCalibration | None
     T_body_camera: Transform
     capture_ns: np.ndarray
     frame_ids: np.ndarray
@@ -77,15 +78,35 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def read_sequence(path: str | Path) -> SequenceData:
+# The topics a label needs: `cfkit split` refuses a recording without any of them.
+LABEL_TOPICS = (rec.TOPIC_IMAGE, rec.pose_topic("target"), rec.pose_topic("observer"), rec.TOPIC_LED,
+                rec.TOPIC_CALIBRATION, rec.TOPIC_TF)
+
+
+def read_sequence(
+    path: str | Path,
+    images: bool = True,
+    required: tuple[str, ...] = LABEL_TOPICS,
+    checksum: bool = True,
+) -> SequenceData:
     """Read everything `cfkit split` needs from a recording (a cut-off file is read up to its break).
 
+    Args:
+        path: the recording.
+        images: also read the camera frames (with their capture times and frame ids); without them only the
+            small topics are read (poses, LED commands, calibration, extrinsics), so a caller can stream the
+            frames itself without holding them in memory (`cfkit replay`).
+        required: topics whose absence is an error. A missing optional topic leaves its field empty (no pose
+            samples, no LED commands), or `None` for the calibration; missing extrinsics fall back to the
+            metadata's `T_body_camera`, then to the identity.
+        checksum: compute the file's sha256 (`SequenceData.sha256` is empty otherwise).
+
     Raises:
-        InputError: not a recording, or a topic of the contract that labels need is missing.
+        InputError: not a recording, or a required topic is missing.
     """
     recording = open_recording(path)
     path = recording.path
-    images, capture, frame_ids = [], [], []
+    frames, capture, frame_ids = [], [], []
     poses: dict[str, list] = {"target": [], "observer": []}
     leds: list[tuple[int, int, int]] = []
     truth: dict[int, tuple[float, float, bool, int]] = {}
@@ -93,7 +114,9 @@ def read_sequence(path: str | Path) -> SequenceData:
     size = None
     bad = 0
     pose_topics = {rec.pose_topic(body): body for body in poses}
-    wanted = [rec.TOPIC_IMAGE, *pose_topics, rec.TOPIC_LED, rec.TOPIC_GROUND_TRUTH, rec.TOPIC_CALIBRATION, rec.TOPIC_TF]
+    wanted = [*pose_topics, rec.TOPIC_LED, rec.TOPIC_GROUND_TRUTH, rec.TOPIC_CALIBRATION, rec.TOPIC_TF]
+    if images:
+        wanted.append(rec.TOPIC_IMAGE)
     for message in recording.messages(wanted):
         topic = message.topic
         if topic == rec.TOPIC_IMAGE:
@@ -105,7 +128,7 @@ def read_sequence(path: str | Path) -> SequenceData:
                 bad += 1
                 continue
             pixels = np.frombuffer(image.data, np.uint8).reshape(image.height, image.step)[:, : image.width]
-            images.append(pixels)
+            frames.append(pixels)
             capture.append(message.publish_time_ns)
             frame_ids.append(message.sequence)
         elif topic in pose_topics:
@@ -124,35 +147,51 @@ def read_sequence(path: str | Path) -> SequenceData:
             candidate = FrameTransform.FromString(message.data)
             if candidate.child_frame_id == rec.CAMERA_FRAME:
                 tf_msg = candidate
-    missing = [t for t, ok in ((rec.TOPIC_IMAGE, images), (rec.pose_topic("target"), poses["target"]),
-                               (rec.pose_topic("observer"), poses["observer"]), (rec.TOPIC_LED, leds),
-                               (rec.TOPIC_CALIBRATION, calibration_msg), (rec.TOPIC_TF, tf_msg)) if not ok]
+    found = {rec.TOPIC_IMAGE: bool(frames) or not images, rec.pose_topic("target"): bool(poses["target"]),
+             rec.pose_topic("observer"): bool(poses["observer"]), rec.TOPIC_LED: bool(leds),
+             rec.TOPIC_CALIBRATION: calibration_msg is not None, rec.TOPIC_TF: tf_msg is not None}
+    missing = [t for t in required if not found.get(t, True)]
     if missing:
         raise InputError(path, f"missing topic {', '.join(missing)} (cfkit split needs the camera, both drones' "
-                               "poses, the LED commands, the calibration and /tf)")
-    K = np.array(calibration_msg.K).reshape(3, 3)
-    calibration = CameraCalibration(calibration_msg.width, calibration_msg.height, K[0, 0], K[1, 1], K[0, 2],
-                                    K[1, 2], tuple(list(calibration_msg.D)[:5]))
-    if size != (calibration.height, calibration.width):
-        raise InputError(path, f"images are {size[1]}x{size[0]} but the calibration is for "
-                               f"{calibration.width}x{calibration.height}")
-    t, r = tf_msg.translation, tf_msg.rotation
-    T_body_camera = Transform.from_pose([t.x, t.y, t.z], [r.x, r.y, r.z, r.w])
+                               "poses, the LED commands, the calibration and /tf)" if required == LABEL_TOPICS
+                         else f"missing topic {', '.join(missing)}")
+    calibration = None
+    if calibration_msg is not None:
+        K = np.array(calibration_msg.K).reshape(3, 3)
+        calibration = CameraCalibration(calibration_msg.width, calibration_msg.height, K[0, 0], K[1, 1], K[0, 2],
+                                        K[1, 2], tuple(list(calibration_msg.D)[:5]))
+        if size is not None and size != (calibration.height, calibration.width):
+            raise InputError(path, f"images are {size[1]}x{size[0]} but the calibration is for "
+                                   f"{calibration.width}x{calibration.height}")
     metadata = recording.metadata().get(rec.METADATA_NAME, {})
+    if tf_msg is not None:
+        t, r = tf_msg.translation, tf_msg.rotation
+        T_body_camera = Transform.from_pose([t.x, t.y, t.z], [r.x, r.y, r.z, r.w])
+    else:
+        T_body_camera = _metadata_extrinsics(metadata)
 
     def as_poses(samples: list) -> Poses:
-        array = np.array(sorted(samples), dtype=np.float64)
+        array = np.array(sorted(samples), dtype=np.float64).reshape(-1, 8)
         return Poses(array[:, 0].astype(np.int64), array[:, 1:4], array[:, 4:8])
 
     led_array = np.array(sorted(leds), dtype=np.int64).reshape(-1, 3)
     return SequenceData(
-        path=path, sha256=file_sha256(path), metadata=metadata, truncated=recording.truncated,
+        path=path, sha256=file_sha256(path) if checksum else "", metadata=metadata, truncated=recording.truncated,
         calibration=calibration, T_body_camera=T_body_camera, capture_ns=np.array(capture, np.int64),
-        frame_ids=np.array(frame_ids, np.int64), images=images,
+        frame_ids=np.array(frame_ids, np.int64), images=frames,
         poses={body: as_poses(samples) for body, samples in poses.items()},
         led_times_ns=led_array[:, 0], led_bitmasks=led_array[:, 1], led_shared=led_array[:, 2],
         ground_truth=truth, bad_images=bad,
     )
+
+
+def _metadata_extrinsics(metadata: dict[str, str]) -> Transform:
+    """The camera extrinsics of the `cfkit.sequence` metadata, or the identity when it has none."""
+    try:
+        data = json.loads(metadata["T_body_camera"])
+        return Transform.from_pose(data["translation"], data["quaternion_xyzw"])
+    except (KeyError, TypeError, ValueError):
+        return Transform.identity()
 
 
 def interpolate(poses: Poses, query_ns: np.ndarray, max_gap_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -163,6 +202,10 @@ def interpolate(poses: Poses, query_ns: np.ndarray, max_gap_ns: int) -> tuple[np
         or the two around the query are more than `max_gap_ns` apart (a gap is never bridged).
     """
     times = poses.times_ns
+    query_ns = np.asarray(query_ns, dtype=np.int64)
+    if len(times) == 0:  # no samples at all (a recording without this body): nothing is known
+        nan = np.full((len(query_ns), 3), np.nan)
+        return nan, np.full((len(query_ns), 4), np.nan), np.zeros(len(query_ns), bool)
     after = np.searchsorted(times, query_ns, side="left")
     exact = (after < len(times)) & (times[np.minimum(after, len(times) - 1)] == query_ns)
     before = np.where(exact, after, after - 1)  # an exact hit uses that sample alone
@@ -194,11 +237,13 @@ class FrameLabels:
 def led_labels(seq: SequenceData, guard_ns: int) -> np.ndarray:
     """Shared LED state at each frame, -1 within `guard_ns` of a switch (or before the first command)."""
     times = seq.led_times_ns
+    if len(times) == 0:
+        return np.full(len(seq.capture_ns), -1, np.int8)
     index = np.searchsorted(times, seq.capture_ns, side="right") - 1
     labels = np.where(index >= 0, seq.led_shared[np.clip(index, 0, None)], -1).astype(np.int8)
     # A switch is a command that differs from the one before; the first command counts too (what the LEDs
     # showed before it is unknown).
-    changed = np.concatenate([[True], np.diff(seq.led_bitmasks) != 0]) if len(times) else np.array([], bool)
+    changed = np.concatenate([[True], np.diff(seq.led_bitmasks) != 0])
     switches = times[changed]
     if len(switches):
         nearest = np.searchsorted(switches, seq.capture_ns)
