@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+from array import array
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,7 +32,7 @@ from cfkit.geometry.transforms import Transform, matrix_to_quat, quat_to_matrix,
 from cfkit.io import recording as rec
 from cfkit.io.proto.cfkit.ground_truth_pb2 import GroundTruth
 from cfkit.io.proto.cfkit.led_state_pb2 import LedState
-from cfkit.io.recording_reader import open_recording
+from cfkit.io.recording_reader import RecordedMessage, open_recording
 
 EXCLUDED_MOCAP_GAP = "mocap gap"
 EXCLUDED_BAD_IMAGE = "image not mono8 or of another size"
@@ -88,6 +90,7 @@ def read_sequence(
     images: bool = True,
     required: tuple[str, ...] = LABEL_TOPICS,
     checksum: bool = True,
+    visit: Mapping[str, Callable[[RecordedMessage], None]] | None = None,
 ) -> SequenceData:
     """Read everything `cfkit split` needs from a recording (a cut-off file is read up to its break).
 
@@ -100,6 +103,8 @@ def read_sequence(
             samples, no LED commands), or `None` for the calibration; missing extrinsics fall back to the
             metadata's `T_body_camera`, then to the identity.
         checksum: compute the file's sha256 (`SequenceData.sha256` is empty otherwise).
+        visit: further topics to read in the same pass, each with a function that gets its messages in file
+            order.
 
     Raises:
         InputError: not a recording, or a required topic is missing.
@@ -107,7 +112,9 @@ def read_sequence(
     recording = open_recording(path)
     path = recording.path
     frames, capture, frame_ids = [], [], []
-    poses: dict[str, list] = {"target": [], "observer": []}
+    # Compact buffers (8 bytes a value) instead of tuples (about 300 bytes a sample): an hour at 100 Hz is
+    # 720,000 samples.
+    poses: dict[str, tuple[array, array]] = {"target": (array("q"), array("d")), "observer": (array("q"), array("d"))}
     leds: list[tuple[int, int, int]] = []
     truth: dict[int, tuple[float, float, bool, int]] = {}
     calibration_msg = tf_msg = None
@@ -117,8 +124,12 @@ def read_sequence(
     wanted = [*pose_topics, rec.TOPIC_LED, rec.TOPIC_GROUND_TRUTH, rec.TOPIC_CALIBRATION, rec.TOPIC_TF]
     if images:
         wanted.append(rec.TOPIC_IMAGE)
+    visit = dict(visit or {})
+    wanted += [topic for topic in visit if topic not in wanted]
     for message in recording.messages(wanted):
         topic = message.topic
+        if topic in visit:
+            visit[topic](message)
         if topic == rec.TOPIC_IMAGE:
             image = RawImage.FromString(message.data)
             shape = (image.height, image.width)
@@ -134,7 +145,9 @@ def read_sequence(
         elif topic in pose_topics:
             pose = PoseInFrame.FromString(message.data).pose
             p, q = pose.position, pose.orientation
-            poses[pose_topics[topic]].append((message.publish_time_ns, p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+            times, values = poses[pose_topics[topic]]
+            times.append(message.publish_time_ns)
+            values.extend((p.x, p.y, p.z, q.x, q.y, q.z, q.w))
         elif topic == rec.TOPIC_LED:
             led = LedState.FromString(message.data)
             leds.append((message.publish_time_ns, led.bitmask, led.shared))
@@ -147,8 +160,8 @@ def read_sequence(
             candidate = FrameTransform.FromString(message.data)
             if candidate.child_frame_id == rec.CAMERA_FRAME:
                 tf_msg = candidate
-    found = {rec.TOPIC_IMAGE: bool(frames) or not images, rec.pose_topic("target"): bool(poses["target"]),
-             rec.pose_topic("observer"): bool(poses["observer"]), rec.TOPIC_LED: bool(leds),
+    found = {rec.TOPIC_IMAGE: bool(frames) or not images, rec.pose_topic("target"): bool(poses["target"][0]),
+             rec.pose_topic("observer"): bool(poses["observer"][0]), rec.TOPIC_LED: bool(leds),
              rec.TOPIC_CALIBRATION: calibration_msg is not None, rec.TOPIC_TF: tf_msg is not None}
     missing = [t for t in required if not found.get(t, True)]
     if missing:
@@ -170,9 +183,11 @@ def read_sequence(
     else:
         T_body_camera = _metadata_extrinsics(metadata)
 
-    def as_poses(samples: list) -> Poses:
-        array = np.array(sorted(samples), dtype=np.float64).reshape(-1, 8)
-        return Poses(array[:, 0].astype(np.int64), array[:, 1:4], array[:, 4:8])
+    def as_poses(samples: tuple[array, array]) -> Poses:
+        times = np.frombuffer(samples[0], np.int64) if len(samples[0]) else np.zeros(0, np.int64)
+        values = (np.frombuffer(samples[1], np.float64) if len(samples[1]) else np.zeros(0)).reshape(-1, 7)
+        order = np.argsort(times, kind="stable")
+        return Poses(times[order], values[order, 0:3], values[order, 3:7])
 
     led_array = np.array(sorted(leds), dtype=np.int64).reshape(-1, 3)
     return SequenceData(
