@@ -43,7 +43,7 @@ def recording_blueprint(model: bool = False):
             ),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(timeline=E.TIMELINE_TIME),
+        rrb.TimePanel(timeline=E.TIMELINE_TIME, state="collapsed"),
         collapse_panels=True,
     )
 
@@ -69,7 +69,7 @@ def dataset_blueprint():
             ),
             column_shares=[1, 1],
         ),
-        rrb.TimePanel(timeline=D.TIMELINE_INDEX),
+        rrb.TimePanel(timeline=D.TIMELINE_INDEX, state="collapsed"),
         collapse_panels=True,
     )
 
@@ -98,6 +98,6 @@ def run_blueprint():
             ),
             row_shares=[3, 2],
         ),
-        rrb.TimePanel(timeline=R.TIMELINE_RANK),
+        rrb.TimePanel(timeline=R.TIMELINE_RANK, state="collapsed"),
         collapse_panels=True,
     )

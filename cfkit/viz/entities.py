@@ -110,7 +110,8 @@ def heatmap_colors() -> np.ndarray:
     import cv2
 
     bgr = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), cv2.COLORMAP_INFERNO).reshape(256, 3)
-    alpha = np.clip(np.arange(256) * 1.5, 0, 220).astype(np.uint8)  # low probabilities stay see-through
+    # Quadratic: the background (low probabilities) stays see-through, the peak stands out.
+    alpha = np.rint(210 * (np.arange(256) / 255) ** 2).astype(np.uint8)
     return np.column_stack([bgr[:, ::-1], alpha])
 
 
@@ -156,7 +157,7 @@ def log_pinhole(rec, calibration: CameraCalibration) -> None:
     """The observer camera as a pinhole (OpenCV axes: x right, y down, z forward)."""
     rr = import_rerun()
     rec.log(CAMERA, rr.Pinhole(image_from_camera=calibration.K, resolution=[calibration.width, calibration.height],
-                               camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.2), static=True)
+                               camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.4), static=True)
 
 
 @dataclass
@@ -193,7 +194,7 @@ def log_frame(
         return
     rec.log(PREDICTION, _point(rr, (prediction.u, prediction.v), PREDICTION_COLOR, "predicted"))
     levels = heatmap_levels(prediction.position_prob, image.shape[0], image.shape[1])
-    rec.log(POSITION_MAP, rr.SegmentationImage(levels, opacity=0.6))
+    rec.log(POSITION_MAP, rr.SegmentationImage(levels, opacity=1.0))
     rec.log(LED_PROBABILITY, rr.Scalars(float(prediction.led_prob)))
     if truth is not None:
         rec.log(PREDICTION_ERROR, rr.Scalars(float(np.hypot(prediction.u - truth[0], prediction.v - truth[1]))))

@@ -203,7 +203,7 @@ def _log_side(rec, side: str, note: str, picks: np.ndarray, predictions: dict, e
                                                             radii=[E.POINT_RADIUS_PX], labels=["predicted"],
                                                             show_labels=False))
             levels = E.heatmap_levels(position_prob, image.shape[0], image.shape[1])
-            rec.log(f"{side}/image/position_map", rr.SegmentationImage(levels, opacity=0.6))
+            rec.log(f"{side}/image/position_map", rr.SegmentationImage(levels, opacity=1.0))
             sequence = int(predictions["sequence"][j])
             name = sources[sequence].get("sequence_id", str(sequence)) if sequence < len(sources) else str(sequence)
             rec.log(note, rr.TextDocument(

@@ -1,6 +1,5 @@
 """`cfkit replay`: what the written .rrd holds, read back with Rerun's own reader."""
 
-import json
 import shutil
 import tracemalloc
 
@@ -38,9 +37,9 @@ def recorded(path):
             truth[m.publish_time_ns] = (msg.u, msg.v, msg.visible)
         elif m.topic == topics.TOPIC_LED:
             leds.append(msg.bitmask)
-        elif m.topic in (topics.setpoint_topic("target"), topics.setpoint_topic("observer")):
-            if msg.mode in (Setpoint.Mode.POSITION, Setpoint.Mode.GO_TO):
-                setpoints[m.topic.split("/")[1]] += 1
+        elif m.topic in (topics.setpoint_topic("target"), topics.setpoint_topic("observer")) and msg.mode in (
+                Setpoint.Mode.POSITION, Setpoint.Mode.GO_TO):
+            setpoints[m.topic.split("/")[1]] += 1
     return np.stack(frames), np.array(capture), calibration, truth, leds, setpoints
 
 
@@ -138,7 +137,7 @@ def test_predicted_point_heat_map_and_led_probability_are_the_models(recording, 
 
 def test_a_model_trained_on_smaller_frames_is_scaled_back(recording, tmp_path):
     run = make_run(tmp_path / "small", image_size=(160, 160), seed=3)
-    stats, rrd = replay_to(recording, tmp_path / "small.rrd", load_trained(run))
+    _, rrd = replay_to(recording, tmp_path / "small.rrd", load_trained(run))
     frames, *_ = recorded(recording)
     import cv2
 
@@ -260,7 +259,7 @@ def test_bad_input_gets_one_line_and_a_non_zero_exit(case, recording, tmp_path, 
         args += [recording, "--model", tmp_path / "empty-run"]
         expect = "not a run directory"
     args += ["--save", tmp_path / "out.rrd"]
-    code, out, err = run_cli(capsys, *args)
+    code, _, err = run_cli(capsys, *args)
     assert code != 0
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("cfkit: error:") and expect in lines[0], err
@@ -278,4 +277,3 @@ def test_help_has_an_example(capsys):
     for command in (["replay"], ["viz"], ["viz", "dataset"], ["viz", "run"]):
         code, out, _ = run_cli(capsys, *command, "--help")
         assert code == 0 and "Example: cfkit" in out
-    assert json  # noqa: B018 - json is used by the other test modules' run directories
