@@ -114,10 +114,13 @@ def log_dataset(
             exposure_name = exposures[exposure] if exposure < len(exposures) else exposure
             text = (f"{SPLIT_NAMES.get(code, '?')} led={int(labels['led'][i])} "
                     f"d={float(labels['distance'][i]):.2f}m exposure={exposure_name}")
-            rec.log(LABEL, rr.Points2D([[float(labels["u"][i]), float(labels["v"][i])]], class_ids=[code],
-                                       radii=[4.0], labels=[text], show_labels=False))
+            uv = [float(labels["u"][i]), float(labels["v"][i])]
+            half = max(6.0, 0.035 * dataset.image_size[1])
+            rec.log(LABEL, rr.Points2D([uv], class_ids=[code], radii=[1.5], labels=[text], show_labels=False),
+                    rr.Boxes2D(centers=[uv], half_sizes=[[half, half]], class_ids=[code], radii=[0.75]))
         else:
-            rec.log(LABEL, rr.Points2D(np.zeros((0, 2))))
+            rec.log(LABEL, rr.Points2D(np.zeros((0, 2))),
+                    rr.Boxes2D(centers=np.zeros((0, 2)), half_sizes=np.zeros((0, 2))))
         rec.log(f"{SERIES}/led", rr.Scalars(float(labels["led"][i])))
         rec.log(f"{SERIES}/split", rr.Scalars(float(code)))
         rec.log(f"{SERIES}/exposure", rr.Scalars(float(labels["exposure"][i])))

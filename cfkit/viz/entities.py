@@ -60,7 +60,8 @@ TRUTH_COLOR = (40, 230, 40)
 PREDICTION_COLOR = (255, 40, 40)
 # A Crazyflie 2.1: 92 mm motor to motor, about 30 mm tall with the AI-deck.
 DRONE_HALF_SIZE_M = (0.046, 0.046, 0.015)
-POINT_RADIUS_PX = 4.0
+POINT_RADIUS_PX = 1.5
+MARKER_HALF_SIZE = 0.035  # of the image width: the square drawn around a point
 
 
 def body(name: str) -> str:
@@ -189,10 +190,11 @@ def log_frame(
     rr = import_rerun()
     set_frame_time(rec, capture_ns, index)
     rec.log(IMAGE, rr.Image(image))
-    rec.log(TRUTH, _point(rr, truth, TRUTH_COLOR, "true"))
+    width = image.shape[1]
+    rec.log(TRUTH, *marker(rr, truth, TRUTH_COLOR, "true", width))
     if prediction is None:
         return
-    rec.log(PREDICTION, _point(rr, (prediction.u, prediction.v), PREDICTION_COLOR, "predicted"))
+    rec.log(PREDICTION, *marker(rr, (prediction.u, prediction.v), PREDICTION_COLOR, "predicted", width))
     levels = heatmap_levels(prediction.position_prob, image.shape[0], image.shape[1])
     rec.log(POSITION_MAP, rr.SegmentationImage(levels, opacity=1.0))
     rec.log(LED_PROBABILITY, rr.Scalars(float(prediction.led_prob)))
@@ -200,10 +202,13 @@ def log_frame(
         rec.log(PREDICTION_ERROR, rr.Scalars(float(np.hypot(prediction.u - truth[0], prediction.v - truth[1]))))
 
 
-def _point(rr, uv: tuple[float, float] | None, color: tuple[int, int, int], label: str):
+def marker(rr, uv: tuple[float, float] | None, color: tuple[int, int, int], label: str, image_width: int) -> list:
+    """A point with a square outline around it (the outline leaves the target itself visible); empty for None."""
     if uv is None or not np.all(np.isfinite(uv)):
-        return rr.Points2D(np.zeros((0, 2)))
-    return rr.Points2D([uv], colors=[color], radii=[POINT_RADIUS_PX], labels=[label], show_labels=False)
+        return [rr.Points2D(np.zeros((0, 2))), rr.Boxes2D(centers=np.zeros((0, 2)), half_sizes=np.zeros((0, 2)))]
+    half = max(6.0, MARKER_HALF_SIZE * image_width)
+    return [rr.Points2D([uv], colors=[color], radii=[POINT_RADIUS_PX], labels=[label], show_labels=False),
+            rr.Boxes2D(centers=[uv], half_sizes=[[half, half]], colors=[color], radii=[0.75])]
 
 
 def log_pose(rec, name: str, position: np.ndarray, quaternion: np.ndarray) -> None:

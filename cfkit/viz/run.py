@@ -197,11 +197,8 @@ def _log_side(rec, side: str, note: str, picks: np.ndarray, predictions: dict, e
             rec.log(f"{side}/image", rr.Image(image))
             truth = (float(predictions["u"][j]), float(predictions["v"][j]))
             guess = (float(predictions["u_hat"][j]), float(predictions["v_hat"][j]))
-            rec.log(f"{side}/image/truth", rr.Points2D([truth], colors=[E.TRUTH_COLOR], radii=[E.POINT_RADIUS_PX],
-                                                       labels=["true"], show_labels=False))
-            rec.log(f"{side}/image/prediction", rr.Points2D([guess], colors=[E.PREDICTION_COLOR],
-                                                            radii=[E.POINT_RADIUS_PX], labels=["predicted"],
-                                                            show_labels=False))
+            rec.log(f"{side}/image/truth", *E.marker(rr, truth, E.TRUTH_COLOR, "true", image.shape[1]))
+            rec.log(f"{side}/image/prediction", *E.marker(rr, guess, E.PREDICTION_COLOR, "predicted", image.shape[1]))
             levels = E.heatmap_levels(position_prob, image.shape[0], image.shape[1])
             rec.log(f"{side}/image/position_map", rr.SegmentationImage(levels, opacity=1.0))
             sequence = int(predictions["sequence"][j])
