@@ -85,10 +85,13 @@ def tracking_error(drone: str) -> str:
 
 
 def set_frame_time(rec, capture_ns: int, index: int | None = None) -> None:
-    """Put the following rows at `capture_ns` on `capture_time` and, for frames, at `index` on `frame`."""
+    """Put the following rows at `capture_ns` on `capture_time` and, for frames, at `index` on `frame` (rows
+    that are not frames get no `frame` time, rather than that of the last frame)."""
     rec.set_time(TIMELINE_TIME, timestamp=np.datetime64(int(capture_ns), "ns"))
     if index is not None:
         rec.set_time(TIMELINE_FRAME, sequence=int(index))
+    else:
+        rec.disable_timeline(TIMELINE_FRAME)
 
 
 def time_column(times_ns: np.ndarray):

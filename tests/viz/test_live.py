@@ -27,6 +27,9 @@ class StuckStream:
     def set_time(self, *args, **kwargs):
         pass
 
+    def disable_timeline(self, *args):
+        pass
+
     def log(self, path, *args, **kwargs):
         self.entered.set()
         assert self.release.wait(10)
@@ -97,6 +100,7 @@ def test_images_are_throttled_to_10_hz_and_poses_to_30_hz(tmp_path):
     for body in E.DRONES:
         times = rrd.times(E.body(body), E.TIMELINE_TIME)
         assert 60 <= len(times) <= 91 and np.diff(times).min() >= 1e9 / 30  # at most 30 Hz of a 100 Hz stream
+        assert E.TIMELINE_FRAME not in rrd.table(E.body(body)).column_names  # poses are not frames
     assert rrd.rows(E.LED_COMMAND) == 3 and rrd.rows(E.LED_SWITCH) == 2  # the repeated command is no switch
     last_pose = np.array(rrd.column(E.body("target"), "Transform3D:translation", E.TIMELINE_TIME)[-1][0])
     np.testing.assert_allclose(rrd.scalars(E.tracking_error("target"), E.TIMELINE_TIME).ravel(),
