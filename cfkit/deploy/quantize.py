@@ -267,7 +267,7 @@ def fine_tune(model: LedPretextFCN, ranges: list[float], images: np.ndarray, epo
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-            losses.append(float(loss))
+            losses.append(loss.item())
         mean = float(np.mean(losses))
         log.debug("QAT epoch %d: distillation loss %.3g", epoch + 1, mean)
         if on_epoch is not None:
