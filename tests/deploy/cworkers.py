@@ -40,3 +40,11 @@ def msg_encode(library: str, fields: tuple[int, int, int, int, int]) -> bytes:
 
 def msg_parse(library: str, stream: bytes) -> tuple[list[tuple[int, ...]], tuple[int, int, int]]:
     return ccore.msg_parse(library, stream)
+
+
+def crc_past_the_end(library: str) -> int:
+    """Reads one byte past a heap buffer: AddressSanitizer must abort."""
+    import ctypes
+
+    buffer = ctypes.create_string_buffer(4096)  # large enough for malloc (ASan's), not Python's small-object pool
+    return ccore._net_library(library).cfk_crc32(ctypes.cast(buffer, ctypes.c_char_p), 4097)
