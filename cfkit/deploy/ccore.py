@@ -38,10 +38,10 @@ SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "
                   "-O1")
 FAST_FLAGS = ("-O2",)
 
-# Per target: (sources, include directories), relative to firmware_app/.
-TARGETS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
-    "gap8": (("gap8/core/cfk_net.c", "common/cfk_msg.c"), ("gap8/core", "common")),
-    "stm32": (("stm32/core/cfk_servo.c", "common/cfk_msg.c"), ("stm32/core", "common")),
+# Per target: (sources, include directories) relative to firmware_app/, and libraries to link.
+TARGETS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
+    "gap8": (("gap8/core/cfk_net.c", "common/cfk_msg.c"), ("gap8/core", "common"), ()),
+    "stm32": (("stm32/core/cfk_servo.c", "common/cfk_msg.c"), ("stm32/core", "common"), ("-lm",)),
 }
 API_CHECKS = {"gap8": "gap8/core/api_check.c", "stm32": "stm32/core/api_check.c"}
 SIGMOID_LUT_HEADER = "gap8/core/cfk_sigmoid_lut.h"
@@ -104,7 +104,7 @@ def build(target: str, out_dir: Path, sanitize: bool, extra_sources: tuple[Path,
     Raises:
         BuildError: with the compiler's diagnostics.
     """
-    sources, includes = TARGETS[target]
+    sources, includes, libs = TARGETS[target]
     root = firmware_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / (name or f"libcfk_{target}{'_asan' if sanitize else ''}{'.so' if shared else ''}")
@@ -112,7 +112,7 @@ def build(target: str, out_dir: Path, sanitize: bool, extra_sources: tuple[Path,
     cmd += [f"-I{root / inc}" for inc in includes]
     cmd += [str(root / src) for src in sources] + [str(p) for p in extra_sources]
     cmd += ["-shared", "-fPIC"] if shared else []
-    cmd += ["-o", str(out)]
+    cmd += ["-o", str(out), *libs]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
     if result.returncode != 0:
         raise BuildError(f"{' '.join(cmd)} failed:\n{result.stderr.strip()}")
@@ -351,3 +351,88 @@ def msg_parse(library: str | Path, stream: bytes) -> tuple[list[tuple[int, ...]]
         if lib.cfk_msg_parser_feed(ctypes.byref(parser), byte, ctypes.byref(msg)):
             found.append((msg.frame_id, msg.u_q4, msg.v_q4, msg.led_q16, msg.confidence_q16))
     return found, (parser.messages, parser.bad_crc, parser.skipped_bytes)
+
+
+# ---- the STM32 servo core ----
+
+class ServoParamsC(ctypes.Structure):
+    """Mirror of `cfk_servo_params_t`."""
+
+    _fields_ = [("k_lateral", ctypes.c_float), ("k_vertical", ctypes.c_float), ("max_speed", ctypes.c_float),
+                ("target_u", ctypes.c_float), ("target_v", ctypes.c_float), ("min_confidence", ctypes.c_float),
+                ("hover_after_ms", ctypes.c_uint32), ("land_after_ms", ctypes.c_uint32),
+                ("land_speed", ctypes.c_float), ("landed_height", ctypes.c_float)]
+
+
+class ServoStateC(ctypes.Structure):
+    """Mirror of `cfk_servo_state_t`."""
+
+    _fields_ = [("time_ms", ctypes.c_uint32), ("x", ctypes.c_float), ("y", ctypes.c_float), ("z", ctypes.c_float),
+                ("yaw", ctypes.c_float)]
+
+
+class ServoPredictionC(ctypes.Structure):
+    """Mirror of `cfk_servo_prediction_t`."""
+
+    _fields_ = [("time_ms", ctypes.c_uint32), ("u", ctypes.c_float), ("v", ctypes.c_float),
+                ("confidence", ctypes.c_float), ("led", ctypes.c_float), ("frame_id", ctypes.c_uint32)]
+
+
+class ServoSetpointC(ctypes.Structure):
+    """Mirror of `cfk_servo_setpoint_t`."""
+
+    _fields_ = [("mode", ctypes.c_uint8), ("kind", ctypes.c_uint8)] + [
+        (name, ctypes.c_float) for name in ("vx", "vy", "vz", "x", "y", "z", "yaw", "err_u", "err_v")]
+
+
+@functools.cache
+def _servo_library(path: str) -> ctypes.CDLL:
+    lib = _library(path)
+    lib.cfk_servo_struct_size.restype = ctypes.c_size_t
+    lib.cfk_servo_default_params.argtypes = [ctypes.POINTER(ServoParamsC)]
+    lib.cfk_servo_init.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoParamsC)]
+    lib.cfk_servo_set_params.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoParamsC)]
+    lib.cfk_servo_engage.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoStateC)]
+    lib.cfk_servo_disengage.argtypes = [ctypes.c_void_p]
+    lib.cfk_servo_on_prediction.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoPredictionC)]
+    lib.cfk_servo_update.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoStateC), ctypes.POINTER(ServoSetpointC)]
+    return lib
+
+
+class ServoCore:
+    """The C servo controller (`cfk_servo_t`) through ctypes; dicts in, dicts out (field names of the C structs).
+
+    Args:
+        library: path of a shared library built by `build("stm32", ...)`.
+        params: `cfk_servo_params_t` fields; None takes `cfk_servo_default_params`.
+    """
+
+    def __init__(self, library: str | Path, params: dict | None = None):
+        self.lib = _servo_library(str(library))
+        self._servo = ctypes.create_string_buffer(self.lib.cfk_servo_struct_size())
+        p = ServoParamsC()
+        self.lib.cfk_servo_default_params(ctypes.byref(p))
+        for name, value in (params or {}).items():
+            setattr(p, name, value)
+        self.lib.cfk_servo_init(self._servo, ctypes.byref(p))
+
+    @staticmethod
+    def default_params(library: str | Path) -> dict:
+        """`cfk_servo_default_params` as a dict."""
+        p = ServoParamsC()
+        _servo_library(str(library)).cfk_servo_default_params(ctypes.byref(p))
+        return {name: getattr(p, name) for name, _ in ServoParamsC._fields_}
+
+    def engage(self, state: dict) -> None:
+        self.lib.cfk_servo_engage(self._servo, ctypes.byref(ServoStateC(**state)))
+
+    def disengage(self) -> None:
+        self.lib.cfk_servo_disengage(self._servo)
+
+    def update(self, state: dict, prediction: dict | None = None) -> dict:
+        """`cfk_servo_on_prediction` (if a prediction arrived) then `cfk_servo_update`."""
+        if prediction is not None:
+            self.lib.cfk_servo_on_prediction(self._servo, ctypes.byref(ServoPredictionC(**prediction)))
+        sp = ServoSetpointC()
+        self.lib.cfk_servo_update(self._servo, ctypes.byref(ServoStateC(**state)), ctypes.byref(sp))
+        return {name: getattr(sp, name) for name, _ in ServoSetpointC._fields_}

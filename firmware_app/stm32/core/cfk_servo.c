@@ -1,0 +1,162 @@
+/* cfk_servo: see cfk_servo.h. Single precision throughout: the STM32F405's FPU has no doubles. */
+#include "cfk_servo.h"
+
+#include <math.h>
+
+size_t cfk_servo_struct_size(void)
+{
+    return sizeof(cfk_servo_t);
+}
+
+void cfk_servo_default_params(cfk_servo_params_t *p)
+{
+    /* The same defaults as cfkit.track.servo.ServoParams. */
+    p->k_lateral = 0.004f;
+    p->k_vertical = 0.004f;
+    p->max_speed = 0.5f;
+    p->target_u = 160.0f;
+    p->target_v = 160.0f;
+    p->min_confidence = 0.5f;
+    p->hover_after_ms = 750u;
+    p->land_after_ms = 5000u;
+    p->land_speed = 0.3f;
+    p->landed_height = 0.1f;
+}
+
+void cfk_servo_init(cfk_servo_t *s, const cfk_servo_params_t *params)
+{
+    s->params = *params;
+    s->mode = CFK_SERVO_IDLE;
+    s->have_valid = 0;
+    s->yaw_hold = 0.0f;
+    s->sin_yaw = 0.0f;
+    s->cos_yaw = 1.0f;
+    s->hold_x = s->hold_y = s->hold_z = 0.0f;
+    s->engage_ms = 0;
+    s->predictions = s->valid_predictions = 0;
+}
+
+void cfk_servo_set_params(cfk_servo_t *s, const cfk_servo_params_t *params)
+{
+    s->params = *params;
+}
+
+static void hold_here(cfk_servo_t *s, const cfk_servo_state_t *state)
+{
+    s->hold_x = state->x;
+    s->hold_y = state->y;
+    s->hold_z = state->z;
+}
+
+void cfk_servo_engage(cfk_servo_t *s, const cfk_servo_state_t *state)
+{
+    s->yaw_hold = state->yaw;
+    s->sin_yaw = sinf(state->yaw);
+    s->cos_yaw = cosf(state->yaw);
+    hold_here(s, state);
+    s->engage_ms = state->time_ms;
+    s->have_valid = 0;
+    s->predictions = s->valid_predictions = 0;
+    s->mode = CFK_SERVO_HOVER;
+}
+
+void cfk_servo_disengage(cfk_servo_t *s)
+{
+    s->mode = CFK_SERVO_IDLE;
+}
+
+void cfk_servo_on_prediction(cfk_servo_t *s, const cfk_servo_prediction_t *prediction)
+{
+    s->predictions++;
+    if (prediction->confidence >= s->params.min_confidence) {
+        s->last_valid = *prediction;
+        s->have_valid = 1;
+        s->valid_predictions++;
+    }
+}
+
+static void clear(cfk_servo_setpoint_t *sp, uint8_t mode, uint8_t kind)
+{
+    sp->mode = mode;
+    sp->kind = kind;
+    sp->vx = sp->vy = sp->vz = 0.0f;
+    sp->x = sp->y = sp->z = 0.0f;
+    sp->yaw = 0.0f;
+    sp->err_u = sp->err_v = 0.0f;
+}
+
+static void track(const cfk_servo_t *s, cfk_servo_setpoint_t *sp)
+{
+    const cfk_servo_params_t *p = &s->params;
+    const float err_u = s->last_valid.u - p->target_u;
+    const float err_v = s->last_valid.v - p->target_v;
+    float lateral = -p->k_lateral * err_u;
+    float up = -p->k_vertical * err_v;
+    const float speed = sqrtf(lateral * lateral + up * up);
+    if (speed > p->max_speed) {
+        const float scale = p->max_speed / speed;
+        lateral *= scale;
+        up *= scale;
+    }
+    clear(sp, CFK_SERVO_TRACK, CFK_SP_VELOCITY);
+    sp->vx = -s->sin_yaw * lateral;
+    sp->vy = s->cos_yaw * lateral;
+    sp->vz = up;
+    sp->yaw = s->yaw_hold;
+    sp->err_u = err_u;
+    sp->err_v = err_v;
+}
+
+void cfk_servo_update(cfk_servo_t *s, const cfk_servo_state_t *state, cfk_servo_setpoint_t *sp)
+{
+    const cfk_servo_params_t *p = &s->params;
+    if (s->mode == CFK_SERVO_IDLE) {
+        clear(sp, CFK_SERVO_IDLE, CFK_SP_NONE);
+        return;
+    }
+    if (s->mode == CFK_SERVO_TRACK || s->mode == CFK_SERVO_HOVER) {
+        /* Unsigned subtraction: correct across the 49-day wrap of the millisecond clock. */
+        const uint32_t age = state->time_ms - (s->have_valid ? s->last_valid.time_ms : s->engage_ms);
+        if (age > p->land_after_ms) {
+            s->mode = CFK_SERVO_LAND;
+            hold_here(s, state);
+        } else if (s->have_valid && age <= p->hover_after_ms) {
+            s->mode = CFK_SERVO_TRACK;
+            track(s, sp);
+            return;
+        } else {
+            if (s->mode != CFK_SERVO_HOVER) {
+                hold_here(s, state);
+            }
+            s->mode = CFK_SERVO_HOVER;
+            clear(sp, CFK_SERVO_HOVER, CFK_SP_POSITION);
+            sp->x = s->hold_x;
+            sp->y = s->hold_y;
+            sp->z = s->hold_z;
+            sp->yaw = s->yaw_hold;
+            return;
+        }
+    }
+    if (s->mode == CFK_SERVO_LAND && state->z <= p->landed_height) {
+        s->mode = CFK_SERVO_LANDED;
+    }
+    if (s->mode == CFK_SERVO_LANDED) {
+        clear(sp, CFK_SERVO_LANDED, CFK_SP_STOP);
+        return;
+    }
+    clear(sp, CFK_SERVO_LAND, CFK_SP_DESCEND);
+    sp->vz = -p->land_speed;
+    sp->x = s->hold_x;
+    sp->y = s->hold_y;
+    sp->yaw = s->yaw_hold;
+}
+
+void cfk_servo_prediction_from_msg(const cfk_msg_t *msg, uint32_t now_ms, cfk_servo_prediction_t *pred)
+{
+    pred->time_ms = now_ms;
+    pred->u = (float)msg->u_q4 / 16.0f;
+    pred->v = (float)msg->v_q4 / 16.0f;
+    pred->confidence = (float)msg->confidence_q16 / 65535.0f;
+    pred->led = (float)msg->led_q16 / 65535.0f;
+    pred->frame_id = msg->frame_id;
+}

@@ -1,0 +1,34 @@
+"""Calls into the sanitized C servo core, run in a child process (numpy and ctypes only, no torch)."""
+
+from __future__ import annotations
+
+from cfkit.deploy import ccore
+
+
+def run_scenario(library: str, scenario: dict) -> list[dict]:
+    """The C core's setpoint after every update op of a test-vector scenario."""
+    core = ccore.ServoCore(library, scenario["params"])
+    out = []
+    for op in scenario["ops"]:
+        if op["op"] == "engage":
+            core.engage(op["state"])
+        elif op["op"] == "disengage":
+            core.disengage()
+        else:
+            out.append(core.update(op["state"], op.get("prediction")))
+    return out
+
+
+def default_params(library: str) -> dict:
+    return ccore.ServoCore.default_params(library)
+
+
+def run_ops(library: str, params: dict, ops: list[tuple[str, dict, dict | None]]) -> list[dict]:
+    core = ccore.ServoCore(library, params)
+    out = []
+    for op, state, prediction in ops:
+        if op == "engage":
+            core.engage(state)
+        else:
+            out.append(core.update(state, prediction))
+    return out
