@@ -90,7 +90,7 @@ def sigmoid_lut_header() -> str:
 
 
 def build(target: str, out_dir: Path, sanitize: bool, extra_sources: tuple[Path, ...] = (),
-          shared: bool = True, name: str | None = None) -> Path:
+          shared: bool = True, name: str | None = None, include_dirs: tuple[Path, ...] = ()) -> Path:
     """Compile a core into a shared library (or, with `shared=False`, an executable with `extra_sources`).
 
     Args:
@@ -100,6 +100,7 @@ def build(target: str, out_dir: Path, sanitize: bool, extra_sources: tuple[Path,
         extra_sources: more C files (e.g. `api_check.c`).
         shared: build a `.so` for ctypes.
         name: output file name.
+        include_dirs: more include directories (e.g. one holding a generated `model_int8.h`).
 
     Raises:
         BuildError: with the compiler's diagnostics.
@@ -109,7 +110,7 @@ def build(target: str, out_dir: Path, sanitize: bool, extra_sources: tuple[Path,
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / (name or f"libcfk_{target}{'_asan' if sanitize else ''}{'.so' if shared else ''}")
     cmd = [compiler(), *STRICT_FLAGS, *(SANITIZE_FLAGS if sanitize else FAST_FLAGS)]
-    cmd += [f"-I{root / inc}" for inc in includes]
+    cmd += [f"-I{root / inc}" for inc in includes] + [f"-I{inc}" for inc in include_dirs]
     cmd += [str(root / src) for src in sources] + [str(p) for p in extra_sources]
     cmd += ["-shared", "-fPIC"] if shared else []
     cmd += ["-o", str(out), *libs]

@@ -30,7 +30,7 @@ L2_BYTES = 512 * 1024
 
 # sizeof(cfk_model_t) + sizeof(cfk_session_t) on a 32-bit target (RV32, ilp32), as the cross-compiled
 # core reports it; the cross-compilation test checks this number.
-CORE_STATE_BYTES_ILP32 = 5052
+CORE_STATE_BYTES_ILP32 = 4360
 
 # What the GAP8 app keeps in L2 besides the core's buffers. Estimates, not measurements (see docs/deploy.md).
 CAMERA_CAPTURE_BYTES = 324 * 324  # one HM01B0 full-frame capture; the app crops it to 320x320 in place

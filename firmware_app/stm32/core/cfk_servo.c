@@ -10,17 +10,8 @@ size_t cfk_servo_struct_size(void)
 
 void cfk_servo_default_params(cfk_servo_params_t *p)
 {
-    /* The same defaults as cfkit.track.servo.ServoParams. */
-    p->k_lateral = 0.004f;
-    p->k_vertical = 0.004f;
-    p->max_speed = 0.5f;
-    p->target_u = 160.0f;
-    p->target_v = 160.0f;
-    p->min_confidence = 0.5f;
-    p->hover_after_ms = 750u;
-    p->land_after_ms = 5000u;
-    p->land_speed = 0.3f;
-    p->landed_height = 0.1f;
+    static const cfk_servo_params_t defaults = CFK_SERVO_DEFAULT_PARAMS;
+    *p = defaults;
 }
 
 void cfk_servo_init(cfk_servo_t *s, const cfk_servo_params_t *params)
