@@ -14,13 +14,14 @@ from cfkit.learn.model import LedPretextFCN
 
 
 def synthetic_frames(count: int, size: int, seed: int) -> dict[str, np.ndarray]:
-    """Frames with a dark disk (the drone) whose centre is bright when its LEDs are on; about one in eight
-    frames has no drone. Returns `images` and the label arrays of the dataset format."""
+    """Frames with a dark disk (the drone, radius size/13) whose centre is bright when its LEDs are on; about
+    one in eight frames has no drone. Returns `images` and the label arrays of the dataset format."""
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[0:size, 0:size]
     images = np.empty((count, size, size), np.uint8)
-    u = rng.uniform(6, size - 6, count)
-    v = rng.uniform(6, size - 6, count)
+    radius = size / 12.8  # 5 px at 64 px
+    u = rng.uniform(radius + 1, size - radius - 1, count)
+    v = rng.uniform(radius + 1, size - radius - 1, count)
     visible = rng.random(count) > 0.125
     led = rng.random(count) > 0.5
     for i in range(count):
@@ -28,8 +29,8 @@ def synthetic_frames(count: int, size: int, seed: int) -> dict[str, np.ndarray]:
         background += 30 * np.sin(xx / rng.uniform(5, 15) + rng.uniform(0, 6))  # clutter
         if visible[i]:
             r2 = (xx - u[i]) ** 2 + (yy - v[i]) ** 2
-            background[r2 < 25] = 25
-            background[r2 < 4] = 250 if led[i] else 70
+            background[r2 < radius**2] = 25
+            background[r2 < (0.4 * radius) ** 2] = 250 if led[i] else 70
         images[i] = np.clip(background, 0, 255).astype(np.uint8)
     return {"images": images, "u": u, "v": v, "visible": visible, "led": led.astype(np.uint8)}
 
@@ -47,9 +48,10 @@ def write_dataset(path: Path, size: int, counts: tuple[int, int, int] = (48, 48,
 
 
 def _target_maps(u: np.ndarray, v: np.ndarray, visible: np.ndarray, size: int) -> np.ndarray:
-    """Soft disk of radius 4 px around each target, averaged down to the stride-8 grid."""
+    """Soft disk of radius size/16 around each target (4 px at 64 px), averaged down to the stride-8 grid."""
     yy, xx = np.mgrid[0:size, 0:size] + 0.5
-    disks = ((xx[None] - u[:, None, None]) ** 2 + (yy[None] - v[:, None, None]) ** 2 < 16).astype(np.float32)
+    r2 = (size / 16) ** 2
+    disks = ((xx[None] - u[:, None, None]) ** 2 + (yy[None] - v[:, None, None]) ** 2 < r2).astype(np.float32)
     disks *= visible[:, None, None]
     return disks.reshape(len(u), size // 8, 8, size // 8, 8).mean(axis=(2, 4))
 

@@ -432,24 +432,23 @@ static void conv_pixels(const cfk_session_t *s, unsigned index, const uint8_t *i
         const unsigned c = (unsigned)(p % l->out_w);
         const long y0 = (long)r * l->stride - (long)l->pad;
         const long x0 = (long)c * l->stride - (long)l->pad;
-        unsigned ky, kx, co;
+        /* Columns of the window inside the image: x0 + kx_lo .. x0 + kx_hi - 1. Consecutive kx are contiguous
+           both in the HWC input row and in the [ky][kx][cin] weights, so each window row is one dot product. */
+        const unsigned kx_lo = x0 < 0 ? (unsigned)(-x0) : 0u;
+        const unsigned kx_hi = x0 + (long)k > (long)l->in_w ? (unsigned)((long)l->in_w - x0) : k;
+        const unsigned span = (kx_hi - kx_lo) * cin;
+        unsigned ky, co;
         for (ky = 0; ky < k; ky++) {
             const long y = y0 + (long)ky;
-            rows[ky] = (y < 0 || y >= (long)l->in_h) ? 0 : input_row(s, index, image, (unsigned)y);
+            rows[ky] = (y < 0 || y >= (long)l->in_h) ? 0
+                       : input_row(s, index, image, (unsigned)y) + (uint32_t)(x0 + (long)kx_lo) * cin;
         }
         for (co = 0; co < l->cout; co++) {
-            const int8_t *w = l->weights + co * kernel_size;
+            const int8_t *w = l->weights + co * kernel_size + kx_lo * cin;
             int32_t acc = 0;
             for (ky = 0; ky < k; ky++) {
-                if (rows[ky] == 0) {
-                    continue; /* zero padding */
-                }
-                for (kx = 0; kx < k; kx++) {
-                    const long x = x0 + (long)kx;
-                    if (x < 0 || x >= (long)l->in_w) {
-                        continue;
-                    }
-                    acc += cfk_dot_u8i8(rows[ky] + (uint32_t)x * cin, w + ((uint32_t)ky * k + kx) * cin, cin);
+                if (rows[ky] != 0) { /* else: zero padding */
+                    acc += cfk_dot_u8i8(rows[ky], w + (uint32_t)ky * k * cin, span);
                 }
             }
             if (l->int32_out) {
