@@ -55,6 +55,7 @@ _LAYER = struct.Struct("<BBBBBBHHHHHHHIII")
 MAX_LAYERS = 16
 MAX_TOTAL_CHANNELS = 320
 MAX_KERNEL = 16
+MAX_SIDE = 2048
 
 
 class BlobError(ValueError):
@@ -120,6 +121,8 @@ def check_model(model: IntegerModel) -> None:
             raise BlobError(f"{where}: output size {layer.out_size} does not follow from its input and kernel")
         if layer.kernel > MAX_KERNEL:
             raise BlobError(f"{where}: kernel {layer.kernel} above {MAX_KERNEL}")
+        if max(layer.in_size) > MAX_SIDE:
+            raise BlobError(f"{where}: input {layer.in_size} larger than {MAX_SIDE} px")
         if layer.pad >= layer.kernel:
             raise BlobError(f"{where}: padding {layer.pad} not below the kernel size {layer.kernel}")
         if (index == len(layers) - 1) != layer.out_int32 or (layer.kind == "maxpool" and layer.out_int32):

@@ -13,6 +13,8 @@
  *
  * Not compiled or run by cfkit's tests: it needs the GAP SDK (see the Makefile and docs/deploy.md).
  */
+#include <string.h>
+
 #include "pmsis.h"
 
 #include "bsp/bsp.h"
@@ -136,7 +138,7 @@ static void run(void)
     cfk_result_t result;
     cfk_memory_t memory;
     cfk_msg_t msg;
-    uint32_t frame_id = 0, cur = 0, start_ticks;
+    uint32_t frame_id = 0, cur = 0, start_us;
     int status;
 
 #ifdef CFK_LINK_UART
@@ -176,7 +178,7 @@ static void run(void)
 
     pi_camera_control(&camera, PI_CAMERA_CMD_START, 0);
     pi_camera_capture_async(&camera, frames[cur], CAM_SIDE * CAM_SIDE, pi_task_block(&capture_task[cur]));
-    start_ticks = xTaskGetTickCount();
+    start_us = pi_time_get_us();
     for (;;) {
         pi_task_wait_on(&capture_task[cur]);
         /* Keep the sensor busy: the next capture lands in the other buffer while the cluster works. */
@@ -198,10 +200,10 @@ static void run(void)
         send_result(&msg);
         frame_id++;
         if (frame_id % REPORT_EVERY == 0u) {
-            uint32_t ms = xTaskGetTickCount() - start_ticks;
-            LOG("cfkit: %lu frames, %lu ms/frame, cluster %lu cycles/frame\n", (unsigned long)frame_id,
-                (unsigned long)(ms / REPORT_EVERY), (unsigned long)cluster_cycles);
-            start_ticks = xTaskGetTickCount();
+            uint32_t us = pi_time_get_us() - start_us;
+            LOG("cfkit: %lu frames, %lu us/frame, cluster %lu cycles/frame\n", (unsigned long)frame_id,
+                (unsigned long)(us / REPORT_EVERY), (unsigned long)cluster_cycles);
+            start_us = pi_time_get_us();
         }
         cur = 1u - cur;
     }

@@ -21,7 +21,8 @@ static inline int32_t cfk_dot_u8i8(const uint8_t *x, const int8_t *w, unsigned n
     int32_t acc = 0;
     unsigned i = 0;
 #ifdef CFK_HAVE_XPULP
-    /* GAP8 loads unaligned words in hardware; sdotusp4: unsigned x signed 4-way dot product. */
+    /* GAP8 loads unaligned words in hardware. int __builtin_pulp_sdotusp4(v4u x, v4s y, int z) adds the dot
+       product of 4 unsigned by 4 signed bytes to z (GAP SDK builtins reference). */
     for (; i + 4u <= n; i += 4u) {
         acc = __builtin_pulp_sdotusp4(*(const cfk_v4u *)(const void *)(x + i),
                                       *(const cfk_v4s *)(const void *)(w + i), acc);

@@ -114,7 +114,7 @@ static int load_layer(cfk_model_t *m, unsigned index, const uint8_t *payload, ui
     if (l->kernel == 0u || l->stride == 0u || l->pad >= l->kernel || l->cin == 0u || l->cout == 0u) {
         return CFK_ERR_LAYOUT;
     }
-    if (l->kernel > CFK_MAX_KERNEL) {
+    if (l->kernel > CFK_MAX_KERNEL || l->in_h > CFK_MAX_SIDE || l->in_w > CFK_MAX_SIDE) {
         return CFK_ERR_LIMITS;
     }
     if (l->out_h == 0u || l->out_w == 0u || l->out_h != out_len(l->in_h, l->kernel, l->stride, l->pad)

@@ -29,6 +29,7 @@
 #define CFK_MAX_LAYERS 16
 #define CFK_MAX_TOTAL_CHANNELS 320
 #define CFK_MAX_KERNEL 16u
+#define CFK_MAX_SIDE 2048u /* keeps every size and the decoder's 32-bit LED sum in range */
 #define CFK_MAX_REDUCTION 4096u
 #define CFK_MAX_SHIFT 40u
 
