@@ -55,13 +55,15 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import demo, learn, recordings, sim, split
+    from cfkit.cli import demo, export, learn, recordings, sim, split, viz
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
     recordings.register(app)
     split.register(app)
     learn.register(app)
+    viz.register(app)
+    export.register(app)
 
 
 _register()
