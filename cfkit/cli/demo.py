@@ -26,8 +26,8 @@ def demo(
     import cv2
 
     from cfkit.cli.common import progress
-    from cfkit.sim.generate import GenerateConfig, generate
     from cfkit.sim.environments import environment_names
+    from cfkit.sim.generate import GenerateConfig, generate
     from cfkit.sim.preview import contact_sheet, render_previews
 
     out = prepare_output_dir(out, force)

@@ -51,8 +51,8 @@ def train(
                    f"{info['macs_per_frame'] / 1e6:.1f} M MACs per {info['image_size'][1]}x{info['image_size'][0]} "
                    f"frame, output {info['output_size'][1]}x{info['output_size'][0]}")
         typer.echo(f"{strategy}: {info['training_frames']} training frames ({info['labelled_frames']} position-"
-                   f"labelled), {info['batches_per_epoch']} batches x {info['epochs']} epochs, lambda {info['lambda']}, "
-                   f"learning rates {', '.join(f'{lr:g}' for lr in info['learning_rates'])}")
+                   f"labelled), {info['batches_per_epoch']} batches x {info['epochs']} epochs, "
+                   f"lambda {info['lambda']}, learning rates {', '.join(f'{lr:g}' for lr in info['learning_rates'])}")
         return
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 

@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from cfkit.learn.model import STRIDE
 
 DISK_RADIUS_PX = 4.0
-DISK_EDGE_PX = 1.0  # width of the soft edge (tanh scale), px at input resolution
+DISK_EDGE_PX = 1.0  # softness of the edge (tanh scale), px at input resolution
 
 
 def target_maps(u: torch.Tensor, v: torch.Tensor, height: int, width: int, stride: int = STRIDE) -> torch.Tensor:

@@ -88,7 +88,7 @@ def test_bad_inputs(tiny_dataset, tmp_path, trained):
     broken = tmp_path / "broken"
     shutil.copytree(tiny_dataset, broken)
     (broken / "labels.npz").unlink()
-    with pytest.raises(InputError, match="labels.npz is missing"):
+    with pytest.raises(InputError, match=r"labels\.npz is missing"):
         train(config(broken, tmp_path / "r1"))
     old = tmp_path / "old"
     shutil.copytree(tiny_dataset, old)
