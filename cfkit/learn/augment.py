@@ -2,7 +2,7 @@
 
 - horizontal flip with probability 0.5;
 - rotation uniform in +-9 degrees and translation uniform in +-32 px (at 320 px; scaled with the image),
-  both about the image centre, in one `affine_grid` / `grid_sample` pass;
+  both about the image centre, in one affine warp per image;
 - multi-frequency simplex noise: octaves of 2D simplex noise added with random amplitudes. The public
   reference code's simplex transform returns its input unchanged; this one changes the image (a test
   proves it). Noise fields are precomputed once into a bank and read at random offsets per sample.
@@ -13,9 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 _F2 = 0.5 * (math.sqrt(3.0) - 1.0)
 _G2 = (3.0 - math.sqrt(3.0)) / 6.0
@@ -136,15 +136,17 @@ class BatchAugmenter:
         pv = v - cy
         u_out = forward[:, 0, 0] * pu + forward[:, 0, 1] * pv + shift[:, 0] + cx
         v_out = forward[:, 1, 0] * pu + forward[:, 1, 1] * pv + shift[:, 1] + cy
-        # grid_sample wants the inverse, in normalised coordinates (align_corners=False: x_n = 2 (u - cx) / w).
-        inverse = torch.linalg.inv(forward)
-        scale = torch.tensor([2.0 / w, 2.0 / h])
-        theta = torch.zeros(b, 2, 3)
-        theta[:, :, :2] = scale[None, :, None] * inverse / scale[None, None, :]
-        theta[:, :, 2] = -(theta[:, :, :2] @ (scale * shift)[:, :, None])[:, :, 0]
-        grid = F.affine_grid(theta, list(images.shape), align_corners=False)
-        out = F.grid_sample(images, grid, mode="bilinear", padding_mode="border", align_corners=False)
-        return out, u_out, v_out
+        # The same map in plain pixel coordinates, for OpenCV: p' = A p + (c + t - A c). cv2.warpAffine is several
+        # times faster than grid_sample on the CPU.
+        centre = torch.tensor([cx, cy])
+        offset = centre + shift - forward @ centre
+        matrices = torch.cat([forward, offset[:, :, None]], dim=2).numpy().astype(np.float64)
+        source = images.numpy()
+        out = np.empty_like(source)
+        for i in range(b):
+            cv2.warpAffine(source[i, 0], matrices[i], (w, h), dst=out[i, 0], flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        return torch.from_numpy(out), u_out, v_out
 
     def __call__(self, images: torch.Tensor, u: torch.Tensor, v: torch.Tensor
                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -24,20 +25,44 @@ DISK_RADIUS_PX = 4.0
 DISK_EDGE_PX = 1.0  # softness of the edge (tanh scale), px at input resolution
 
 
+def disk(distance_px: torch.Tensor) -> torch.Tensor:
+    """The soft disk's value at a distance from its centre (px)."""
+    return 0.5 * (1.0 - torch.tanh((distance_px - DISK_RADIUS_PX) / DISK_EDGE_PX))
+
+
+_LUT_STEP_PX = 0.125
+_LUT_REACH_PX = 16.0
+
+
+@functools.lru_cache(maxsize=4)
+def _cell_coverage_table(stride: int) -> torch.Tensor:
+    """Mean disk value over one output cell's `stride x stride` pixels, as a function of the offset of the
+    disk centre from the cell centre, tabulated every 1/8 px over +-16 px: shape `[1, 1, n, n]`."""
+    offsets = torch.arange(-_LUT_REACH_PX, _LUT_REACH_PX + _LUT_STEP_PX / 2, _LUT_STEP_PX)
+    pixels = torch.arange(stride, dtype=torch.float64) - (stride - 1) / 2
+    dx = offsets[:, None] - pixels[None, :]  # [n, stride]: pixel x minus disk centre x, per offset
+    r = torch.sqrt(dx[None, :, None, :] ** 2 + dx[:, None, :, None] ** 2)  # [n_y, n_x, stride_y, stride_x]
+    return disk(r).mean(dim=(2, 3)).float()[None, None]
+
+
 def target_maps(u: torch.Tensor, v: torch.Tensor, height: int, width: int, stride: int = STRIDE) -> torch.Tensor:
     """Ground-truth position maps `[B, height/stride, width/stride]` for target points `(u, v)` (px).
 
-    A NaN point (target position unknown or absent) gives an all-zero map.
+    Each cell holds the mean of the soft disk over its pixels, read from a precomputed table of the cell's
+    offset from the disk centre (exact to the table's 1/8 px step; computing the disk at input resolution
+    and pooling costs more than the network's forward pass). A NaN point gives an all-zero map.
     """
-    radius = DISK_RADIUS_PX
-    ys = torch.arange(height, dtype=torch.float32)
-    xs = torch.arange(width, dtype=torch.float32)
-    du = (xs[None, None, :] - u[:, None, None].float()) ** 2
-    dv = (ys[None, :, None] - v[:, None, None].float()) ** 2
-    distance = torch.sqrt(du + dv)
-    disk = 0.5 * (1.0 - torch.tanh((distance - radius) / DISK_EDGE_PX))
-    disk = torch.nan_to_num(disk, nan=0.0)
-    return F.avg_pool2d(disk[:, None], stride)[:, 0]
+    h, w = height // stride, width // stride
+    table = _cell_coverage_table(stride)
+    cu = torch.arange(w, dtype=torch.float32) * stride + (stride - 1) / 2
+    cv = torch.arange(h, dtype=torch.float32) * stride + (stride - 1) / 2
+    # Offset of the disk centre from each cell centre, normalised to the table's [-1, 1] (align_corners=True).
+    gx = ((u.float()[:, None] - cu[None, :]) / _LUT_REACH_PX)[:, None, :].expand(-1, h, -1)
+    gy = ((v.float()[:, None] - cv[None, :]) / _LUT_REACH_PX)[:, :, None].expand(-1, -1, w)
+    grid = torch.stack([gx, gy], dim=-1)
+    maps = F.grid_sample(table.expand(len(u), -1, -1, -1), torch.nan_to_num(grid, nan=10.0), mode="bilinear",
+                         padding_mode="zeros", align_corners=True)[:, 0]
+    return maps
 
 
 @dataclass

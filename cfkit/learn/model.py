@@ -88,6 +88,17 @@ class LedPretextFCN(nn.Module):
                 layers += [nn.BatchNorm2d(spec.out_channels), nn.ReLU(inplace=True)]
         self.layers = nn.Sequential(*layers)
 
+    def init_position_prior(self, probability: float) -> None:
+        """Start the position head at `probability` everywhere (the target maps' mean cell value).
+
+        With the bias at 0 the maps start at 0.5, and the sigmoid + squared-error loss spends hundreds of steps
+        pushing every cell to ~0 before it learns where the drone is; starting at the prior (as detectors with
+        sparse targets do, e.g. RetinaNet) skips that plateau.
+        """
+        head = self.layers[-1]
+        with torch.no_grad():
+            head.bias[0] = float(torch.logit(torch.tensor(probability)))
+
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         """Logits `[B, 2, H/8, W/8]` of images `[B, 1, H, W]` in [0, 1]."""
         return self.layers(image)

@@ -125,6 +125,12 @@ def learning_rate(config: TrainConfig, epoch: int) -> float:
     return config.lr / 5**quarter
 
 
+def position_prior(height: int, width: int) -> float:
+    """Mean cell value of a target map: one disk's mass spread over the output grid."""
+    one = target_maps(torch.tensor([width / 2]), torch.tensor([height / 2]), height, width)
+    return float(one.sum()) / one[0].numel()
+
+
 def resolve_device(name: str) -> torch.device:
     """`auto` picks CUDA when present; asking for CUDA without a GPU is an error."""
     if name == "cuda" and not torch.cuda.is_available():
@@ -308,7 +314,9 @@ def train(
         _write_atomic(out / DUMMY_FILE, json.dumps(mean))
         return out
     keep_large_allocations()
-    model = LedPretextFCN(config.variant).to(device)
+    model = LedPretextFCN(config.variant)
+    model.init_position_prior(position_prior(height, width))
+    model = model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     augmenter = BatchAugmenter(height, width, config.augment, seed=config.seed)
     batches = torch.Generator().manual_seed(config.seed + 7)
