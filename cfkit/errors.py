@@ -67,6 +67,7 @@ class LinkTimeout(CfkitError):
         self.what = what
         self.uri = uri
         self.timeout_s = timeout_s
+        self.hint = hint
         super().__init__(f"{what} at {uri} did not answer within {timeout_s:g} s{f' ({hint})' if hint else ''}")
 
 
@@ -89,3 +90,13 @@ class DroneRefused(CfkitError):
         self.command = command
         self.reason = reason
         super().__init__(f"{what} at {uri} refused to {command}: {reason}")
+
+
+class FlightAborted(CfkitError):
+    """A flight landed before its end (link lost, low battery, lost tracking, geofence, camera gone)."""
+
+    def __init__(self, reason: str, detail: str = "", outcome: str = ""):
+        self.reason = reason
+        self.detail = detail
+        self.outcome = outcome
+        super().__init__(f"landed early, {reason}{f': {detail}' if detail else ''}{f' ({outcome})' if outcome else ''}")

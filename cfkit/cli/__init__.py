@@ -55,10 +55,11 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import demo, recordings, sim, split
+    from cfkit.cli import demo, record, recordings, sim, split
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
+    record.register(app)
     recordings.register(app)
     split.register(app)
 

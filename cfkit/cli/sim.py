@@ -73,9 +73,9 @@ def generate(
     from rich.table import Table
 
     from cfkit.cli.common import prepare_output_dir, progress
+    from cfkit.sim.environments import environment_names
     from cfkit.sim.generate import GenerateConfig
     from cfkit.sim.generate import generate as run_generate
-    from cfkit.sim.environments import environment_names
 
     config = GenerateConfig(out=out, sequences=sequences, duration_s=duration, fps=fps, seed=seed,
                             environments=tuple(env) if env else tuple(environment_names()), led_mode=led_mode,
@@ -92,3 +92,64 @@ def generate(
                       f"{c['cells_covered']:.0%}", distance, f"{c['led']['on']}/{c['led']['off']}")
     Console().print(table)
     typer.echo(f"wrote {len(reports)} recordings and coverage PNGs to {out}")
+
+
+@app.command(epilog="Example: cfkit sim serve --env office --fps 46 --loss 0.1 --latency 5 --camera-drop-every 20")
+def serve(
+    drones: int = typer.Option(2, "--drones", help="2: observer and target; 1: the observer alone."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Address to bind (127.0.0.1: this machine only)."),
+    base_port: int = typer.Option(19850, "--base-port", help="Drone i answers CRTP on udp://HOST:<base-port + i> "
+                                  "(0 observer, 1 target); 0: free ports."),
+    camera_port: int = typer.Option(5000, "--camera-port", help="The AI-deck's CPX stream (0: a free port)."),
+    mocap_port: int = typer.Option(19900, "--mocap-port", help="The motion capture's stream (0: a free port)."),
+    env: str = typer.Option("mocap-lab", "--env", help="Environment name (see `cfkit sim envs`)."),
+    seed: int = typer.Option(0, "--seed", help="Seeds the world and the fault draws."),
+    fps: float = typer.Option(30.0, "--fps", help="Camera frame rate, Hz (the AI-deck streams at most ~46 fps)."),
+    jpeg: bool = typer.Option(False, "--camera-jpeg", help="Stream JPEG frames instead of raw."),
+    exposure: str = typer.Option("normal", "--exposure", help="Initial exposure: dark, normal or bright (the "
+                                 "observer's camera.exposure parameter changes it)."),
+    loss: float = typer.Option(0.0, "--loss", help="Probability that a datagram of the CRTP streams is lost."),
+    latency: float = typer.Option(0.0, "--latency", help="One-way latency added to every CRTP packet, ms."),
+    camera_drop_every: float = typer.Option(None, "--camera-drop-every", help="Cut the camera connection "
+                                            "mid-frame every so many seconds."),
+    mocap_hz: float = typer.Option(100.0, "--mocap-hz", help="Motion-capture rate, Hz."),
+    mocap_dropout_every: float = typer.Option(None, "--mocap-dropout-every", help="A tracking dropout of one "
+                                              "body every so many seconds."),
+    mocap_dropout_duration: float = typer.Option(0.3, "--mocap-dropout-duration", help="Length of each dropout, s."),
+    mocap_frame_loss: float = typer.Option(0.0, "--mocap-frame-loss", help="Probability of losing a mocap frame."),
+    battery: float = typer.Option(0.9, "--battery", help="Both drones' state of charge at boot, 0-1."),
+    seconds: float = typer.Option(0.0, "--seconds", help="Stop after this long (0: at Ctrl-C)."),
+) -> None:
+    """Run the simulated world in real time: CRTP per drone over UDP (stock cflib connects), the observer's AI-deck
+    streaming CPX frames with the LEDs the target really shows, and motion capture of both drones, with optional
+    faults. Prints its endpoints as URIs, then serves until Ctrl-C (or SIGTERM)."""
+    import signal
+    import threading
+    import time
+
+    from cfkit.sim.serve import ServeConfig
+    from cfkit.sim.serve import serve as run_serve
+
+    config = ServeConfig(drones=drones, host=host, base_port=base_port, camera_port=camera_port,
+                         mocap_port=mocap_port, env=env, seed=seed, fps=fps, camera_jpeg=jpeg, exposure=exposure,
+                         loss=loss, latency_ms=latency, camera_drop_every_s=camera_drop_every, mocap_hz=mocap_hz,
+                         mocap_dropout_every_s=mocap_dropout_every, mocap_dropout_s=mocap_dropout_duration,
+                         mocap_frame_loss=mocap_frame_loss, battery=battery, inprocess=False)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with run_serve(config) as sim:
+            for line in sim.describe():
+                typer.echo(line)
+            command = sim.record_command()
+            if command:
+                typer.echo(f"# record from another shell: {command}")
+            typer.echo("ready")
+            deadline = time.monotonic() + seconds if seconds > 0 else None
+            while not stop.wait(0.2):
+                if deadline is not None and time.monotonic() > deadline:
+                    break
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    typer.echo("stopped")

@@ -3,7 +3,7 @@
 Wire format: TCP, UTF-8 JSON, one object per line (`\\n`-terminated). The server sends a hello line when a client
 connects, then one line per frame:
 
-    {"cfkit_mocap": 1, "rate_hz": 100.0}
+    {"cfkit_mocap": 1, "rate_hz": 100.0, "info": {"environment": "mocap-lab", ...}}
     {"seq": 17, "time_ns": 1712345678901234567, "bodies": {"target": [x, y, z, qx, qy, qz, qw], ...}}
 
 Positions in metres (world frame), quaternions `(x, y, z, w)`; `time_ns` is the simulator's sampling time on the
@@ -36,9 +36,12 @@ class MocapStreamError(ValueError):
     """A line that is not this protocol."""
 
 
-def encode_hello(rate_hz: float) -> bytes:
-    """The line a server sends first."""
-    return json.dumps({"cfkit_mocap": PROTOCOL_VERSION, "rate_hz": float(rate_hz)}).encode() + b"\n"
+def encode_hello(rate_hz: float, info: Mapping[str, object] | None = None) -> bytes:
+    """The line a server sends first; `info` (JSON values) describes the simulated room, for `SimMocap.info`."""
+    hello: dict[str, object] = {"cfkit_mocap": PROTOCOL_VERSION, "rate_hz": float(rate_hz)}
+    if info:
+        hello["info"] = dict(info)
+    return json.dumps(hello).encode() + b"\n"
 
 
 def encode_frame(seq: int, time_ns: int, bodies: Mapping[str, Sequence[float]]) -> bytes:
@@ -99,6 +102,8 @@ class SimMocap:
         self.uri = uri
         self.host, self.port = parse_sim_uri(uri)
         self.rate_hz: float | None = None
+        # What the server says about the simulated world (`environment`, `flight_min`, `flight_max`), from its hello.
+        self.info: dict[str, object] = {}
         self.frames = 0
         self.missing_frames = 0  # seq gaps: frames the simulated system lost
         self.empty_frames = 0
@@ -138,6 +143,8 @@ class SimMocap:
                 if hello.get("cfkit_mocap") != PROTOCOL_VERSION:
                     raise ValueError(f"protocol {hello.get('cfkit_mocap')!r}")
                 self.rate_hz = float(hello["rate_hz"])
+                info = hello.get("info", {})
+                self.info = dict(info) if isinstance(info, dict) else {}
             except (ValueError, TypeError, KeyError, AttributeError) as exc:
                 reason = f"not a cfkit mocap stream version {PROTOCOL_VERSION} ({exc})"
                 raise LinkLost(_WHAT, self.uri, reason) from None

@@ -299,6 +299,16 @@ class RecordingWriter:
             elif log_time_ns - self._last_flush_ns >= FLUSH_INTERVAL_NS:
                 self._flush(int(log_time_ns))
 
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        """Write a further metadata record (e.g. how a flight ended), flushed to disk at once."""
+        if self._writer is None:
+            raise RuntimeError("RecordingWriter is not open")
+        if self.failed is not None:
+            raise self.failed
+        with self._lock:
+            self._guard(lambda: self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()}))
+            self._flush(self._last_flush_ns)
+
     def _register(self, topic: str, message_type: type[Message]) -> int:
         expected = SCHEMAS.get(topic)
         if expected is not None and expected is not message_type:

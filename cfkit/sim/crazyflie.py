@@ -45,10 +45,12 @@ from cfkit.sim.crtp import (
     parse,
 )
 from cfkit.sim.dynamics import GRAVITY_M_S2, DroneDynamics
+from cfkit.sim.sensor import EXPOSURES
 from cfkit.sim.world import SimWorld
 
 logger = logging.getLogger(__name__)
 
+EXPOSURE_PARAM = "camera.exposure"  # simulated observer only: index into cfkit.sim.sensor.EXPOSURES
 PROTOCOL_VERSION = 12  # firmware 2026.04 and 2026.08 (`crtp.h`); cflib uses the supervisor port from 12 on
 FIRMWARE_TAG = "2026.08"
 DEVICE_TYPE = "CF21"
@@ -184,8 +186,12 @@ class SimCrazyflie:
         self.battery = Battery(charge=float(np.clip(cfg.battery_charge, 0.0, 1.0)),
                                flight_time_s=cfg.battery_flight_time_s)
         self.estimator = Estimator(self._rng, cfg.estimate_noise_m)
-        # The target's led.bitmask starts as the world's LEDs, so that the two always agree.
-        self.params.boot({"led.bitmask": self.world.led_bitmask} if self.role == "target" else None)
+        # The target's led.bitmask starts as the world's LEDs, the observer's camera.exposure as the world's
+        # exposure, so that the two always agree.
+        if self.role == "target":
+            self.params.boot({"led.bitmask": self.world.led_bitmask})
+        else:
+            self.params.boot({EXPOSURE_PARAM: min(int(self.world.exposure), len(EXPOSURES) - 1)})
         self.log_blocks.reset()
         self.armed = False
         self._auto_arm_pending = not cfg.require_arming
@@ -295,7 +301,11 @@ class SimCrazyflie:
 
     def _param_vars(self) -> list[ParamVar]:
         u8, u16, u32, fl = PARAM_UINT8, PARAM_UINT16, PARAM_UINT32, PARAM_FLOAT
+        # The stock AI-deck has no exposure parameter; the simulated observer's camera has one (an index into
+        # `EXPOSURES`), so that `cfkit record --exposure` can set it over CRTP like any other parameter.
+        camera = [ParamVar("camera", "exposure", u8, 1, on_write=self._on_exposure)] if self.role == "observer" else []
         return [
+            *camera,
             ParamVar("led", "bitmask", u8, 0, on_write=self._on_led),
             ParamVar("stabilizer", "estimator", u8, 2, core=True),
             ParamVar("stabilizer", "controller", u8, 1, core=True),
@@ -326,6 +336,9 @@ class SimCrazyflie:
     def _on_led(self, value: float) -> None:
         if self.role == "target":
             self.world.led_bitmask = int(value) & 0xFF
+
+    def _on_exposure(self, value: float) -> None:
+        self.world.exposure = min(int(value), len(EXPOSURES) - 1)  # larger values: the brightest setting
 
     def _on_stop(self, value: float) -> None:
         if value:

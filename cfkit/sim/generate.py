@@ -23,8 +23,9 @@ from cfkit.errors import ConfigError
 from cfkit.io.recording import TOPIC_GROUND_TRUTH, RecordingWriter, SequenceMetadata, ground_truth_message
 from cfkit.leds import shared_state
 from cfkit.record.coverage import Coverage
-from cfkit.record.led_schedule import LED_MODES, make_schedule
-from cfkit.record.plan import FlightPlan, PlanConfig
+from cfkit.record.led_schedule import LED_MODES
+from cfkit.record.plan import FlightPlan
+from cfkit.record.script import sequence_script, sequence_seeds
 from cfkit.record.session import SequenceRecorder
 
 log = logging.getLogger(__name__)
@@ -115,13 +116,13 @@ def generate_sequence(config: GenerateConfig, index: int, on_frame: Callable[[],
     started = time.perf_counter()
     environment = config.environments[index % len(config.environments)]
     exposure = (index // len(config.environments)) % len(EXPOSURES)
-    seeds = np.random.SeedSequence([config.seed, index]).spawn(3)
+    seeds = sequence_seeds(config.seed, index)
     world = SimWorld(environment, seed=int(seeds[0].generate_state(1)[0]), exposure=exposure)
     env = world.scene_renderer.environment
-    plan_config = PlanConfig(duration_s=config.duration_s, geofence_min=tuple(env.flight_min),
-                             geofence_max=tuple(env.flight_max))
-    plan = FlightPlan(plan_config, world.calibration, world.T_body_camera, np.random.default_rng(seeds[1]))
-    schedule = make_schedule(config.led_mode, config.duration_s, np.random.default_rng(seeds[2]))
+    # The same plan and LED schedule as `cfkit record --seed K` flies (sequence index 0 there).
+    script = sequence_script(config.seed, index, config.duration_s, tuple(env.flight_min), tuple(env.flight_max),
+                             world.calibration, world.T_body_camera, config.led_mode)
+    plan, schedule = script.plan, script.schedule
     _place(world, plan)
 
     path = sequence_path(config.out, index)

@@ -112,6 +112,7 @@ class MocapServer:
         port: TCP port; 0 picks a free one (see `address` after `start()`).
         rate_hz: frames per second (100-200 Hz is what real systems stream).
         dropouts: simulated tracking losses.
+        info: sent to every client in the hello line (JSON values: the room's name and flight volume).
     """
 
     def __init__(
@@ -122,6 +123,7 @@ class MocapServer:
         port: int = 0,
         rate_hz: float = 100.0,
         dropouts: MocapDropouts | None = None,
+        info: Mapping[str, Any] | None = None,
     ):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
@@ -130,6 +132,7 @@ class MocapServer:
         self.port = port
         self.rate_hz = rate_hz
         self.dropouts = dropouts or MocapDropouts()
+        self.info = dict(info or {})
         self.seq = 0
         # (seq, time_ns, names sent) of recent frames; None for names when the whole frame was lost.
         self.history: deque[tuple[int, int, frozenset[str] | None]] = deque(maxlen=10_000)
@@ -224,7 +227,7 @@ class MocapServer:
                 with contextlib.suppress(BlockingIOError, InterruptedError):
                     client, _ = self._listener.accept()
                     client.setblocking(False)
-                    self._clients[client] = bytearray(encode_hello(self.rate_hz))
+                    self._clients[client] = bytearray(encode_hello(self.rate_hz, self.info))
                     self.client_connected.set()
             else:
                 try:

@@ -75,13 +75,20 @@ def test_preview_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, messag
     assert "Traceback" not in err
 
 
-def test_demo_writes_previews_and_refuses_to_overwrite(capsys, tmp_path):
+def test_demo_writes_previews_recordings_and_a_flight_and_refuses_to_overwrite(capsys, tmp_path):
+    from cfkit.io.recording_reader import open_recording
+
     out_dir = tmp_path / "demo"
-    code, _, _ = run(capsys, "demo", "--out", str(out_dir))
+    code, out, _ = run(capsys, "demo", "--out", str(out_dir), "--flight", "2")  # a short flight: the test's bound
     assert code == 0
     assert sorted(p.name for p in out_dir.iterdir()) == [
-        "preview-mocap-lab.png", "preview-office.png", "preview-warehouse.png", "recordings"]
+        "flight.coverage.png", "flight.mcap", "preview-mocap-lab.png", "preview-office.png", "preview-warehouse.png",
+        "recordings"]
     assert sorted(p.name for p in (out_dir / "recordings").glob("*.mcap")) == ["seq-0000.mcap", "seq-0001.mcap"]
+    flight = open_recording(out_dir / "flight.mcap")
+    assert flight.clean and flight.metadata()["cfkit.flight"]["reason"] == "completed"
+    assert "cfkit record --target udp://127.0.0.1:" in out
     code, _, err = run(capsys, "demo", "--out", str(out_dir))
     assert code == 2 and "already exists" in err
-    assert run(capsys, "demo", "--out", str(out_dir), "--force")[0] == 0
+    assert run(capsys, "demo", "--out", str(out_dir), "--force", "--flight", "0")[0] == 0
+    assert not (out_dir / "flight.mcap").exists()

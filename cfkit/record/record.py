@@ -1,0 +1,1051 @@
+"""`cfkit record`: fly the scripted recording flight with two Crazyflies and record it to the MCAP contract.
+
+The same plan, LED schedule and recorder as `cfkit sim generate` (`cfkit.record.script`,
+`cfkit.record.session`), but driving ports in real time: real drones over a Crazyradio, or the simulator's
+(`cfkit sim serve`) over UDP or in-process, which stock cflib cannot tell apart.
+
+What `record(config)` does, in order:
+
+1. Connects every link (target, observer, camera, motion capture), each with a deadline: the first that fails
+   ends the command with an error naming it. Nothing is written and nothing flies until all answer.
+2. Checks before flight: a camera frame of the calibration's size, both rigid bodies tracked, both drones on
+   the floor inside the geofence, not locked, batteries above `min_takeoff_battery_v`, and an approach that
+   keeps the drones apart. Sets the exposure where the camera has a `camera.exposure` parameter.
+3. Opens the file (a valid MCAP whatever happens from here) and starts three threads: camera frames, motion
+   capture (recorded, and fed to each drone's estimator as external poses at the mocap rate) and LED
+   commands (parameter writes wait for the echo, so they never hold up the setpoint stream).
+4. Resets both estimators (starting from the mocap position) and checks that they follow the motion capture.
+5. Takes off both drones, moves them to the plan's start (high-level commander), then streams both plans'
+   position setpoints at `setpoint_hz` from the start of the scripted part, switching the target's LEDs on
+   schedule. Plan time 0 is when both drones reached their start positions.
+6. Lands both drones through one path, whatever the reason: the end of the plan, Ctrl-C (or SIGTERM), a link
+   lost, a low battery, lost tracking, a geofence breach, the camera gone, or an error. Stop streaming,
+   notify-setpoint-stop, high-level land, wait until down (with a timeout), then close the links (cflib's
+   close sends a stop setpoint, so never before landing) and finish the file. A second Ctrl-C stops the
+   motors at once instead of waiting for the landing; the file is still finished.
+
+Times: frames and poses are recorded with `log_time` = host receive time and `publish_time` = capture time;
+setpoints, high-level commands and LED commands at the time they were sent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import queue
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from cfkit.errors import (
+    CfkitError,
+    ConfigError,
+    DroneRefused,
+    Interrupted,
+    LinkLost,
+    LinkTimeout,
+    OutputError,
+    OutputExists,
+)
+from cfkit.geometry.camera import CameraCalibration, target_image_point
+from cfkit.geometry.frames import camera_extrinsics
+from cfkit.geometry.transforms import Transform
+from cfkit.io.ports import Camera, CameraFrame, CrazyflieLink, DroneState, Mocap
+from cfkit.io.recording import RecordingWriter, SequenceMetadata
+from cfkit.leds import shared_state
+from cfkit.record.config import ROLES, RecordConfig, exposure_setting
+from cfkit.record.coverage import Coverage
+from cfkit.record.plan import DroneSetpoint
+from cfkit.record.safety import (
+    CAMERA_LOST,
+    COMPLETED,
+    EMERGENCY,
+    FAILED,
+    INTERRUPTED,
+    LINK_LOST,
+    LOST_TRACKING,
+    Abort,
+    SafetyLimits,
+    SafetyMonitor,
+    describe_geofence,
+    outside_geofence,
+    plan_approach,
+)
+from cfkit.record.script import SequenceScript, sequence_script
+from cfkit.record.session import SequenceRecorder
+from cfkit.record.status import DroneStatus, RecordListener, RecordStatus
+
+log = logging.getLogger(__name__)
+
+FLIGHT_METADATA = "cfkit.flight"
+EXPOSURE_PARAM = "camera.exposure"  # what the simulated observer's camera has; the stock AI-deck has none
+STATUS_PERIOD_S = 0.25
+ON_FLOOR_M = 0.15  # a drone higher than this (motion capture) before takeoff is not on the floor
+LANDED_M = 0.05  # a drone lower than this (state estimate) after its landing has landed
+AT_GOAL_M = 0.1  # takeoff and approach are done when every drone is this close to its goal
+ESTIMATE_AGREES_M = 0.1  # after the reset, the estimate must be this close to the motion capture
+YAW_RATE_RAD_S = 1.0  # for the approach's duration
+MIN_MOVE_S = 1.0  # shortest takeoff, approach or landing
+PHASE_MARGIN_S = 3.0  # a takeoff or approach not done this long after its duration has failed
+
+
+@dataclass
+class RecordPorts:
+    """The four links of a recording flight, built but not opened (`record` opens and closes them)."""
+
+    target: CrazyflieLink
+    observer: CrazyflieLink
+    camera: Camera
+    mocap: Mocap
+
+    def link(self, role: str) -> CrazyflieLink:
+        return self.target if role == "target" else self.observer
+
+
+def make_ports(config: RecordConfig) -> RecordPorts:
+    """The adapters for the configured URIs (nothing is opened).
+
+    Raises:
+        ConfigError: a malformed URI (the message lists the accepted forms).
+    """
+    from cfkit.io.crazyflie import CflibLink
+    from cfkit.io.uris import open_camera, open_mocap
+
+    return RecordPorts(CflibLink(config.target), CflibLink(config.observer), open_camera(config.camera),
+                       open_mocap(config.mocap))
+
+
+class RecordControl:
+    """Stops a recording flight from outside: what Ctrl-C and SIGTERM do, and what tests and front ends call.
+
+    The first `interrupt()` asks for a landing, the second for an emergency stop (motors off at once), a third
+    raises `KeyboardInterrupt` (the file is still finished by the writer's context manager).
+    """
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._emergency = threading.Event()
+        self.presses = 0
+        self.why = ""
+
+    def stop(self, why: str = "stopped") -> None:
+        """Land both drones and finish."""
+        if not self._stop.is_set():
+            self.why = why
+        self._stop.set()
+
+    def emergency_stop(self) -> None:
+        """Stop the motors of both drones at once (they fall), then finish."""
+        self.stop("emergency stop")
+        self._emergency.set()
+
+    def interrupt(self, what: str = "Ctrl-C") -> None:
+        """One Ctrl-C."""
+        self.presses += 1
+        if self.presses == 1:
+            log.warning("%s: landing both drones (%s again stops the motors at once)", what, what)
+            self.stop(what)
+        elif self.presses == 2:
+            log.warning("%s again: stopping the motors", what)
+            self.emergency_stop()
+        else:
+            raise KeyboardInterrupt
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop.is_set()
+
+    @property
+    def emergency(self) -> bool:
+        return self._emergency.is_set()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep up to `timeout_s`, waking at a stop request; returns whether one came."""
+        return self._stop.wait(max(0.0, timeout_s))
+
+    def wait_emergency(self, timeout_s: float) -> bool:
+        return self._emergency.wait(max(0.0, timeout_s))
+
+
+@contextlib.contextmanager
+def handle_interrupts(control: RecordControl) -> Iterator[None]:
+    """Route SIGINT and SIGTERM to `control` while the block runs (main thread only; elsewhere it does nothing)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {sig: signal.getsignal(sig) for sig in signals}
+
+    def handler(signum: int, frame: object) -> None:
+        control.interrupt("Ctrl-C" if signum == signal.SIGINT else "SIGTERM")
+
+    for sig in signals:
+        signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+@dataclass(frozen=True)
+class RecordResult:
+    """How a recording flight went.
+
+    Attributes:
+        path: the MCAP file (None when nothing was written: a link or a check failed first).
+        reason: why it ended (`cfkit.record.safety.REASONS`; `completed` when the plan ran to its end).
+        detail: one line about it.
+        frames: camera frames recorded.
+        dropped_frames: frames the camera lost.
+        scripted_s: seconds of the plan flown.
+        landed: role -> landed under control (False: lost, stopped, or never flew).
+        coverage: `Coverage.summary()` of the frames.
+        coverage_png: the coverage figure, if written.
+        clean: the file was finished (summary and index written).
+    """
+
+    path: Path | None
+    reason: str
+    detail: str
+    frames: int
+    dropped_frames: int
+    scripted_s: float
+    landed: dict[str, bool]
+    coverage: dict
+    coverage_png: Path | None = None
+    clean: bool = True
+
+    @property
+    def completed(self) -> bool:
+        return self.reason == COMPLETED
+
+
+class _Abort(Exception):
+    def __init__(self, abort: Abort):
+        super().__init__(str(abort))
+        self.abort = abort
+
+
+def _named(role: str, exc: CfkitError) -> CfkitError:
+    """The same error with the drone's role in its message (`target Crazyflie at ...`); the camera's and the
+    motion capture's messages name them already."""
+    if role not in ROLES:
+        return exc
+    if isinstance(exc, LinkTimeout):
+        return LinkTimeout(f"{role} {exc.what}", exc.uri, exc.timeout_s, exc.hint)
+    if isinstance(exc, LinkLost):
+        return LinkLost(f"{role} {exc.what}", exc.uri, exc.reason)
+    if isinstance(exc, DroneRefused):
+        return DroneRefused(f"{role} {exc.what}", exc.uri, exc.command, exc.reason)
+    return type(exc)(f"{role}: {exc}") if isinstance(exc, ConfigError) else exc
+
+
+def record(
+    config: RecordConfig,
+    ports: RecordPorts | None = None,
+    *,
+    listener: RecordListener | None = None,
+    on_status: Callable[[RecordStatus], None] | None = None,
+    control: RecordControl | None = None,
+) -> RecordResult:
+    """Fly and record one sequence (see the module docstring for the steps).
+
+    Args:
+        config: the flight.
+        ports: the links, built but not opened (default: `make_ports(config)`); always closed on return.
+        listener: gets every frame, pose, LED command and setpoint as it is recorded (a live viewer).
+        on_status: gets live figures a few times a second, from the flight's control thread.
+        control: to stop the flight from another thread; SIGINT and SIGTERM are routed to it while this runs
+            in the main thread.
+
+    Returns:
+        How it went; a flight that ended early (safety landing, Ctrl-C) still returns, with its reason.
+
+    Raises:
+        ConfigError: bad configuration or a failed check before flight (the message names the drone).
+        LinkTimeout: a link did not answer (the message names which).
+        DroneRefused: a drone refused to fly (locked, battery too low, already flying).
+        OutputExists: `config.out` exists.
+        Interrupted: Ctrl-C before anything flew.
+    """
+    _check_output(config.out)
+    ports = ports or make_ports(config)
+    control = control or RecordControl()
+    with handle_interrupts(control):
+        return _Flight(config, ports, listener, on_status, control).run()
+
+
+def _check_output(path: Path) -> None:
+    if path.exists():
+        raise OutputExists(path, "recordings are never overwritten; choose another --out")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(path, f"directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(path, "permission denied")
+
+
+class _Flight:
+    """One recording flight: its links, threads and state machine (`run` is the whole of it)."""
+
+    def __init__(self, config: RecordConfig, ports: RecordPorts, listener: RecordListener | None,
+                 on_status: Callable[[RecordStatus], None] | None, control: RecordControl):
+        self.config = config
+        self.ports = ports
+        self.links = {role: ports.link(role) for role in ROLES}
+        self.listener = listener
+        self.on_status = on_status
+        self.control = control
+        self.phase = "connecting"
+        self.started = time.monotonic()
+        self.opened: list[object] = []
+        self.writer: RecordingWriter | None = None
+        self.recorder: SequenceRecorder | None = None
+        self.calibration = CameraCalibration.aideck()
+        self.T_body_camera: Transform = camera_extrinsics()
+        self.script: SequenceScript | None = None
+        self.monitor: SafetyMonitor | None = None
+        self.limits: SafetyLimits | None = None
+        self.coverage: Coverage | None = None
+        self.exposure_name = "unknown"
+        self.environment = config.environment
+        self.states: dict[str, DroneState] = {}
+        self.airborne = dict.fromkeys(ROLES, False)
+        self.landed = dict.fromkeys(ROLES, False)
+        self.lost: dict[str, str] = {}
+        self.problem: Abort | None = None
+        self.abort: Abort | None = None
+        self.plan_started: float | None = None
+        self.plan_time = 0.0
+        self.led_in_force: int | None = None  # the last LED command the target confirmed
+        self.led_sent: int | None = None
+        self.led_errors = 0
+        self.frame_times: deque[float] = deque(maxlen=512)
+        self.pose_times = {role: deque(maxlen=1024) for role in ROLES}
+        self.poses: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
+        self.frames = 0
+        self.visible = 0
+        self._last_status = 0.0
+        self._threads: list[threading.Thread] = []
+        self._threads_stop = threading.Event()
+        self._led_queue: queue.Queue[int | None] = queue.Queue()
+        self._led_done = threading.Condition()
+        self._feed = threading.Event()  # forward motion-capture poses to the estimators
+        self._coverage_lock = threading.Lock()
+        self._led_applied = 0  # LED commands the LED thread has finished with
+        self.opened_ns = 0  # when the file opened: older frames and poses (queued while connecting) are skipped
+
+    # ------------------------------------------------------------------ the whole flight
+
+    def run(self) -> RecordResult:
+        try:
+            self._connect()
+            self._preflight()
+            self._open_recording()
+        except BaseException:
+            self._close_ports()
+            raise
+        error: BaseException | None = None
+        try:
+            try:
+                self._start_threads()
+                self._prepare()
+                self._takeoff()
+                self._approach()
+                self._scripted()
+                self.abort = Abort(COMPLETED, f"{self.config.duration_s:g} s of the plan flown")
+            except _Abort as exc:
+                self.abort = exc.abort
+            except BaseException as exc:
+                error = exc
+                self.abort = Abort(FAILED, f"{type(exc).__name__}: {exc}")
+                raise
+        finally:
+            try:
+                self._land()
+            finally:
+                result = self._finish()
+        if error is None and self.abort.reason == FAILED:
+            log.warning("flight failed: %s", self.abort.detail)
+        return result
+
+    # ------------------------------------------------------------------ before flight
+
+    def _connect(self) -> None:
+        timeout = self.config.connect_timeout_s
+        steps: list[tuple[str, object]] = [("target", self.links["target"]), ("observer", self.links["observer"]),
+                                           ("camera", self.ports.camera), ("mocap", self.ports.mocap)]
+        for role, port in steps:
+            self._interrupted_before_flight()
+            log.info("connecting the %s at %s", role, port.uri)
+            try:
+                port.open(timeout)
+            except CfkitError as exc:
+                raise _named(role, exc) from None
+            self.opened.append(port)
+        self._interrupted_before_flight()
+
+    def _interrupted_before_flight(self) -> None:
+        if self.control.stop_requested:
+            raise Interrupted(f"interrupted before takeoff ({self.control.why}); nothing flew")
+
+    def _preflight(self) -> None:
+        config = self.config
+        self.phase = "preparing"
+        if config.calibration is not None:
+            self.calibration = CameraCalibration.load(config.calibration)
+        elif not config.is_simulated:
+            log.warning("no --calibration: using the nominal AI-deck calibration; calibrate your camera")
+        frame = self._first_frame()
+        height, width = frame.image.shape[:2]
+        if (width, height) != (self.calibration.width, self.calibration.height):
+            raise ConfigError(f"the camera at {config.camera} sends {width}x{height} frames but the calibration is "
+                              f"for {self.calibration.width}x{self.calibration.height}")
+        poses = self._first_poses()
+        info = getattr(self.ports.mocap, "info", {}) or {}
+        if config.geofence is not None:
+            fence_min, fence_max = tuple(config.geofence[:3]), tuple(config.geofence[3:])
+        elif "flight_min" in info and "flight_max" in info:
+            fence_min, fence_max = tuple(info["flight_min"]), tuple(info["flight_max"])
+        else:
+            raise ConfigError(f"the motion capture at {config.mocap} does not say where its room is: give --geofence")
+        if not self.environment:
+            self.environment = str(info.get("environment", ""))
+        self.limits = SafetyLimits(fence_min, fence_max, config.geofence_tolerance_m, config.low_battery_v,
+                                   config.low_battery_for_s, config.tracking_timeout_s, config.telemetry_timeout_s)
+        self.script = sequence_script(config.seed, 0, config.duration_s, fence_min, fence_max, self.calibration,
+                                      self.T_body_camera, config.led_mode)
+        for role in ROLES:
+            self._check_drone(role, poses[role])
+        floor = {role: poses[role][0] for role in ROLES}
+        separation = self.script.plan.config.min_separation_m
+        if np.linalg.norm(floor["target"][:2] - floor["observer"][:2]) < separation:
+            raise ConfigError(f"the drones stand {np.linalg.norm(floor['target'][:2] - floor['observer'][:2]):.2f} m "
+                              f"apart; place them at least {separation:g} m apart before takeoff")
+        if self._approach_stages(floor) is None:
+            raise ConfigError("the drones' moves from takeoff to the plan's start would bring them closer than "
+                              f"{separation:g} m; place them elsewhere or choose another --seed")
+        self._set_exposure()
+        self.monitor = SafetyMonitor(self.limits, ROLES)
+        self.coverage = Coverage(self.calibration.width, self.calibration.height)
+
+    def _first_frame(self) -> CameraFrame:
+        try:
+            return self.ports.camera.read(self.config.connect_timeout_s)
+        except CfkitError as exc:
+            raise _named("camera", exc) from None
+
+    def _first_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Both bodies' poses, waiting until each was seen (`connect_timeout_s`)."""
+        bodies = self.config.bodies
+        found: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        seen: set[str] = set()
+        deadline = time.monotonic() + self.config.connect_timeout_s
+        while len(found) < len(ROLES):
+            self._interrupted_before_flight()
+            remaining = deadline - time.monotonic()
+            try:
+                if remaining <= 0:
+                    raise LinkTimeout("motion capture", self.config.mocap, self.config.connect_timeout_s)
+                frame = self.ports.mocap.read(min(remaining, 1.0))
+            except LinkTimeout:
+                if time.monotonic() < deadline:
+                    continue
+                missing = [f"{bodies[r]!r} ({r})" for r in ROLES if r not in found]
+                raise ConfigError(f"the motion capture at {self.config.mocap} does not track {' and '.join(missing)}; "
+                                  f"bodies seen: {', '.join(sorted(seen)) or 'none'} (see --bodies)") from None
+            except CfkitError as exc:
+                raise _named("mocap", exc) from None
+            seen.update(frame.bodies)
+            for role in ROLES:
+                body = frame.bodies.get(bodies[role])
+                if body is not None:
+                    found[role] = (np.asarray(body.position, float), np.asarray(body.quaternion, float))
+        return found
+
+    def _check_drone(self, role: str, pose: tuple[np.ndarray, np.ndarray]) -> None:
+        link = self.links[role]
+        try:
+            state = link.state()
+        except CfkitError as exc:
+            raise _named(role, exc) from None
+        if state.is_locked_or_crashed:
+            raise DroneRefused(f"{role} Crazyflie", link.uri, "take off", "it is locked or crashed (restart it)")
+        if state.battery_v < self.config.min_takeoff_battery_v:
+            raise DroneRefused(f"{role} Crazyflie", link.uri, "take off",
+                               f"its battery is at {state.battery_v:.2f} V, under "
+                               f"{self.config.min_takeoff_battery_v:.2f} V (charge it)")
+        position = pose[0]
+        if position[2] > ON_FLOOR_M:
+            raise DroneRefused(f"{role} Crazyflie", link.uri, "take off",
+                               f"the motion capture sees it {position[2]:.2f} m up; start from the floor")
+        if outside_geofence(self.limits, position):
+            raise ConfigError(f"the {role} stands at ({position[0]:.2f}, {position[1]:.2f}) m, outside the geofence "
+                              f"{describe_geofence(self.limits)}")
+        self.states[role] = state
+
+    def _start_positions(self) -> dict[str, DroneSetpoint]:
+        plan = self.script.plan
+        return {"target": plan.target_setpoint(0.0), "observer": plan.observer_setpoint(0.0)}
+
+    def _approach_stages(self, floor: dict[str, np.ndarray]) -> list[tuple[str, ...]] | None:
+        starts = self._start_positions()
+        lifted = {role: np.array([floor[role][0], floor[role][1], starts[role].position[2]]) for role in ROLES}
+        goals = {role: starts[role].position for role in ROLES}
+        return plan_approach(lifted, goals, self.script.plan.config.min_separation_m)
+
+    def _set_exposure(self) -> None:
+        """Use (and record) the exposure: set on a camera that has the parameter, else only a label."""
+        link = self.links["observer"]
+        try:
+            current = link.get_param(EXPOSURE_PARAM)
+        except ConfigError:
+            current = None
+        if self.config.exposure is None:
+            if current is not None:
+                self.exposure_name = exposure_setting(min(int(float(current)), 2))[1]
+            return
+        index, name = exposure_setting(self.config.exposure)
+        if current is None:
+            log.warning("the observer has no %s parameter (the stock AI-deck has none): recording exposure %r as "
+                        "given; set it on the camera yourself", EXPOSURE_PARAM, name)
+        else:
+            try:
+                link.set_param(EXPOSURE_PARAM, index)
+            except CfkitError as exc:
+                raise _named("observer", exc) from None
+        self.exposure_name = name
+
+    def _open_recording(self) -> None:
+        config = self.config
+        extra = {
+            "recorder": "cfkit record",
+            "target_uri": config.target,
+            "observer_uri": config.observer,
+            "camera_uri": config.camera,
+            "mocap_uri": config.mocap,
+            "body_target": config.bodies["target"],
+            "body_observer": config.bodies["observer"],
+            "duration_s": f"{config.duration_s:g}",
+            "setpoint_hz": f"{config.setpoint_hz:g}",
+            "geofence": ",".join(f"{v:g}" for v in (*self.limits.geofence_min, *self.limits.geofence_max)),
+            "sequence_index": "0",
+        }
+        metadata = SequenceMetadata(
+            sequence_id=config.out.stem, exposure=self.exposure_name, led_mode=config.led_mode, seed=config.seed,
+            simulated=config.is_simulated, calibration=self.calibration, T_body_camera=self.T_body_camera,
+            environment=self.environment, created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ"),
+            extra=extra,
+        )
+        self.writer = RecordingWriter(config.out, metadata, fsync=config.fsync)
+        self.writer.open()
+        self.opened_ns = time.time_ns()
+        self.recorder = SequenceRecorder(self.writer)
+        self.recorder.camera_setup(self.calibration, self.T_body_camera, time.time_ns())
+        self._notify("camera", self.calibration, self.T_body_camera)
+
+    # ------------------------------------------------------------------ threads
+
+    def _start_threads(self) -> None:
+        for name, target in (("camera", self._camera_loop), ("mocap", self._mocap_loop), ("led", self._led_loop)):
+            thread = threading.Thread(target=self._guarded, args=(name, target), name=f"cfkit-record-{name}",
+                                      daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        self._feed.set()
+
+    def _guarded(self, name: str, loop: Callable[[], None]) -> None:
+        try:
+            loop()
+        except BaseException as exc:
+            # Any failure in a worker (the disk filling up, a bug) lands both drones instead of dying silently.
+            log.exception("recording %s thread failed", name)
+            self._report(Abort(FAILED, f"{name}: {type(exc).__name__}: {exc}"))
+
+    def _report(self, abort: Abort) -> None:
+        if self.problem is None:
+            self.problem = abort
+
+    def _camera_loop(self) -> None:
+        camera, recorder = self.ports.camera, self.recorder
+        while not self._threads_stop.is_set():
+            try:
+                frame = camera.read(0.2)
+            except LinkTimeout:
+                continue
+            except LinkLost as exc:
+                self._report(Abort(CAMERA_LOST, str(exc)))
+                return
+            if frame.receive_time_ns < self.opened_ns:
+                continue  # queued before the recording began
+            recorder.frame(frame.image, frame.frame_id, frame.capture_time_ns, frame.receive_time_ns)
+            self.frames += 1
+            self.frame_times.append(time.monotonic())
+            truth = self._cover(frame)
+            self._notify("frame", frame.image, frame.capture_time_ns, frame.frame_id, truth=truth)
+
+    def _cover(self, frame: CameraFrame) -> tuple[float, float] | None:
+        """Add the frame to the coverage from the latest poses; the target's image point if in view."""
+        observer, target = self.poses.get("observer"), self.poses.get("target")
+        if observer is None or target is None:
+            return None
+        T_world_camera = Transform.from_pose(observer[0], observer[1]) @ self.T_body_camera
+        uv, visible, distance = target_image_point(self.calibration, T_world_camera, target[0])
+        led = shared_state(self.led_in_force) if self.led_in_force is not None else -1
+        with self._coverage_lock:
+            self.coverage.add(float(uv[0, 0]), float(uv[0, 1]), bool(visible[0]), float(distance[0]), led)
+        if not visible[0]:
+            return None
+        self.visible += 1
+        return float(uv[0, 0]), float(uv[0, 1])
+
+    def _mocap_loop(self) -> None:
+        mocap, recorder, bodies = self.ports.mocap, self.recorder, self.config.bodies
+        while not self._threads_stop.is_set():
+            try:
+                frame = mocap.read(0.2)
+            except LinkTimeout:
+                continue
+            except LinkLost as exc:
+                self._report(Abort(LOST_TRACKING, f"the motion capture is gone ({exc})"))
+                return
+            if frame.capture_time_ns < self.opened_ns:
+                continue  # queued before the recording began: stale for the estimators too
+            now = time.monotonic()
+            for role in ROLES:
+                body = frame.bodies.get(bodies[role])
+                if body is None:
+                    continue  # not tracked in this frame: a gap in the recording, never an invented pose
+                recorder.pose(role, body.position, body.quaternion, frame.capture_time_ns, frame.receive_time_ns)
+                self.poses[role] = (body.position, body.quaternion, now)
+                self.pose_times[role].append(now)
+                self.monitor.pose(role, body.position, now)
+                if self._feed.is_set() and role not in self.lost:
+                    try:
+                        self.links[role].send_external_pose(body.position, body.quaternion)
+                    except LinkLost as exc:
+                        self._mark_lost(role, exc.reason or str(exc))
+                self._notify("pose", role, body.position, body.quaternion, frame.capture_time_ns)
+
+    def _led_loop(self) -> None:
+        link = self.links["target"]
+        while True:
+            bitmask = self._led_queue.get()
+            if bitmask is None:
+                return
+            sent_ns = time.time_ns()
+            self.recorder.led(bitmask, sent_ns)
+            self.led_sent = bitmask
+            self._notify("led", bitmask, sent_ns)
+            if "target" not in self.lost:
+                try:
+                    link.set_led_bitmask(bitmask)
+                    self.led_in_force = bitmask
+                except LinkTimeout as exc:
+                    self.led_errors += 1
+                    log.warning("LED command 0x%02X not confirmed: %s", bitmask, exc)
+                except LinkLost as exc:
+                    self._mark_lost("target", exc.reason or str(exc))
+            with self._led_done:
+                self._led_applied += 1
+                self._led_done.notify_all()
+
+    def _stop_threads(self) -> None:
+        self._feed.clear()
+        self._threads_stop.set()
+        self._led_queue.put(None)
+        for thread in self._threads:
+            thread.join(5.0)
+            if thread.is_alive():
+                log.warning("%s did not stop within 5 s", thread.name)
+
+    def _notify(self, method: str, *args, **kwargs) -> None:
+        listener = self.listener
+        if listener is None:
+            return
+        try:
+            getattr(listener, method)(*args, **kwargs)
+        except Exception:  # the listener is someone else's code (a viewer): it must not end the recording
+            log.exception("the recording listener failed in %s(); it gets nothing more", method)
+            self.listener = None
+
+    # ------------------------------------------------------------------ watching the flight
+
+    def _mark_lost(self, role: str, why: str) -> None:
+        if role not in self.lost:
+            self.lost[role] = why
+            log.warning("lost the link to the %s: %s", role, why)
+
+    def _poll(self, now: float) -> None:
+        """Read both drones' states (and let the monitor judge them); link losses are noted."""
+        for role in ROLES:
+            if role in self.lost:
+                continue
+            try:
+                state = self.links[role].state()
+            except LinkLost as exc:
+                self._mark_lost(role, exc.reason or "connection lost")
+                continue
+            except LinkTimeout:
+                abort = self.monitor.state(role, None, now)
+            else:
+                self.states[role] = state
+                abort = self.monitor.state(role, state.battery_v, now)
+            if abort is not None:
+                self._report(abort)
+
+    def _check(self) -> None:
+        """Everything that can end the flight, once per control cycle; raises `_Abort` with the reason."""
+        now = time.monotonic()
+        self._poll(now)
+        self._status(now)
+        if self.control.emergency:
+            raise _Abort(Abort(EMERGENCY, "stopped the motors at once (second Ctrl-C)"))
+        if self.control.stop_requested:
+            raise _Abort(Abort(INTERRUPTED, self.control.why))
+        if self.lost:
+            role, why = next(iter(self.lost.items()))
+            raise _Abort(Abort(LINK_LOST, f"{role}: {why}", role))
+        if self.problem is not None:
+            raise _Abort(self.problem)
+        abort = self.monitor.check(now)
+        if abort is not None:
+            raise _Abort(abort)
+
+    def _status(self, now: float, force: bool = False) -> None:
+        if not force and now - self._last_status < STATUS_PERIOD_S:
+            return
+        self._last_status = now
+        if self.on_status is None and self.listener is None:
+            return
+        status = self.status(now)
+        if self.on_status is not None:
+            self.on_status(status)
+        if self.listener is not None:
+            stamp = time.time_ns()
+            self._notify("scalar", "camera/fps", status.fps, stamp)
+            for role, drone in status.drones.items():
+                self._notify("scalar", f"{role}/battery_v", drone.battery_v, stamp)
+                self._notify("scalar", f"{role}/link_quality", drone.link_quality, stamp)
+
+    def status(self, now: float | None = None) -> RecordStatus:
+        """The live figures now."""
+        now = time.monotonic() if now is None else now
+        window = 2.0
+
+        def rate(times: deque) -> float:
+            return sum(1 for t in list(times) if now - t <= window) / window
+
+        drones = {}
+        for role in ROLES:
+            state = self.states.get(role)
+            link = self.links[role]
+            try:
+                stats = link.stats()
+                quality, latency, connected = stats.quality, stats.latency_ms, stats.connected
+            except (CfkitError, RuntimeError):
+                quality, latency, connected = float("nan"), float("nan"), False
+            seen = self.poses.get(role)
+            drones[role] = DroneStatus(
+                battery_v=state.battery_v if state else float("nan"), link_quality=quality, latency_ms=latency,
+                connected=connected and role not in self.lost,
+                position=tuple(float(v) for v in state.position) if state else (float("nan"),) * 3,
+                tracked=seen is not None and now - seen[2] <= self.config.tracking_timeout_s,
+            )
+        try:
+            dropped = self.ports.camera.dropped_frames
+        except (CfkitError, RuntimeError):
+            dropped = 0
+        with self._coverage_lock:
+            summary = self.coverage.summary() if self.coverage is not None else {"cells_covered": 0.0}
+        return RecordStatus(
+            phase=self.phase, elapsed_s=now - self.started,
+            plan_time_s=self.plan_time if self.phase == "scripted" else None, duration_s=self.config.duration_s,
+            frames=self.frames, fps=rate(self.frame_times), dropped_frames=dropped,
+            mocap_hz={role: rate(times) for role, times in self.pose_times.items()}, drones=drones,
+            led_bitmask=self.led_in_force, coverage_cells=float(summary["cells_covered"]),
+            visible_frames=self.visible, reason=str(self.abort) if self.abort is not None else None,
+        )
+
+    def _wait_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._check()
+            if done():
+                return
+            if time.monotonic() > deadline:
+                raise _Abort(Abort(FAILED, f"{what} within {timeout_s:.1f} s"))
+            self.control.wait(0.02)
+
+    def _position(self, role: str) -> np.ndarray:
+        state = self.states.get(role)
+        return state.position if state is not None else np.full(3, np.nan)
+
+    # ------------------------------------------------------------------ the flight's phases
+
+    def _prepare(self) -> None:
+        """Estimators reset from the motion capture and checked against it; the first LED command."""
+        self._wait_until(lambda: all(role in self.poses for role in ROLES), self.config.connect_timeout_s,
+                         "the motion capture did not track both drones")
+        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="cfkit-record-reset") as pool:
+            futures = {role: pool.submit(self._reset_estimator, role) for role in ROLES}
+            self._wait_until(lambda: all(f.done() for f in futures.values()), 15.0, "the estimator reset did not end")
+        for role, future in futures.items():
+            error = future.exception()
+            if isinstance(error, CfkitError):
+                raise _Abort(Abort(FAILED, str(_named(role, error)), role))
+            if error is not None:
+                raise error
+
+        def agree() -> bool:
+            return all(np.linalg.norm(self._position(role) - self.poses[role][0]) < ESTIMATE_AGREES_M
+                       for role in ROLES)
+
+        try:
+            self._wait_until(agree, 2.0, "")
+        except _Abort as exc:
+            if exc.abort.reason != FAILED:
+                raise
+            worst = max(ROLES, key=lambda r: float(np.linalg.norm(self._position(r) - self.poses[r][0])))
+            gap = float(np.linalg.norm(self._position(worst) - self.poses[worst][0]))
+            raise _Abort(Abort(FAILED, f"the {worst}'s estimate is {gap:.2f} m from its motion-capture pose after "
+                                       f"the reset (wrong --bodies, or the motion capture's frame?)", worst)) from None
+        # The LEDs in their first scheduled state before takeoff, so every frame has a known LED state.
+        self._led(self.script.schedule.events[0][1])
+        with self._led_done:
+            self._led_done.wait_for(lambda: self._led_applied >= 1, 3.0)
+
+    def _reset_estimator(self, role: str) -> None:
+        link = self.links[role]
+        position = self.poses[role][0]
+        for axis, value in zip("XYZ", position, strict=True):
+            with contextlib.suppress(ConfigError):  # not every firmware has them
+                link.set_param(f"kalman.initial{axis}", float(value))
+        link.reset_estimator()
+
+    def _led(self, bitmask: int) -> None:
+        self._led_queue.put(int(bitmask))
+
+    def _takeoff(self) -> None:
+        self.phase = "takeoff"
+        starts = self._start_positions()
+        heights = {role: float(starts[role].position[2]) for role in ROLES}
+        duration = max(MIN_MOVE_S, max(heights.values()) / self.config.takeoff_speed_m_s)
+        self.monitor.arm(time.monotonic())
+        began = time.monotonic()
+        for role in ROLES:
+            self.airborne[role] = True  # from the command on, whatever happens ends in a landing
+            self._command(role, "TAKEOFF", lambda link, role=role: link.takeoff(heights[role], duration),
+                          np.array([*self._position(role)[:2], heights[role]]), duration_s=duration)
+
+        def up() -> bool:
+            return (time.monotonic() - began >= duration
+                    and all(abs(self._position(role)[2] - heights[role]) < AT_GOAL_M for role in ROLES))
+
+        self._wait_until(up, duration + PHASE_MARGIN_S, "the drones did not reach their takeoff height")
+
+    def _approach(self) -> None:
+        self.phase = "approach"
+        starts = self._start_positions()
+        floor = {role: self._position(role) for role in ROLES}
+        stages = self._approach_stages(floor) or [("observer",), ("target",)]
+        for stage in stages:
+            began = time.monotonic()
+            duration = MIN_MOVE_S
+            for role in stage:
+                distance = float(np.linalg.norm(starts[role].position - self._position(role)))
+                state = self.states.get(role)
+                turn = abs(_wrap(starts[role].yaw - state.yaw)) if state is not None else np.pi
+                duration = max(duration, distance / self.config.approach_speed_m_s, turn / YAW_RATE_RAD_S)
+            for role in stage:
+                goal = starts[role]
+                self._command(role, "GO_TO", lambda link, goal=goal, d=duration: link.go_to(goal.position, goal.yaw, d),
+                              goal.position, goal.yaw, duration)
+
+            def there(stage=stage, began=began, duration=duration) -> bool:
+                return (time.monotonic() - began >= duration
+                        and all(np.linalg.norm(self._position(r) - starts[r].position) < AT_GOAL_M for r in stage))
+
+            self._wait_until(there, duration + PHASE_MARGIN_S, f"the {' and '.join(stage)} did not reach the start")
+
+    def _command(self, role: str, mode: str, send: Callable[[CrazyflieLink], None], position: np.ndarray,
+                 yaw: float = 0.0, duration_s: float = 0.0) -> None:
+        """Send a high-level command and record it; a dead link is noted (the next check lands the other)."""
+        sent_ns = time.time_ns()
+        try:
+            send(self.links[role])
+        except LinkLost as exc:
+            self._mark_lost(role, exc.reason or str(exc))
+            return
+        self.recorder.command(role, mode, sent_ns, position=position, yaw=yaw, duration_s=duration_s)
+
+    def _scripted(self) -> None:
+        self.phase = "scripted"
+        plan, schedule = self.script.plan, self.script.schedule
+        period = 1.0 / self.config.setpoint_hz
+        began = time.monotonic()
+        self.plan_started = began
+        previous = 0.0
+        tick = 0
+        while True:
+            now = time.monotonic()
+            t = now - began
+            if t >= self.config.duration_s:
+                self.plan_time = self.config.duration_s
+                return
+            self.plan_time = t
+            self._check()
+            sent_ns = time.time_ns()
+            for role, setpoint in (("target", plan.target_setpoint(t)), ("observer", plan.observer_setpoint(t))):
+                try:
+                    self.links[role].send_position_setpoint(setpoint.position, setpoint.yaw)
+                except LinkLost as exc:
+                    self._mark_lost(role, exc.reason or str(exc))
+                    continue
+                # Only position and yaw go to the drone: record the velocity as not commanded.
+                commanded = DroneSetpoint(setpoint.position, np.zeros(3), setpoint.yaw)
+                self.recorder.setpoint(role, commanded, sent_ns)
+                self._notify("setpoint", role, setpoint.position, sent_ns)
+            for _, bitmask in schedule.switches_between(previous, t):
+                self._led(bitmask)
+            previous = t
+            tick += 1
+            self.control.wait(began + tick * period - time.monotonic())
+
+    # ------------------------------------------------------------------ the one way down
+
+    def _land(self) -> None:
+        """Land every drone that flew, whatever ended the flight (the only landing path)."""
+        abort = self.abort or Abort(FAILED, "unknown")
+        self.phase = "landing"
+        if self.monitor is not None:
+            self.monitor.disarm()
+        flying = [role for role in ROLES if self.airborne[role] and role not in self.lost]
+        if not flying:
+            return
+        log.info("landing (%s)", abort)
+        if self.control.emergency or abort.reason == EMERGENCY:
+            self._stop_motors(flying)
+            return
+        durations: dict[str, float] = {}
+        for role in flying:
+            durations.update(self._send_land(role))
+        began = time.monotonic()
+        longest = max(durations.values(), default=0.0)
+        deadline = began + longest + self.config.land_timeout_s
+        pending = set(durations)
+        resent = False
+        while pending:
+            now = time.monotonic()
+            self._poll(now)
+            self._status(now)
+            for role in list(pending):
+                if role in self.lost:
+                    pending.discard(role)
+                elif now - began >= durations[role] and self._position(role)[2] < LANDED_M:
+                    pending.discard(role)
+                    self.landed[role] = True
+            if not pending:
+                break
+            if self.control.emergency:
+                self._stop_motors(sorted(pending))
+                break
+            if not resent and now > began + longest + 1.0:
+                resent = True  # a landing command that did not take (lost on the way): once more
+                for role in pending:
+                    log.warning("the %s is still %.2f m up: landing again", role, self._position(role)[2])
+                    self._send_land(role)
+            if now > deadline:
+                log.warning("the %s did not land within %.1f s: stopping the motors", " and ".join(sorted(pending)),
+                            deadline - began)
+                self._stop_motors(sorted(pending))
+                break
+            self.control.wait_emergency(0.02)
+
+    def _send_land(self, role: str) -> dict[str, float]:
+        link = self.links[role]
+        height = float(self._position(role)[2])
+        if not np.isfinite(height):
+            seen = self.poses.get(role)
+            height = float(seen[0][2]) if seen is not None else 1.0
+        duration = float(np.clip(height / self.config.land_speed_m_s, MIN_MOVE_S, 8.0))
+        try:
+            link.send_notify_setpoint_stop()  # hand control back from the setpoint stream to the high-level commander
+        except LinkLost as exc:
+            self._mark_lost(role, exc.reason or str(exc))
+            return {}
+        position = self._position(role).copy()
+        position[2] = 0.0
+        self._command(role, "LAND", lambda link: link.land(duration), position, duration_s=duration)
+        return {} if role in self.lost else {role: duration}
+
+    def _stop_motors(self, roles: list[str]) -> None:
+        for role in roles:
+            # After notify-setpoint-stop the high-level commander has the priority, so its stop reaches the motors.
+            self._command(role, "STOP", lambda link: (link.send_notify_setpoint_stop(), link.stop()),
+                          self._position(role))
+
+    # ------------------------------------------------------------------ closing
+
+    def _close_ports(self) -> None:
+        for port in reversed(self.opened):
+            try:
+                port.close()
+            except Exception:  # closing must reach every port; a failing close is logged, not fatal
+                log.exception("could not close %s", getattr(port, "uri", port))
+        self.opened = []
+
+    def _finish(self) -> RecordResult:
+        self.phase = "done"
+        self._status(time.monotonic(), force=True)  # the last figures, while the links are still up
+        self._stop_threads()
+        self._close_ports()
+        abort = self.abort or Abort(FAILED, "unknown")
+        try:
+            dropped = self.ports.camera.dropped_frames
+        except (CfkitError, RuntimeError):
+            dropped = 0
+        scripted = self.plan_time if self.plan_started is not None else 0.0
+        summary = self.coverage.summary() if self.coverage is not None else {}
+        clean = False
+        png = None
+        if self.writer is not None:
+            try:
+                self.writer.add_metadata(FLIGHT_METADATA, {
+                    "reason": abort.reason, "detail": abort.detail, "frames": str(self.frames),
+                    "dropped_frames": str(dropped), "scripted_s": f"{scripted:.3f}",
+                    "landed_target": str(self.landed["target"]).lower(),
+                    "landed_observer": str(self.landed["observer"]).lower(),
+                    "led_errors": str(self.led_errors), "links_lost": ",".join(sorted(self.lost)),
+                })
+            except (OutputError, RuntimeError) as exc:
+                log.error("could not write the flight summary: %s", exc)
+            self.writer.close()
+            clean = self.writer.failed is None
+            if self.config.coverage_png and self.coverage is not None and self.frames:
+                png = self.config.out.with_suffix(".coverage.png")
+                try:
+                    self.coverage.save_png(png, f"{self.config.out.stem}: {self.environment or 'lab'}, exposure "
+                                                f"{self.exposure_name}, LEDs {self.config.led_mode}")
+                except OSError as exc:
+                    log.warning("could not write %s: %s", png, exc)
+                    png = None
+        return RecordResult(
+            path=self.config.out if self.writer is not None else None, reason=abort.reason, detail=abort.detail,
+            frames=self.frames, dropped_frames=dropped, scripted_s=scripted, landed=dict(self.landed),
+            coverage=summary, coverage_png=png, clean=clean,
+        )
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
