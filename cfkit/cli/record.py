@@ -122,6 +122,8 @@ def live_status() -> Iterator[Callable]:
             live.update(status_table(status))
 
         yield on_status
+    if not console.is_terminal:
+        console.line()  # off a terminal the last figures end without a newline
 
 
 def report(result) -> None:

@@ -1,0 +1,66 @@
+"""`cfkit record` as a user runs it: a subprocess flying the simulator (in this process, so the test sees the world)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+
+from cfkit.cli import main
+from cfkit.io.recording_reader import open_recording
+from tests.record.helpers import down, simulator
+from tests.sim.helpers import wait_until
+
+CFKIT = [sys.executable, "-c", "from cfkit.cli import main; main()"]
+ROLES = ("target", "observer")
+
+
+def command(sim, out, *options):
+    return ["record", "--target", sim.crazyflies["target"], "--observer", sim.crazyflies["observer"],
+            "--camera", sim.camera, "--mocap", sim.mocap, "--out", str(out), *options]
+
+
+def airborne(sim) -> bool:
+    with sim.runtime.lock:
+        return all(getattr(sim.world, role).state.position[2] > 0.3 for role in ROLES)
+
+
+def test_ctrl_c_lands_both_drones_and_leaves_a_valid_file(tmp_path):
+    out = tmp_path / "flight.mcap"
+    with simulator(inprocess=False) as sim:
+        proc = subprocess.Popen([*CFKIT, *command(sim, out, "--duration", "30")], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            assert wait_until(lambda: airborne(sim) or proc.poll() is not None, 60.0, 0.05)
+            assert proc.poll() is None, proc.communicate()
+            proc.send_signal(signal.SIGINT)
+            stdout, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 130, stderr
+        assert "cfkit: error: interrupted" in stderr and "landed: target, observer" in stderr
+        assert "Traceback" not in stderr
+        assert all(down(sim, role) for role in ROLES)  # on the floor, motors off: landed, not dropped
+        with sim.runtime.lock:
+            assert not any(cf.state.name in ("LOCKED", "EXCEPT_FREE_FALL") for cf in sim.firmware.values())
+    assert f"wrote {out}" in stdout
+    recording = open_recording(out)
+    assert recording.clean
+    flight = recording.metadata()["cfkit.flight"]
+    assert flight["reason"] == "interrupted" and flight["landed_target"] == flight["landed_observer"] == "true"
+
+
+def test_a_link_that_does_not_answer_is_named_and_nothing_is_written(tmp_path, capsys):
+    out = tmp_path / "flight.mcap"
+    with simulator(inprocess=False) as sim:
+        sim.service.servers["observer"].stop()  # the observer is switched off
+        code = main(command(sim, out, "--connect-timeout", "1"))
+        _, stderr = capsys.readouterr()
+        assert all(down(sim, role) for role in ROLES)
+    assert code == 1
+    line = stderr.strip().splitlines()[-1]
+    assert line.startswith("cfkit: error: observer Crazyflie at udp://127.0.0.1:") and "connection refused" in line
+    assert not out.exists()
