@@ -239,9 +239,13 @@ class CflibLink:
                 if state.is_flying:
                     duration = float(np.clip(state.position[2] / 0.5, 1.0, 4.0))  # about 0.5 m/s down
                     self.land(duration)
-                    deadline = time.monotonic() + duration + 1.0
-                    # `is_flying` stays set 2 s after the motors stop: a drone within 5 cm of the floor is down.
-                    while time.monotonic() < deadline and self.state().position[2] > 0.05:
+                    # The firmware times the landing from when the command arrives: allow for the link's delay.
+                    landed_at = time.monotonic() + duration + 0.3
+                    deadline = landed_at + 1.0
+                    # `is_flying` stays set 2 s after the motors stop: a drone within 5 cm of the floor whose landing
+                    # has run its course is down (closing earlier would cut the motors a few mm up).
+                    while time.monotonic() < deadline and (self.state().position[2] > 0.05
+                                                           or time.monotonic() < landed_at):
                         with self._state_cond:
                             self._state_cond.wait(0.1)
             except (LinkLost, LinkTimeout) as e:

@@ -33,12 +33,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import queue
-import signal
-import threading
 import time
-from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -49,152 +45,54 @@ import numpy as np
 from cfkit.errors import (
     CfkitError,
     ConfigError,
-    DroneRefused,
-    Interrupted,
     LinkLost,
     LinkTimeout,
     OutputError,
     OutputExists,
 )
-from cfkit.geometry.camera import CameraCalibration, target_image_point
+from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.geometry.transforms import Transform
-from cfkit.io.ports import Camera, CameraFrame, CrazyflieLink, DroneState, Mocap
+from cfkit.io.ports import CrazyflieLink, DroneState
 from cfkit.io.recording import RecordingWriter, SequenceMetadata
-from cfkit.leds import shared_state
-from cfkit.record.config import ROLES, RecordConfig, exposure_setting
-from cfkit.record.coverage import Coverage
+from cfkit.record.config import ROLES, RecordConfig
+from cfkit.record.control import RecordControl, handle_interrupts
 from cfkit.record.plan import DroneSetpoint
+from cfkit.record.preflight import (
+    RecordPorts,
+    approach_stages,
+    check,
+    connect,
+    make_ports,
+    named,
+    start_positions,
+)
 from cfkit.record.safety import (
-    CAMERA_LOST,
     COMPLETED,
     EMERGENCY,
     FAILED,
     INTERRUPTED,
     LINK_LOST,
-    LOST_TRACKING,
     Abort,
     SafetyLimits,
     SafetyMonitor,
-    describe_geofence,
-    outside_geofence,
-    plan_approach,
 )
-from cfkit.record.script import SequenceScript, sequence_script
+from cfkit.record.script import SequenceScript
 from cfkit.record.session import SequenceRecorder
 from cfkit.record.status import DroneStatus, RecordListener, RecordStatus
+from cfkit.record.streams import Notifier, Streams
 
 log = logging.getLogger(__name__)
 
 FLIGHT_METADATA = "cfkit.flight"
-EXPOSURE_PARAM = "camera.exposure"  # what the simulated observer's camera has; the stock AI-deck has none
 STATUS_PERIOD_S = 0.25
-ON_FLOOR_M = 0.15  # a drone higher than this (motion capture) before takeoff is not on the floor
 LANDED_M = 0.05  # a drone lower than this (state estimate) after its landing has landed
+LAND_MARGIN_S = 0.3  # the firmware times a landing from the command's arrival: the link's delay, with margin
 AT_GOAL_M = 0.1  # takeoff and approach are done when every drone is this close to its goal
 ESTIMATE_AGREES_M = 0.1  # after the reset, the estimate must be this close to the motion capture
 YAW_RATE_RAD_S = 1.0  # for the approach's duration
 MIN_MOVE_S = 1.0  # shortest takeoff, approach or landing
 PHASE_MARGIN_S = 3.0  # a takeoff or approach not done this long after its duration has failed
-
-
-@dataclass
-class RecordPorts:
-    """The four links of a recording flight, built but not opened (`record` opens and closes them)."""
-
-    target: CrazyflieLink
-    observer: CrazyflieLink
-    camera: Camera
-    mocap: Mocap
-
-    def link(self, role: str) -> CrazyflieLink:
-        return self.target if role == "target" else self.observer
-
-
-def make_ports(config: RecordConfig) -> RecordPorts:
-    """The adapters for the configured URIs (nothing is opened).
-
-    Raises:
-        ConfigError: a malformed URI (the message lists the accepted forms).
-    """
-    from cfkit.io.crazyflie import CflibLink
-    from cfkit.io.uris import open_camera, open_mocap
-
-    return RecordPorts(CflibLink(config.target), CflibLink(config.observer), open_camera(config.camera),
-                       open_mocap(config.mocap))
-
-
-class RecordControl:
-    """Stops a recording flight from outside: what Ctrl-C and SIGTERM do, and what tests and front ends call.
-
-    The first `interrupt()` asks for a landing, the second for an emergency stop (motors off at once), a third
-    raises `KeyboardInterrupt` (the file is still finished by the writer's context manager).
-    """
-
-    def __init__(self) -> None:
-        self._stop = threading.Event()
-        self._emergency = threading.Event()
-        self.presses = 0
-        self.why = ""
-
-    def stop(self, why: str = "stopped") -> None:
-        """Land both drones and finish."""
-        if not self._stop.is_set():
-            self.why = why
-        self._stop.set()
-
-    def emergency_stop(self) -> None:
-        """Stop the motors of both drones at once (they fall), then finish."""
-        self.stop("emergency stop")
-        self._emergency.set()
-
-    def interrupt(self, what: str = "Ctrl-C") -> None:
-        """One Ctrl-C."""
-        self.presses += 1
-        if self.presses == 1:
-            log.warning("%s: landing both drones (%s again stops the motors at once)", what, what)
-            self.stop(what)
-        elif self.presses == 2:
-            log.warning("%s again: stopping the motors", what)
-            self.emergency_stop()
-        else:
-            raise KeyboardInterrupt
-
-    @property
-    def stop_requested(self) -> bool:
-        return self._stop.is_set()
-
-    @property
-    def emergency(self) -> bool:
-        return self._emergency.is_set()
-
-    def wait(self, timeout_s: float) -> bool:
-        """Sleep up to `timeout_s`, waking at a stop request; returns whether one came."""
-        return self._stop.wait(max(0.0, timeout_s))
-
-    def wait_emergency(self, timeout_s: float) -> bool:
-        return self._emergency.wait(max(0.0, timeout_s))
-
-
-@contextlib.contextmanager
-def handle_interrupts(control: RecordControl) -> Iterator[None]:
-    """Route SIGINT and SIGTERM to `control` while the block runs (main thread only; elsewhere it does nothing)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    signals = (signal.SIGINT, signal.SIGTERM)
-    previous = {sig: signal.getsignal(sig) for sig in signals}
-
-    def handler(signum: int, frame: object) -> None:
-        control.interrupt("Ctrl-C" if signum == signal.SIGINT else "SIGTERM")
-
-    for sig in signals:
-        signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
 
 
 @dataclass(frozen=True)
@@ -234,20 +132,6 @@ class _Abort(Exception):
     def __init__(self, abort: Abort):
         super().__init__(str(abort))
         self.abort = abort
-
-
-def _named(role: str, exc: CfkitError) -> CfkitError:
-    """The same error with the drone's role in its message (`target Crazyflie at ...`); the camera's and the
-    motion capture's messages name them already."""
-    if role not in ROLES:
-        return exc
-    if isinstance(exc, LinkTimeout):
-        return LinkTimeout(f"{role} {exc.what}", exc.uri, exc.timeout_s, exc.hint)
-    if isinstance(exc, LinkLost):
-        return LinkLost(f"{role} {exc.what}", exc.uri, exc.reason)
-    if isinstance(exc, DroneRefused):
-        return DroneRefused(f"{role} {exc.what}", exc.uri, exc.command, exc.reason)
-    return type(exc)(f"{role}: {exc}") if isinstance(exc, ConfigError) else exc
 
 
 def record(
@@ -303,7 +187,6 @@ class _Flight:
         self.config = config
         self.ports = ports
         self.links = {role: ports.link(role) for role in ROLES}
-        self.listener = listener
         self.on_status = on_status
         self.control = control
         self.phase = "connecting"
@@ -316,7 +199,8 @@ class _Flight:
         self.script: SequenceScript | None = None
         self.monitor: SafetyMonitor | None = None
         self.limits: SafetyLimits | None = None
-        self.coverage: Coverage | None = None
+        self.streams: Streams | None = None
+        self.notify = Notifier(listener)
         self.exposure_name = "unknown"
         self.environment = config.environment
         self.states: dict[str, DroneState] = {}
@@ -327,29 +211,14 @@ class _Flight:
         self.abort: Abort | None = None
         self.plan_started: float | None = None
         self.plan_time = 0.0
-        self.led_in_force: int | None = None  # the last LED command the target confirmed
-        self.led_sent: int | None = None
-        self.led_errors = 0
-        self.frame_times: deque[float] = deque(maxlen=512)
-        self.pose_times = {role: deque(maxlen=1024) for role in ROLES}
-        self.poses: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
-        self.frames = 0
-        self.visible = 0
         self._last_status = 0.0
-        self._threads: list[threading.Thread] = []
-        self._threads_stop = threading.Event()
-        self._led_queue: queue.Queue[int | None] = queue.Queue()
-        self._led_done = threading.Condition()
-        self._feed = threading.Event()  # forward motion-capture poses to the estimators
-        self._coverage_lock = threading.Lock()
-        self._led_applied = 0  # LED commands the LED thread has finished with
-        self.opened_ns = 0  # when the file opened: older frames and poses (queued while connecting) are skipped
+        self.opened_ns = 0  # when the file opened: frames and poses queued before are not recorded
 
     # ------------------------------------------------------------------ the whole flight
 
     def run(self) -> RecordResult:
         try:
-            self._connect()
+            connect(self.ports, self.config, self.control, self.opened)
             self._preflight()
             self._open_recording()
         except BaseException:
@@ -358,7 +227,7 @@ class _Flight:
         error: BaseException | None = None
         try:
             try:
-                self._start_threads()
+                self._start_streams()
                 self._prepare()
                 self._takeoff()
                 self._approach()
@@ -381,150 +250,14 @@ class _Flight:
 
     # ------------------------------------------------------------------ before flight
 
-    def _connect(self) -> None:
-        timeout = self.config.connect_timeout_s
-        steps: list[tuple[str, object]] = [("target", self.links["target"]), ("observer", self.links["observer"]),
-                                           ("camera", self.ports.camera), ("mocap", self.ports.mocap)]
-        for role, port in steps:
-            self._interrupted_before_flight()
-            log.info("connecting the %s at %s", role, port.uri)
-            try:
-                port.open(timeout)
-            except CfkitError as exc:
-                raise _named(role, exc) from None
-            self.opened.append(port)
-        self._interrupted_before_flight()
-
-    def _interrupted_before_flight(self) -> None:
-        if self.control.stop_requested:
-            raise Interrupted(f"interrupted before takeoff ({self.control.why}); nothing flew")
-
     def _preflight(self) -> None:
-        config = self.config
         self.phase = "preparing"
-        if config.calibration is not None:
-            self.calibration = CameraCalibration.load(config.calibration)
-        elif not config.is_simulated:
-            log.warning("no --calibration: using the nominal AI-deck calibration; calibrate your camera")
-        frame = self._first_frame()
-        height, width = frame.image.shape[:2]
-        if (width, height) != (self.calibration.width, self.calibration.height):
-            raise ConfigError(f"the camera at {config.camera} sends {width}x{height} frames but the calibration is "
-                              f"for {self.calibration.width}x{self.calibration.height}")
-        poses = self._first_poses()
-        info = getattr(self.ports.mocap, "info", {}) or {}
-        if config.geofence is not None:
-            fence_min, fence_max = tuple(config.geofence[:3]), tuple(config.geofence[3:])
-        elif "flight_min" in info and "flight_max" in info:
-            fence_min, fence_max = tuple(info["flight_min"]), tuple(info["flight_max"])
-        else:
-            raise ConfigError(f"the motion capture at {config.mocap} does not say where its room is: give --geofence")
-        if not self.environment:
-            self.environment = str(info.get("environment", ""))
-        self.limits = SafetyLimits(fence_min, fence_max, config.geofence_tolerance_m, config.low_battery_v,
-                                   config.low_battery_for_s, config.tracking_timeout_s, config.telemetry_timeout_s)
-        self.script = sequence_script(config.seed, 0, config.duration_s, fence_min, fence_max, self.calibration,
-                                      self.T_body_camera, config.led_mode)
-        for role in ROLES:
-            self._check_drone(role, poses[role])
-        floor = {role: poses[role][0] for role in ROLES}
-        separation = self.script.plan.config.min_separation_m
-        if np.linalg.norm(floor["target"][:2] - floor["observer"][:2]) < separation:
-            raise ConfigError(f"the drones stand {np.linalg.norm(floor['target'][:2] - floor['observer'][:2]):.2f} m "
-                              f"apart; place them at least {separation:g} m apart before takeoff")
-        if self._approach_stages(floor) is None:
-            raise ConfigError("the drones' moves from takeoff to the plan's start would bring them closer than "
-                              f"{separation:g} m; place them elsewhere or choose another --seed")
-        self._set_exposure()
+        setup = check(self.ports, self.config, self.control)
+        self.calibration, self.T_body_camera = setup.calibration, setup.T_body_camera
+        self.limits, self.script = setup.limits, setup.script
+        self.exposure_name, self.environment = setup.exposure, setup.environment
+        self.states = dict(setup.states)
         self.monitor = SafetyMonitor(self.limits, ROLES)
-        self.coverage = Coverage(self.calibration.width, self.calibration.height)
-
-    def _first_frame(self) -> CameraFrame:
-        try:
-            return self.ports.camera.read(self.config.connect_timeout_s)
-        except CfkitError as exc:
-            raise _named("camera", exc) from None
-
-    def _first_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Both bodies' poses, waiting until each was seen (`connect_timeout_s`)."""
-        bodies = self.config.bodies
-        found: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        seen: set[str] = set()
-        deadline = time.monotonic() + self.config.connect_timeout_s
-        while len(found) < len(ROLES):
-            self._interrupted_before_flight()
-            remaining = deadline - time.monotonic()
-            try:
-                if remaining <= 0:
-                    raise LinkTimeout("motion capture", self.config.mocap, self.config.connect_timeout_s)
-                frame = self.ports.mocap.read(min(remaining, 1.0))
-            except LinkTimeout:
-                if time.monotonic() < deadline:
-                    continue
-                missing = [f"{bodies[r]!r} ({r})" for r in ROLES if r not in found]
-                raise ConfigError(f"the motion capture at {self.config.mocap} does not track {' and '.join(missing)}; "
-                                  f"bodies seen: {', '.join(sorted(seen)) or 'none'} (see --bodies)") from None
-            except CfkitError as exc:
-                raise _named("mocap", exc) from None
-            seen.update(frame.bodies)
-            for role in ROLES:
-                body = frame.bodies.get(bodies[role])
-                if body is not None:
-                    found[role] = (np.asarray(body.position, float), np.asarray(body.quaternion, float))
-        return found
-
-    def _check_drone(self, role: str, pose: tuple[np.ndarray, np.ndarray]) -> None:
-        link = self.links[role]
-        try:
-            state = link.state()
-        except CfkitError as exc:
-            raise _named(role, exc) from None
-        if state.is_locked_or_crashed:
-            raise DroneRefused(f"{role} Crazyflie", link.uri, "take off", "it is locked or crashed (restart it)")
-        if state.battery_v < self.config.min_takeoff_battery_v:
-            raise DroneRefused(f"{role} Crazyflie", link.uri, "take off",
-                               f"its battery is at {state.battery_v:.2f} V, under "
-                               f"{self.config.min_takeoff_battery_v:.2f} V (charge it)")
-        position = pose[0]
-        if position[2] > ON_FLOOR_M:
-            raise DroneRefused(f"{role} Crazyflie", link.uri, "take off",
-                               f"the motion capture sees it {position[2]:.2f} m up; start from the floor")
-        if outside_geofence(self.limits, position):
-            raise ConfigError(f"the {role} stands at ({position[0]:.2f}, {position[1]:.2f}) m, outside the geofence "
-                              f"{describe_geofence(self.limits)}")
-        self.states[role] = state
-
-    def _start_positions(self) -> dict[str, DroneSetpoint]:
-        plan = self.script.plan
-        return {"target": plan.target_setpoint(0.0), "observer": plan.observer_setpoint(0.0)}
-
-    def _approach_stages(self, floor: dict[str, np.ndarray]) -> list[tuple[str, ...]] | None:
-        starts = self._start_positions()
-        lifted = {role: np.array([floor[role][0], floor[role][1], starts[role].position[2]]) for role in ROLES}
-        goals = {role: starts[role].position for role in ROLES}
-        return plan_approach(lifted, goals, self.script.plan.config.min_separation_m)
-
-    def _set_exposure(self) -> None:
-        """Use (and record) the exposure: set on a camera that has the parameter, else only a label."""
-        link = self.links["observer"]
-        try:
-            current = link.get_param(EXPOSURE_PARAM)
-        except ConfigError:
-            current = None
-        if self.config.exposure is None:
-            if current is not None:
-                self.exposure_name = exposure_setting(min(int(float(current)), 2))[1]
-            return
-        index, name = exposure_setting(self.config.exposure)
-        if current is None:
-            log.warning("the observer has no %s parameter (the stock AI-deck has none): recording exposure %r as "
-                        "given; set it on the camera yourself", EXPOSURE_PARAM, name)
-        else:
-            try:
-                link.set_param(EXPOSURE_PARAM, index)
-            except CfkitError as exc:
-                raise _named("observer", exc) from None
-        self.exposure_name = name
 
     def _open_recording(self) -> None:
         config = self.config
@@ -552,132 +285,22 @@ class _Flight:
         self.opened_ns = time.time_ns()
         self.recorder = SequenceRecorder(self.writer)
         self.recorder.camera_setup(self.calibration, self.T_body_camera, time.time_ns())
-        self._notify("camera", self.calibration, self.T_body_camera)
+        self.notify("camera", self.calibration, self.T_body_camera)
 
     # ------------------------------------------------------------------ threads
 
-    def _start_threads(self) -> None:
-        for name, target in (("camera", self._camera_loop), ("mocap", self._mocap_loop), ("led", self._led_loop)):
-            thread = threading.Thread(target=self._guarded, args=(name, target), name=f"cfkit-record-{name}",
-                                      daemon=True)
-            thread.start()
-            self._threads.append(thread)
-        self._feed.set()
-
-    def _guarded(self, name: str, loop: Callable[[], None]) -> None:
-        try:
-            loop()
-        except BaseException as exc:
-            # Any failure in a worker (the disk filling up, a bug) lands both drones instead of dying silently.
-            log.exception("recording %s thread failed", name)
-            self._report(Abort(FAILED, f"{name}: {type(exc).__name__}: {exc}"))
+    def _start_streams(self) -> None:
+        self.streams = Streams(
+            camera=self.ports.camera, mocap=self.ports.mocap, links=self.links, bodies=self.config.bodies,
+            recorder=self.recorder, monitor=self.monitor, calibration=self.calibration,
+            T_body_camera=self.T_body_camera, notify=self.notify, lost=self.lost, on_lost=self._mark_lost,
+            on_problem=self._report, since_ns=self.opened_ns,
+        )
+        self.streams.start()
 
     def _report(self, abort: Abort) -> None:
         if self.problem is None:
             self.problem = abort
-
-    def _camera_loop(self) -> None:
-        camera, recorder = self.ports.camera, self.recorder
-        while not self._threads_stop.is_set():
-            try:
-                frame = camera.read(0.2)
-            except LinkTimeout:
-                continue
-            except LinkLost as exc:
-                self._report(Abort(CAMERA_LOST, str(exc)))
-                return
-            if frame.receive_time_ns < self.opened_ns:
-                continue  # queued before the recording began
-            recorder.frame(frame.image, frame.frame_id, frame.capture_time_ns, frame.receive_time_ns)
-            self.frames += 1
-            self.frame_times.append(time.monotonic())
-            truth = self._cover(frame)
-            self._notify("frame", frame.image, frame.capture_time_ns, frame.frame_id, truth=truth)
-
-    def _cover(self, frame: CameraFrame) -> tuple[float, float] | None:
-        """Add the frame to the coverage from the latest poses; the target's image point if in view."""
-        observer, target = self.poses.get("observer"), self.poses.get("target")
-        if observer is None or target is None:
-            return None
-        T_world_camera = Transform.from_pose(observer[0], observer[1]) @ self.T_body_camera
-        uv, visible, distance = target_image_point(self.calibration, T_world_camera, target[0])
-        led = shared_state(self.led_in_force) if self.led_in_force is not None else -1
-        with self._coverage_lock:
-            self.coverage.add(float(uv[0, 0]), float(uv[0, 1]), bool(visible[0]), float(distance[0]), led)
-        if not visible[0]:
-            return None
-        self.visible += 1
-        return float(uv[0, 0]), float(uv[0, 1])
-
-    def _mocap_loop(self) -> None:
-        mocap, recorder, bodies = self.ports.mocap, self.recorder, self.config.bodies
-        while not self._threads_stop.is_set():
-            try:
-                frame = mocap.read(0.2)
-            except LinkTimeout:
-                continue
-            except LinkLost as exc:
-                self._report(Abort(LOST_TRACKING, f"the motion capture is gone ({exc})"))
-                return
-            if frame.capture_time_ns < self.opened_ns:
-                continue  # queued before the recording began: stale for the estimators too
-            now = time.monotonic()
-            for role in ROLES:
-                body = frame.bodies.get(bodies[role])
-                if body is None:
-                    continue  # not tracked in this frame: a gap in the recording, never an invented pose
-                recorder.pose(role, body.position, body.quaternion, frame.capture_time_ns, frame.receive_time_ns)
-                self.poses[role] = (body.position, body.quaternion, now)
-                self.pose_times[role].append(now)
-                self.monitor.pose(role, body.position, now)
-                if self._feed.is_set() and role not in self.lost:
-                    try:
-                        self.links[role].send_external_pose(body.position, body.quaternion)
-                    except LinkLost as exc:
-                        self._mark_lost(role, exc.reason or str(exc))
-                self._notify("pose", role, body.position, body.quaternion, frame.capture_time_ns)
-
-    def _led_loop(self) -> None:
-        link = self.links["target"]
-        while True:
-            bitmask = self._led_queue.get()
-            if bitmask is None:
-                return
-            sent_ns = time.time_ns()
-            self.recorder.led(bitmask, sent_ns)
-            self.led_sent = bitmask
-            self._notify("led", bitmask, sent_ns)
-            if "target" not in self.lost:
-                try:
-                    link.set_led_bitmask(bitmask)
-                    self.led_in_force = bitmask
-                except LinkTimeout as exc:
-                    self.led_errors += 1
-                    log.warning("LED command 0x%02X not confirmed: %s", bitmask, exc)
-                except LinkLost as exc:
-                    self._mark_lost("target", exc.reason or str(exc))
-            with self._led_done:
-                self._led_applied += 1
-                self._led_done.notify_all()
-
-    def _stop_threads(self) -> None:
-        self._feed.clear()
-        self._threads_stop.set()
-        self._led_queue.put(None)
-        for thread in self._threads:
-            thread.join(5.0)
-            if thread.is_alive():
-                log.warning("%s did not stop within 5 s", thread.name)
-
-    def _notify(self, method: str, *args, **kwargs) -> None:
-        listener = self.listener
-        if listener is None:
-            return
-        try:
-            getattr(listener, method)(*args, **kwargs)
-        except Exception:  # the listener is someone else's code (a viewer): it must not end the recording
-            log.exception("the recording listener failed in %s(); it gets nothing more", method)
-            self.listener = None
 
     # ------------------------------------------------------------------ watching the flight
 
@@ -726,26 +349,22 @@ class _Flight:
         if not force and now - self._last_status < STATUS_PERIOD_S:
             return
         self._last_status = now
-        if self.on_status is None and self.listener is None:
+        if self.on_status is None and self.notify.listener is None:
             return
         status = self.status(now)
         if self.on_status is not None:
             self.on_status(status)
-        if self.listener is not None:
+        if self.notify.listener is not None:
             stamp = time.time_ns()
-            self._notify("scalar", "camera/fps", status.fps, stamp)
+            self.notify("scalar", "camera/fps", status.fps, stamp)
             for role, drone in status.drones.items():
-                self._notify("scalar", f"{role}/battery_v", drone.battery_v, stamp)
-                self._notify("scalar", f"{role}/link_quality", drone.link_quality, stamp)
+                self.notify("scalar", f"{role}/battery_v", drone.battery_v, stamp)
+                self.notify("scalar", f"{role}/link_quality", drone.link_quality, stamp)
 
     def status(self, now: float | None = None) -> RecordStatus:
         """The live figures now."""
         now = time.monotonic() if now is None else now
-        window = 2.0
-
-        def rate(times: deque) -> float:
-            return sum(1 for t in list(times) if now - t <= window) / window
-
+        streams = self.streams
         drones = {}
         for role in ROLES:
             state = self.states.get(role)
@@ -755,7 +374,7 @@ class _Flight:
                 quality, latency, connected = stats.quality, stats.latency_ms, stats.connected
             except (CfkitError, RuntimeError):
                 quality, latency, connected = float("nan"), float("nan"), False
-            seen = self.poses.get(role)
+            seen = streams.poses.get(role) if streams is not None else None
             drones[role] = DroneStatus(
                 battery_v=state.battery_v if state else float("nan"), link_quality=quality, latency_ms=latency,
                 connected=connected and role not in self.lost,
@@ -766,15 +385,17 @@ class _Flight:
             dropped = self.ports.camera.dropped_frames
         except (CfkitError, RuntimeError):
             dropped = 0
-        with self._coverage_lock:
-            summary = self.coverage.summary() if self.coverage is not None else {"cells_covered": 0.0}
+        if streams is None:
+            return RecordStatus(phase=self.phase, elapsed_s=now - self.started, plan_time_s=None,
+                                duration_s=self.config.duration_s, frames=0, fps=0.0, dropped_frames=dropped,
+                                drones=drones)
         return RecordStatus(
             phase=self.phase, elapsed_s=now - self.started,
             plan_time_s=self.plan_time if self.phase == "scripted" else None, duration_s=self.config.duration_s,
-            frames=self.frames, fps=rate(self.frame_times), dropped_frames=dropped,
-            mocap_hz={role: rate(times) for role, times in self.pose_times.items()}, drones=drones,
-            led_bitmask=self.led_in_force, coverage_cells=float(summary["cells_covered"]),
-            visible_frames=self.visible, reason=str(self.abort) if self.abort is not None else None,
+            frames=streams.frames, fps=streams.rate(streams.frame_times, now), dropped_frames=dropped,
+            mocap_hz={role: streams.rate(times, now) for role, times in streams.pose_times.items()}, drones=drones,
+            led_bitmask=streams.led_in_force, coverage_cells=float(streams.coverage_summary()["cells_covered"]),
+            visible_frames=streams.visible, reason=str(self.abort) if self.abort is not None else None,
         )
 
     def _wait_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -795,7 +416,7 @@ class _Flight:
 
     def _prepare(self) -> None:
         """Estimators reset from the motion capture and checked against it; the first LED command."""
-        self._wait_until(lambda: all(role in self.poses for role in ROLES), self.config.connect_timeout_s,
+        self._wait_until(lambda: all(role in self.streams.poses for role in ROLES), self.config.connect_timeout_s,
                          "the motion capture did not track both drones")
         with ThreadPoolExecutor(max_workers=2, thread_name_prefix="cfkit-record-reset") as pool:
             futures = {role: pool.submit(self._reset_estimator, role) for role in ROLES}
@@ -803,12 +424,12 @@ class _Flight:
         for role, future in futures.items():
             error = future.exception()
             if isinstance(error, CfkitError):
-                raise _Abort(Abort(FAILED, str(_named(role, error)), role))
+                raise _Abort(Abort(FAILED, str(named(role, error)), role))
             if error is not None:
                 raise error
 
         def agree() -> bool:
-            return all(np.linalg.norm(self._position(role) - self.poses[role][0]) < ESTIMATE_AGREES_M
+            return all(np.linalg.norm(self._position(role) - self.streams.poses[role][0]) < ESTIMATE_AGREES_M
                        for role in ROLES)
 
         try:
@@ -816,29 +437,25 @@ class _Flight:
         except _Abort as exc:
             if exc.abort.reason != FAILED:
                 raise
-            worst = max(ROLES, key=lambda r: float(np.linalg.norm(self._position(r) - self.poses[r][0])))
-            gap = float(np.linalg.norm(self._position(worst) - self.poses[worst][0]))
+            worst = max(ROLES, key=lambda r: float(np.linalg.norm(self._position(r) - self.streams.poses[r][0])))
+            gap = float(np.linalg.norm(self._position(worst) - self.streams.poses[worst][0]))
             raise _Abort(Abort(FAILED, f"the {worst}'s estimate is {gap:.2f} m from its motion-capture pose after "
                                        f"the reset (wrong --bodies, or the motion capture's frame?)", worst)) from None
         # The LEDs in their first scheduled state before takeoff, so every frame has a known LED state.
-        self._led(self.script.schedule.events[0][1])
-        with self._led_done:
-            self._led_done.wait_for(lambda: self._led_applied >= 1, 3.0)
+        self.streams.led(self.script.schedule.events[0][1])
+        self.streams.wait_led(1, 3.0)
 
     def _reset_estimator(self, role: str) -> None:
         link = self.links[role]
-        position = self.poses[role][0]
+        position = self.streams.poses[role][0]
         for axis, value in zip("XYZ", position, strict=True):
             with contextlib.suppress(ConfigError):  # not every firmware has them
                 link.set_param(f"kalman.initial{axis}", float(value))
         link.reset_estimator()
 
-    def _led(self, bitmask: int) -> None:
-        self._led_queue.put(int(bitmask))
-
     def _takeoff(self) -> None:
         self.phase = "takeoff"
-        starts = self._start_positions()
+        starts = start_positions(self.script.plan)
         heights = {role: float(starts[role].position[2]) for role in ROLES}
         duration = max(MIN_MOVE_S, max(heights.values()) / self.config.takeoff_speed_m_s)
         self.monitor.arm(time.monotonic())
@@ -856,9 +473,9 @@ class _Flight:
 
     def _approach(self) -> None:
         self.phase = "approach"
-        starts = self._start_positions()
+        starts = start_positions(self.script.plan)
         floor = {role: self._position(role) for role in ROLES}
-        stages = self._approach_stages(floor) or [("observer",), ("target",)]
+        stages = approach_stages(self.script.plan, floor) or [("observer",), ("target",)]
         for stage in stages:
             began = time.monotonic()
             duration = MIN_MOVE_S
@@ -915,9 +532,9 @@ class _Flight:
                 # Only position and yaw go to the drone: record the velocity as not commanded.
                 commanded = DroneSetpoint(setpoint.position, np.zeros(3), setpoint.yaw)
                 self.recorder.setpoint(role, commanded, sent_ns)
-                self._notify("setpoint", role, setpoint.position, sent_ns)
+                self.notify("setpoint", role, setpoint.position, sent_ns)
             for _, bitmask in schedule.switches_between(previous, t):
-                self._led(bitmask)
+                self.streams.led(bitmask)
             previous = t
             tick += 1
             self.control.wait(began + tick * period - time.monotonic())
@@ -952,7 +569,7 @@ class _Flight:
             for role in list(pending):
                 if role in self.lost:
                     pending.discard(role)
-                elif now - began >= durations[role] and self._position(role)[2] < LANDED_M:
+                elif now - began >= durations[role] + LAND_MARGIN_S and self._position(role)[2] < LANDED_M:
                     pending.discard(role)
                     self.landed[role] = True
             if not pending:
@@ -976,7 +593,7 @@ class _Flight:
         link = self.links[role]
         height = float(self._position(role)[2])
         if not np.isfinite(height):
-            seen = self.poses.get(role)
+            seen = self.streams.poses.get(role) if self.streams is not None else None
             height = float(seen[0][2]) if seen is not None else 1.0
         duration = float(np.clip(height / self.config.land_speed_m_s, MIN_MOVE_S, 8.0))
         try:
@@ -1008,7 +625,8 @@ class _Flight:
     def _finish(self) -> RecordResult:
         self.phase = "done"
         self._status(time.monotonic(), force=True)  # the last figures, while the links are still up
-        self._stop_threads()
+        if self.streams is not None:
+            self.streams.stop()
         self._close_ports()
         abort = self.abort or Abort(FAILED, "unknown")
         try:
@@ -1016,33 +634,36 @@ class _Flight:
         except (CfkitError, RuntimeError):
             dropped = 0
         scripted = self.plan_time if self.plan_started is not None else 0.0
-        summary = self.coverage.summary() if self.coverage is not None else {}
+        streams = self.streams
+        summary = streams.coverage_summary() if streams is not None else {}
+        frames = streams.frames if streams is not None else 0
         clean = False
         png = None
         if self.writer is not None:
             try:
                 self.writer.add_metadata(FLIGHT_METADATA, {
-                    "reason": abort.reason, "detail": abort.detail, "frames": str(self.frames),
+                    "reason": abort.reason, "detail": abort.detail, "frames": str(frames),
                     "dropped_frames": str(dropped), "scripted_s": f"{scripted:.3f}",
                     "landed_target": str(self.landed["target"]).lower(),
                     "landed_observer": str(self.landed["observer"]).lower(),
-                    "led_errors": str(self.led_errors), "links_lost": ",".join(sorted(self.lost)),
+                    "led_errors": str(streams.led_errors if streams is not None else 0),
+                    "links_lost": ",".join(sorted(self.lost)),
                 })
             except (OutputError, RuntimeError) as exc:
                 log.error("could not write the flight summary: %s", exc)
             self.writer.close()
             clean = self.writer.failed is None
-            if self.config.coverage_png and self.coverage is not None and self.frames:
+            if self.config.coverage_png and streams is not None and frames:
                 png = self.config.out.with_suffix(".coverage.png")
                 try:
-                    self.coverage.save_png(png, f"{self.config.out.stem}: {self.environment or 'lab'}, exposure "
+                    streams.coverage.save_png(png, f"{self.config.out.stem}: {self.environment or 'lab'}, exposure "
                                                 f"{self.exposure_name}, LEDs {self.config.led_mode}")
                 except OSError as exc:
                     log.warning("could not write %s: %s", png, exc)
                     png = None
         return RecordResult(
             path=self.config.out if self.writer is not None else None, reason=abort.reason, detail=abort.detail,
-            frames=self.frames, dropped_frames=dropped, scripted_s=scripted, landed=dict(self.landed),
+            frames=frames, dropped_frames=dropped, scripted_s=scripted, landed=dict(self.landed),
             coverage=summary, coverage_png=png, clean=clean,
         )
 

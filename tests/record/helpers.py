@@ -49,3 +49,11 @@ def down(sim: SimEndpoints, role: str) -> bool:
     with sim.runtime.lock:
         state = getattr(sim.world, role).state
         return state.position[2] < 0.01 and not state.flying
+
+
+def landed(sim: SimEndpoints, role: str) -> bool:
+    """Down, and brought down by a landing: not dropped (motors cut in the air), not locked by a watchdog."""
+    with sim.runtime.lock:
+        firmware = sim.firmware[role]
+        return down(sim, role) and firmware._falling_vz is None and firmware.state.name not in ("LOCKED",
+                                                                                               "EXCEPT_FREE_FALL")

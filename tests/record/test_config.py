@@ -62,7 +62,7 @@ def test_real_systems_need_a_geofence_and_are_not_marked_simulated():
 def test_exposure_settings_are_the_simulators():
     from cfkit.sim.sensor import EXPOSURES
 
-    assert EXPOSURE_SETTINGS == tuple(e.name for e in EXPOSURES)
+    assert tuple(e.name for e in EXPOSURES) == EXPOSURE_SETTINGS
     assert exposure_setting("2") == (2, "bright") and exposure_setting("dark") == (0, "dark")
 
 

@@ -21,7 +21,7 @@ from cfkit.record.record import RecordControl, record
 from cfkit.record.script import sequence_script
 from cfkit.sim.cflib_driver import set_faults
 from cfkit.sim.link_faults import LinkFaults
-from tests.record.helpers import down, quick_flight, simulator, when_phase
+from tests.record.helpers import down, landed, quick_flight, simulator, when_phase
 from tests.sim.helpers import cflib_threads, wait_until
 
 ROLES = ("target", "observer")
@@ -37,7 +37,7 @@ def test_a_whole_flight_records_the_contract_and_mocap_dropouts_as_gaps(tmp_path
         config = quick_flight(sim, out, exposure="bright", tracking_timeout_s=1.0, coverage_png=True)
         result = record(config)
         assert result.completed and result.landed == {"target": True, "observer": True} and result.clean
-        assert all(down(sim, role) for role in ROLES)
+        assert all(landed(sim, role) for role in ROLES)
         with sim.runtime.lock:
             assert sim.world.exposure == 2  # set over CRTP: the simulated observer's camera.exposure parameter
             final_leds = sim.world.led_bitmask
@@ -119,7 +119,7 @@ def test_link_loss_of_one_drone_lands_the_other(tmp_path):
         result = record(quick_flight(sim, out, duration_s=6.0), on_status=cut)
         assert result.reason == "link lost" and result.detail.startswith("target")
         assert result.landed == {"target": False, "observer": True}
-        assert down(sim, "observer")
+        assert landed(sim, "observer")
         # The target, without setpoints, is stopped by its own firmware's watchdog (2 s) and falls.
         assert wait_until(lambda: down(sim, "target"), 5.0)
     assert open_recording(out).clean
@@ -133,7 +133,7 @@ def test_low_battery_lands_both(tmp_path):
         result = record(quick_flight(sim, out, low_battery_v=3.5, low_battery_for_s=0.3))
         assert result.reason == "low battery" and "V" in result.detail
         assert result.landed == {"target": True, "observer": True}
-        assert all(down(sim, role) for role in ROLES)
+        assert all(landed(sim, role) for role in ROLES)
     assert open_recording(out).clean
 
 
@@ -147,11 +147,11 @@ def test_lost_tracking_lands_both(tmp_path):
             poses.pop("observer")
             return poses
 
-        lose = when_phase("scripted", lambda: setattr(sim.mocap_server, "pose_source", without_observer))
+        lose = when_phase("approach", lambda: setattr(sim.mocap_server, "pose_source", without_observer))
         result = record(quick_flight(sim, out, duration_s=6.0), on_status=lose)
         assert result.reason == "lost tracking" and result.detail.startswith("observer")
         assert result.landed == {"target": True, "observer": True}
-        assert all(down(sim, role) for role in ROLES)
+        assert all(landed(sim, role) for role in ROLES)
     assert open_recording(out).clean
 
 
@@ -164,10 +164,10 @@ def test_a_geofence_breach_lands_both(tmp_path):
             with sim.runtime.lock:
                 sim.world.target.state.position[0] = fence_x + 0.4
 
-        result = record(quick_flight(sim, out, duration_s=6.0), on_status=when_phase("scripted", push))
+        result = record(quick_flight(sim, out, duration_s=6.0), on_status=when_phase("approach", push))
         assert result.reason == "geofence breach" and result.detail.startswith("target")
         assert result.landed == {"target": True, "observer": True}
-        assert all(down(sim, role) for role in ROLES)
+        assert all(landed(sim, role) for role in ROLES)
     assert open_recording(out).clean
 
 
@@ -211,7 +211,7 @@ def test_checks_before_flight_name_what_fails_and_nothing_flies_or_is_written(tm
         with pytest.raises(ConfigError, match=r"does not track 'cf2' \(target\); bodies seen: observer, target"):
             record(quick_flight(sim, out, bodies={"target": "cf2", "observer": "observer"}, connect_timeout_s=1.0))
         # The observer stands at x = -0.6 m: outside a geofence that starts at x = 0 (0.2 m tolerance).
-        with pytest.raises(ConfigError, match="observer stands at .* outside the geofence"):
+        with pytest.raises(ConfigError, match=r"observer stands at .* outside the geofence"):
             record(quick_flight(sim, out, geofence=(0.0, -1.8, 0.3, 2.3, 1.8, 1.9)))
         stopped = RecordControl()
         stopped.stop("Ctrl-C")

@@ -9,7 +9,7 @@ import sys
 
 from cfkit.cli import main
 from cfkit.io.recording_reader import open_recording
-from tests.record.helpers import down, simulator
+from tests.record.helpers import down, landed, simulator
 from tests.sim.helpers import wait_until
 
 CFKIT = [sys.executable, "-c", "from cfkit.cli import main; main()"]
@@ -43,9 +43,7 @@ def test_ctrl_c_lands_both_drones_and_leaves_a_valid_file(tmp_path):
         assert proc.returncode == 130, stderr
         assert "cfkit: error: interrupted" in stderr and "landed: target, observer" in stderr
         assert "Traceback" not in stderr
-        assert all(down(sim, role) for role in ROLES)  # on the floor, motors off: landed, not dropped
-        with sim.runtime.lock:
-            assert not any(cf.state.name in ("LOCKED", "EXCEPT_FREE_FALL") for cf in sim.firmware.values())
+        assert all(landed(sim, role) for role in ROLES)  # on the floor, motors off: landed, not dropped
     assert f"wrote {out}" in stdout
     recording = open_recording(out)
     assert recording.clean

@@ -1,0 +1,251 @@
+"""Before a recording flight: connect every link, then check everything that must hold before anything flies.
+
+`connect` opens the target, the observer, the camera and the motion capture in that order, each with its own
+deadline; the first that fails raises an error naming it. `check` then confirms a camera frame of the
+calibration's size, both rigid bodies tracked, both drones on the floor inside the geofence, unlocked, with
+enough battery, standing apart, with an approach to the plan's start that keeps them apart, and sets the
+exposure where the camera has a parameter for it. Nothing here moves a drone.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from cfkit.errors import CfkitError, ConfigError, DroneRefused, Interrupted, LinkLost, LinkTimeout
+from cfkit.geometry.camera import CameraCalibration
+from cfkit.geometry.frames import camera_extrinsics
+from cfkit.geometry.transforms import Transform
+from cfkit.io.ports import Camera, CrazyflieLink, DroneState, Mocap
+from cfkit.record.config import ROLES, RecordConfig, exposure_setting
+from cfkit.record.control import RecordControl
+from cfkit.record.plan import DroneSetpoint, FlightPlan
+from cfkit.record.safety import SafetyLimits, describe_geofence, outside_geofence, plan_approach
+from cfkit.record.script import SequenceScript, sequence_script
+
+log = logging.getLogger(__name__)
+
+EXPOSURE_PARAM = "camera.exposure"  # what the simulated observer's camera has; the stock AI-deck has none
+ON_FLOOR_M = 0.15  # a drone higher than this (motion capture) before takeoff is not on the floor
+
+
+@dataclass
+class RecordPorts:
+    """The four links of a recording flight, built but not opened (`record` opens and closes them)."""
+
+    target: CrazyflieLink
+    observer: CrazyflieLink
+    camera: Camera
+    mocap: Mocap
+
+    def link(self, role: str) -> CrazyflieLink:
+        return self.target if role == "target" else self.observer
+
+
+def make_ports(config: RecordConfig) -> RecordPorts:
+    """The adapters for the configured URIs (nothing is opened).
+
+    Raises:
+        ConfigError: a malformed URI (the message lists the accepted forms).
+    """
+    from cfkit.io.crazyflie import CflibLink
+    from cfkit.io.uris import open_camera, open_mocap
+
+    return RecordPorts(CflibLink(config.target), CflibLink(config.observer), open_camera(config.camera),
+                       open_mocap(config.mocap))
+
+
+@dataclass(frozen=True)
+class FlightSetup:
+    """What the checks established.
+
+    Attributes:
+        calibration: the observer camera's calibration.
+        T_body_camera: its extrinsics.
+        limits: geofence and safety limits.
+        script: the flight plan and LED schedule.
+        exposure: the exposure setting's name (or "unknown").
+        environment: the room or lab.
+        states: role -> state before takeoff.
+        floor: role -> position before takeoff (motion capture), m.
+    """
+
+    calibration: CameraCalibration
+    T_body_camera: Transform
+    limits: SafetyLimits
+    script: SequenceScript
+    exposure: str
+    environment: str
+    states: dict[str, DroneState]
+    floor: dict[str, np.ndarray]
+
+
+def named(role: str, exc: CfkitError) -> CfkitError:
+    """The same error with the drone's role in its message (`target Crazyflie at ...`); the camera's and the
+    motion capture's messages name them already."""
+    if role not in ROLES:
+        return exc
+    if isinstance(exc, LinkTimeout):
+        return LinkTimeout(f"{role} {exc.what}", exc.uri, exc.timeout_s, exc.hint)
+    if isinstance(exc, LinkLost):
+        return LinkLost(f"{role} {exc.what}", exc.uri, exc.reason)
+    if isinstance(exc, DroneRefused):
+        return DroneRefused(f"{role} {exc.what}", exc.uri, exc.command, exc.reason)
+    return type(exc)(f"{role}: {exc}") if type(exc) is ConfigError else exc
+
+
+def not_interrupted(control: RecordControl) -> None:
+    """Raise `Interrupted` if a stop was asked for (before anything flies)."""
+    if control.stop_requested:
+        raise Interrupted(f"interrupted before takeoff ({control.why}); nothing flew")
+
+
+def connect(ports: RecordPorts, config: RecordConfig, control: RecordControl, opened: list) -> None:
+    """Open every link in turn (appending each to `opened`, for the caller to close).
+
+    Raises:
+        LinkTimeout: a link did not answer (named: `target Crazyflie at ...`, `AI-deck camera at ...`).
+        ConfigError: a link's URI was refused by its driver.
+        Interrupted: a stop was asked for.
+    """
+    steps = (("target", ports.target), ("observer", ports.observer), ("camera", ports.camera),
+             ("mocap", ports.mocap))
+    for role, port in steps:
+        not_interrupted(control)
+        log.info("connecting the %s at %s", role, port.uri)
+        try:
+            port.open(config.connect_timeout_s)
+        except CfkitError as exc:
+            raise named(role, exc) from None
+        opened.append(port)
+    not_interrupted(control)
+
+
+def start_positions(plan: FlightPlan) -> dict[str, DroneSetpoint]:
+    """Where the plan begins, per drone."""
+    return {"target": plan.target_setpoint(0.0), "observer": plan.observer_setpoint(0.0)}
+
+
+def approach_stages(plan: FlightPlan, floor: dict[str, np.ndarray]) -> list[tuple[str, ...]] | None:
+    """How to move from above `floor` (vertical takeoff to the start height) to the plan's start, kept apart."""
+    starts = start_positions(plan)
+    lifted = {role: np.array([floor[role][0], floor[role][1], starts[role].position[2]]) for role in ROLES}
+    goals = {role: starts[role].position for role in ROLES}
+    return plan_approach(lifted, goals, plan.config.min_separation_m)
+
+
+def check(ports: RecordPorts, config: RecordConfig, control: RecordControl) -> FlightSetup:
+    """Everything that must hold before takeoff, on open links.
+
+    Raises:
+        ConfigError: a check failed (the message says which, and what to do).
+        DroneRefused: a drone cannot fly (locked, battery, not on the floor).
+        LinkTimeout: the camera or the motion capture sent nothing.
+    """
+    calibration = CameraCalibration.aideck()
+    if config.calibration is not None:
+        calibration = CameraCalibration.load(config.calibration)
+    elif not config.is_simulated:
+        log.warning("no --calibration: using the nominal AI-deck calibration; calibrate your camera")
+    T_body_camera = camera_extrinsics()
+    frame = ports.camera.read(config.connect_timeout_s)
+    height, width = frame.image.shape[:2]
+    if (width, height) != (calibration.width, calibration.height):
+        raise ConfigError(f"the camera at {config.camera} sends {width}x{height} frames but the calibration is "
+                          f"for {calibration.width}x{calibration.height}")
+    poses = first_poses(ports.mocap, config, control)
+    info = getattr(ports.mocap, "info", {}) or {}
+    if config.geofence is not None:
+        fence_min, fence_max = tuple(config.geofence[:3]), tuple(config.geofence[3:])
+    elif "flight_min" in info and "flight_max" in info:
+        fence_min, fence_max = tuple(info["flight_min"]), tuple(info["flight_max"])
+    else:
+        raise ConfigError(f"the motion capture at {config.mocap} does not say where its room is: give --geofence")
+    limits = SafetyLimits(fence_min, fence_max, config.geofence_tolerance_m, config.low_battery_v,
+                          config.low_battery_for_s, config.tracking_timeout_s, config.telemetry_timeout_s)
+    script = sequence_script(config.seed, 0, config.duration_s, fence_min, fence_max, calibration, T_body_camera,
+                             config.led_mode)
+    states = {role: check_drone(role, ports.link(role), poses[role], limits, config) for role in ROLES}
+    floor = {role: poses[role] for role in ROLES}
+    separation = script.plan.config.min_separation_m
+    apart = float(np.linalg.norm(floor["target"][:2] - floor["observer"][:2]))
+    if apart < separation:
+        raise ConfigError(f"the drones stand {apart:.2f} m apart; place them at least {separation:g} m apart")
+    if approach_stages(script.plan, floor) is None:
+        raise ConfigError("the drones' moves from takeoff to the plan's start would bring them closer than "
+                          f"{separation:g} m; place them elsewhere or choose another --seed")
+    exposure = set_exposure(ports.observer, config.exposure)
+    environment = config.environment or str(info.get("environment", ""))
+    return FlightSetup(calibration, T_body_camera, limits, script, exposure, environment, states, floor)
+
+
+def first_poses(mocap: Mocap, config: RecordConfig, control: RecordControl) -> dict[str, np.ndarray]:
+    """Both bodies' positions, waiting until each was seen (`connect_timeout_s`)."""
+    bodies = config.bodies
+    found: dict[str, np.ndarray] = {}
+    seen: set[str] = set()
+    deadline = time.monotonic() + config.connect_timeout_s
+    while len(found) < len(ROLES):
+        not_interrupted(control)
+        remaining = deadline - time.monotonic()
+        try:
+            if remaining <= 0:
+                raise LinkTimeout("motion capture", config.mocap, config.connect_timeout_s)
+            frame = mocap.read(min(remaining, 1.0))
+        except LinkTimeout:
+            if time.monotonic() < deadline:
+                continue
+            missing = [f"{bodies[r]!r} ({r})" for r in ROLES if r not in found]
+            raise ConfigError(f"the motion capture at {config.mocap} does not track {' and '.join(missing)}; "
+                              f"bodies seen: {', '.join(sorted(seen)) or 'none'} (see --bodies)") from None
+        seen.update(frame.bodies)
+        for role in ROLES:
+            body = frame.bodies.get(bodies[role])
+            if body is not None:
+                found[role] = np.asarray(body.position, float)
+    return found
+
+
+def check_drone(role: str, link: CrazyflieLink, position: np.ndarray, limits: SafetyLimits,
+                config: RecordConfig) -> DroneState:
+    """One drone ready to take off: unlocked, charged, on the floor inside the geofence; returns its state."""
+    what = f"{role} Crazyflie"
+    try:
+        state = link.state()
+    except CfkitError as exc:
+        raise named(role, exc) from None
+    if state.is_locked_or_crashed:
+        raise DroneRefused(what, link.uri, "take off", "it is locked or crashed (restart it)")
+    if state.battery_v < config.min_takeoff_battery_v:
+        raise DroneRefused(what, link.uri, "take off", f"its battery is at {state.battery_v:.2f} V, under "
+                                                      f"{config.min_takeoff_battery_v:.2f} V (charge it)")
+    if position[2] > ON_FLOOR_M:
+        raise DroneRefused(what, link.uri, "take off",
+                           f"the motion capture sees it {position[2]:.2f} m up; start from the floor")
+    if outside_geofence(limits, position):
+        raise ConfigError(f"the {role} stands at ({position[0]:.2f}, {position[1]:.2f}) m, outside the geofence "
+                          f"{describe_geofence(limits)}")
+    return state
+
+
+def set_exposure(observer: CrazyflieLink, exposure: str | None) -> str:
+    """Use the exposure setting: set it on a camera that has the parameter, else only a label; returns its name."""
+    try:
+        current = observer.get_param(EXPOSURE_PARAM)
+    except ConfigError:
+        current = None
+    if exposure is None:
+        return exposure_setting(min(int(float(current)), 2))[1] if current is not None else "unknown"
+    index, name = exposure_setting(exposure)
+    if current is None:
+        log.warning("the observer has no %s parameter (the stock AI-deck has none): recording exposure %r as "
+                    "given; set it on the camera yourself", EXPOSURE_PARAM, name)
+        return name
+    try:
+        observer.set_param(EXPOSURE_PARAM, index)
+    except CfkitError as exc:
+        raise named("observer", exc) from None
+    return name
