@@ -43,6 +43,8 @@ def record_command(
                                    "(default: simulated when --mocap is sim:// or a drone is simlink://)."),
     environment: str = typer.Option("", "--environment", help="Name of the room or lab, for the metadata."),
     connect_timeout: float = typer.Option(10.0, "--connect-timeout", help="Deadline of each link's connect, s."),
+    rerun: str = typer.Option(None, "--rerun", help="Watch live in Rerun: 'serve' (web viewer on 127.0.0.1), a "
+                              "FILE.rrd to write, or a running viewer's rerun+http://HOST:PORT/proxy URL."),
 ) -> None:
     """Check every link, take off both drones, fly the scripted target trajectory and observer motion with the LED
     schedule, record everything to one MCAP file and land both at the end, on Ctrl-C, on link loss, low battery,
@@ -57,9 +59,36 @@ def record_command(
         geofence=parse_geofence(geofence) if geofence else None, simulated=simulated, calibration=calibration,
         environment=environment, connect_timeout_s=connect_timeout,
     )
-    with quiet_cflib(), live_status() as on_status:
-        result = record(config, on_status=on_status)
+    with live_viewer(rerun) as viewer, quiet_cflib(), live_status() as on_status:
+        result = record(config, listener=viewer, on_status=on_status)
     report(result)
+
+
+@contextlib.contextmanager
+def live_viewer(target: str | None) -> Iterator[object]:
+    """A `cfkit.viz.live.LiveViewer` for `--rerun` (None without it), closed when the block ends."""
+    if not target:
+        yield None
+        return
+    from cfkit.errors import ConfigError
+    from cfkit.viz.live import LiveViewer
+
+    if target == "serve":
+        viewer = LiveViewer.open(serve=True)
+    elif target.startswith("rerun+http://"):
+        viewer = LiveViewer.open(connect=target)
+    elif target.endswith(".rrd"):
+        viewer = LiveViewer.open(save=Path(target))
+    else:
+        raise ConfigError(f"--rerun {target!r}: expected serve, a FILE.rrd or a rerun+http://HOST:PORT/proxy URL")
+    if viewer.url:
+        typer.echo(f"watch live at {viewer.url}", err=True)
+    try:
+        yield viewer
+    finally:
+        viewer.close()
+        if target.endswith(".rrd"):
+            typer.echo(f"wrote {target} (open it with: rerun {target})")
 
 
 @contextlib.contextmanager

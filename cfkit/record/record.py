@@ -223,6 +223,8 @@ class _Flight:
             self._open_recording()
         except BaseException:
             self._close_ports()
+            if self.writer is not None:  # opened, then its first write failed: leave a readable file anyway
+                self.writer.close()
             raise
         error: BaseException | None = None
         try:
@@ -446,11 +448,15 @@ class _Flight:
         self.streams.wait_led(1, 3.0)
 
     def _reset_estimator(self, role: str) -> None:
+        """Kalman estimator (the one that takes external poses; a deck-less Crazyflie picks another by itself),
+        the high-level commander on (a no-op on current firmware), then a reset from the motion-capture position."""
         link = self.links[role]
         position = self.streams.poses[role][0]
-        for axis, value in zip("XYZ", position, strict=True):
-            with contextlib.suppress(ConfigError):  # not every firmware has them
-                link.set_param(f"kalman.initial{axis}", float(value))
+        settings = {"stabilizer.estimator": 2, "commander.enHighLevel": 1,
+                    **{f"kalman.initial{axis}": float(v) for axis, v in zip("XYZ", position, strict=True)}}
+        for name, value in settings.items():
+            with contextlib.suppress(ConfigError):  # not every firmware has every one of them
+                link.set_param(name, value)
         link.reset_estimator()
 
     def _takeoff(self) -> None:

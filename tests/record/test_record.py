@@ -147,7 +147,7 @@ def test_lost_tracking_lands_both(tmp_path):
             poses.pop("observer")
             return poses
 
-        lose = when_phase("approach", lambda: setattr(sim.mocap_server, "pose_source", without_observer))
+        lose = when_phase("takeoff", lambda: setattr(sim.mocap_server, "pose_source", without_observer))
         result = record(quick_flight(sim, out, duration_s=6.0), on_status=lose)
         assert result.reason == "lost tracking" and result.detail.startswith("observer")
         assert result.landed == {"target": True, "observer": True}
@@ -164,7 +164,7 @@ def test_a_geofence_breach_lands_both(tmp_path):
             with sim.runtime.lock:
                 sim.world.target.state.position[0] = fence_x + 0.4
 
-        result = record(quick_flight(sim, out, duration_s=6.0), on_status=when_phase("approach", push))
+        result = record(quick_flight(sim, out, duration_s=6.0), on_status=when_phase("takeoff", push))
         assert result.reason == "geofence breach" and result.detail.startswith("target")
         assert result.landed == {"target": True, "observer": True}
         assert all(landed(sim, role) for role in ROLES)

@@ -67,14 +67,21 @@ def test_stock_cflib_camera_and_mocap_against_the_command_which_stops_on_sigterm
 
 
 def test_cfkit_record_against_the_command_at_ten_percent_datagram_loss_completes(tmp_path, capsys):
-    out = tmp_path / "flight.mcap"
+    from cfkit.viz import entities as E
+    from tests.viz.rrd import Rrd
+
+    out, live = tmp_path / "flight.mcap", tmp_path / "live.rrd"
     with served("--env", "office", "--fps", "15", "--loss", "0.1", "--seed", "3") as (_, endpoints, _lines):
         code = main(["record", "--target", endpoints["target"], "--observer", endpoints["observer"],
                      "--camera", endpoints["camera"], "--mocap", endpoints["mocap"], "--out", str(out),
-                     "--duration", "3", "--led-mode", "independent", "--seed", "17"])  # a short approach
+                     "--duration", "3", "--led-mode", "independent", "--seed", "17",  # a short approach
+                     "--rerun", str(live)])
         stdout, stderr = capsys.readouterr()
     assert code == 0, stderr
-    assert f"wrote {out}" in stdout
+    assert f"wrote {out}" in stdout and f"wrote {live}" in stdout
+    # The live viewer saw the flight as it was recorded (frames rate-limited to 10 Hz, poses to 30 Hz).
+    rrd = Rrd(live)
+    assert rrd.rows(E.IMAGE) > 3 * 5 and rrd.rows(E.body("target")) > 3 * 10 and rrd.rows(E.LED_COMMAND) >= 1
     recording = open_recording(out)
     assert recording.clean
     flight = recording.metadata()["cfkit.flight"]
