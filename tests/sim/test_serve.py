@@ -11,6 +11,7 @@ import sys
 import threading
 from contextlib import contextmanager
 
+import numpy as np
 import pytest
 
 from cfkit.cli import main
@@ -66,12 +67,13 @@ def test_stock_cflib_camera_and_mocap_against_the_command_which_stops_on_sigterm
         assert rest[-1] == "stopped"
 
 
-def test_cfkit_record_against_the_command_at_ten_percent_datagram_loss_completes(tmp_path, capsys):
+def test_cfkit_record_against_the_command_at_ten_percent_loss_and_camera_drops_completes(tmp_path, capsys):
     from cfkit.viz import entities as E
     from tests.viz.rrd import Rrd
 
     out, live = tmp_path / "flight.mcap", tmp_path / "live.rrd"
-    with served("--env", "office", "--fps", "15", "--loss", "0.1", "--seed", "3") as (_, endpoints, _lines):
+    with served("--env", "office", "--fps", "15", "--loss", "0.1", "--seed", "3",
+                "--camera-drop-every", "2.5") as (_, endpoints, _lines):
         code = main(["record", "--target", endpoints["target"], "--observer", endpoints["observer"],
                      "--camera", endpoints["camera"], "--mocap", endpoints["mocap"], "--out", str(out),
                      "--duration", "3", "--led-mode", "independent", "--seed", "17",  # a short approach
@@ -87,6 +89,11 @@ def test_cfkit_record_against_the_command_at_ten_percent_datagram_loss_completes
     flight = recording.metadata()["cfkit.flight"]
     assert flight["reason"] == "completed" and flight["landed_target"] == flight["landed_observer"] == "true"
     assert int(flight["frames"]) > 3 * 15
+    # The camera connection was cut mid-frame every 2.5 s: the client reconnected, and the lost frames are gaps in
+    # the frame ids, counted as dropped.
+    ids = np.array([m.sequence for m in recording.messages("/observer/camera/image")])
+    gaps = int(np.sum(np.diff(ids) - 1))
+    assert np.all(np.diff(ids) >= 1) and 1 <= gaps <= int(flight["dropped_frames"])
     assert recording.metadata()["cfkit.sequence"]["led_mode"] == "independent"
 
 
@@ -119,3 +126,25 @@ def test_bad_options_and_taken_ports_are_one_line_errors():
         with pytest.raises(ConfigError, match=f"cannot serve the simulated camera on 127.0.0.1:{taken}"), \
                 serve(ServeConfig(base_port=0, camera_port=taken, mocap_port=0, inprocess=False)):
             pass
+
+
+def test_the_camera_shows_the_leds_the_target_was_told_to_show(tmp_path):
+    import time
+
+    from cfkit.io.crazyflie import CflibLink
+    from cfkit.leds import ALL_OFF, ALL_ON
+
+    with serve(ServeConfig(base_port=0, camera_port=0, mocap_port=0, env="office", fps=30, namespace="leds")) as sim:
+        with sim.runtime.lock:
+            truth = sim.world.ground_truth()  # both on the floor, facing each other: the target is in view
+        assert truth.visible
+        u, v = round(truth.u), round(truth.v)
+        brightest = {}
+        with CflibLink(sim.simlink["target"], cache_dir=tmp_path) as target, CpxCamera(sim.camera) as camera:
+            for bitmask in (ALL_OFF, ALL_ON):
+                target.set_led_bitmask(bitmask)  # over CRTP; the echo means the firmware has it
+                written_ns = time.time_ns()
+                while (frame := camera.read(2.0)).capture_time_ns < written_ns + 40_000_000:
+                    pass  # frames rendered before the change
+                brightest[bitmask] = int(frame.image[v - 12:v + 12, u - 12:u + 12].max())
+    assert brightest[ALL_ON] == 255 and brightest[ALL_OFF] < 200
