@@ -55,10 +55,11 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import demo, export, learn, recordings, sim, split, viz
+    from cfkit.cli import demo, export, learn, record, recordings, sim, split, viz
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
+    record.register(app)
     recordings.register(app)
     split.register(app)
     learn.register(app)
