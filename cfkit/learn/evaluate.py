@@ -32,7 +32,7 @@ def predict(model: torch.nn.Module, images: np.ndarray, batch: int = 128) -> tup
     with torch.inference_mode():
         for start in range(0, len(images), batch):
             x = torch.from_numpy(np.asarray(images[start:start + batch], dtype=np.float32) / 255.0)[:, None]
-            logits = model(x.contiguous(memory_format=torch.channels_last))
+            logits = model(x)
             position.append(logits[:, 0].float().numpy())
             led.append(logits[:, 1].float().numpy())
     return np.concatenate(position), np.concatenate(led)
@@ -86,7 +86,7 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
         u_hat, v_hat = np.full(len(rows), mean["u"]), np.full(len(rows), mean["v"])
         led_prob = np.full(len(rows), 0.5)
     else:
-        model = load_trained(run_dir).model.to(memory_format=torch.channels_last)
+        model = load_trained(run_dir).model
         position, led_logits = predict(model, dataset.images[rows])
         if decode == "argmax":
             u_hat, v_hat = decode_argmax(position)

@@ -11,8 +11,9 @@ Strategies (`STRATEGIES`):
 the same 30 %); the frames of `T_l` left out are not used at all, as in the paper's "30% T_l u T_u".
 
 Adam, learning rate 1e-2 divided by 5 at 25, 50 and 75 % of the epochs (the paper's 200 epochs: 1e-2 to 8e-5).
-An epoch is one pass over the strategy's training frames. On the CPU, bf16 autocast with channels-last
-memory roughly doubles the speed; see `benchmarks/train_speed.py`.
+An epoch is one pass over the strategy's training frames. On the CPU, bf16 autocast roughly doubles the
+speed (channels-last memory, measured, makes this small single-channel network slower, so it is not
+used); see `benchmarks/train_speed.py`.
 """
 
 from __future__ import annotations
@@ -330,8 +331,6 @@ def train(
         start_epoch = state["epoch"] + 1
         _truncate_metrics(out / METRICS_FILE, start_epoch)
         log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, config.epochs)
-    channels_last = device.type == "cpu"
-    model = model.to(memory_format=torch.channels_last) if channels_last else model
     use_bf16 = config.precision == "bf16"
     n = len(data.rows)
     per_epoch = math.ceil(n / config.batch)
@@ -351,8 +350,6 @@ def train(
                 images, u, v = augmenter(images, data.u[index], data.v[index])
                 targets = target_maps(u, v, height, width)
                 images = images.to(device, non_blocking=True)
-                if channels_last:
-                    images = images.contiguous(memory_format=torch.channels_last)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
                     logits = model(images)
                 terms = losses(logits, targets.to(device), data.labelled[index].to(device), data.led[index].to(device),

@@ -45,6 +45,8 @@ def sequence_script(
     calibration: CameraCalibration,
     T_body_camera: Transform,
     led_mode: str,
+    led_interval_s: tuple[float, float] = (1.0, 4.0),
+    distance_range_m: tuple[float, float] = (0.2, 2.0),
 ) -> SequenceScript:
     """Plan the flight and the LED schedule of one sequence.
 
@@ -57,13 +59,16 @@ def sequence_script(
         calibration: the observer camera (the target's waypoints are chosen in its image).
         T_body_camera: the observer camera's extrinsics.
         led_mode: LED schedule mode (`cfkit.record.led_schedule.LED_MODES`).
+        led_interval_s: range of the random intervals between LED switches, s.
+        distance_range_m: camera-to-target distances the plan covers, m.
 
     Raises:
         ConfigError: a geofence too small to fly in, an unknown LED mode.
     """
     world, plan_seed, led_seed = sequence_seeds(seed, index)
     config = PlanConfig(duration_s=duration_s, geofence_min=tuple(float(v) for v in geofence_min),
-                        geofence_max=tuple(float(v) for v in geofence_max))
+                        geofence_max=tuple(float(v) for v in geofence_max),
+                        distance_range_m=tuple(float(v) for v in distance_range_m))
     plan = FlightPlan(config, calibration, T_body_camera, np.random.default_rng(plan_seed))
-    schedule = make_schedule(led_mode, duration_s, np.random.default_rng(led_seed))
+    schedule = make_schedule(led_mode, duration_s, np.random.default_rng(led_seed), tuple(led_interval_s))
     return SequenceScript(plan, schedule, int(world.generate_state(1)[0]))

@@ -52,6 +52,8 @@ class GenerateConfig:
         seed: seed of the whole run.
         environments: rooms to rotate over.
         led_mode: LED schedule mode.
+        led_interval_s: range of the random intervals between LED switches, s.
+        distance_range_m: camera-to-target distances the flights cover, m.
         workers: parallel processes.
         first_index: index of the first sequence (to extend a data set).
     """
@@ -65,6 +67,8 @@ class GenerateConfig:
     seed: int = 0
     environments: tuple[str, ...] = ("mocap-lab", "office", "warehouse")
     led_mode: str = "toggle"
+    led_interval_s: tuple[float, float] = (1.0, 4.0)
+    distance_range_m: tuple[float, float] = (0.2, 2.0)
     workers: int = 1
     first_index: int = 0
 
@@ -83,6 +87,8 @@ class GenerateConfig:
         if unknown or not self.environments:
             raise ConfigError(f"unknown environment {unknown[0] if unknown else '(none)'!r}; choose from "
                               f"{', '.join(environment_names())}")
+        if not 0 < self.led_interval_s[0] <= self.led_interval_s[1]:
+            raise ConfigError(f"bad LED switch interval {self.led_interval_s}")
         if self.led_mode not in LED_MODES:
             raise ConfigError(f"unknown LED mode {self.led_mode!r}; choose from {', '.join(LED_MODES)}")
         if self.workers < 1:
@@ -121,7 +127,8 @@ def generate_sequence(config: GenerateConfig, index: int, on_frame: Callable[[],
     env = world.scene_renderer.environment
     # The same plan and LED schedule as `cfkit record --seed K` flies (sequence index 0 there).
     script = sequence_script(config.seed, index, config.duration_s, tuple(env.flight_min), tuple(env.flight_max),
-                             world.calibration, world.T_body_camera, config.led_mode)
+                             world.calibration, world.T_body_camera, config.led_mode, config.led_interval_s,
+                             config.distance_range_m)
     plan, schedule = script.plan, script.schedule
     _place(world, plan)
 

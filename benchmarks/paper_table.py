@@ -1,0 +1,150 @@
+"""The paper's main table (Table I) on a cfkit profile: DUMMY, BAS-30, LED-P-30, UB (and BAS-100, LED-P-100).
+
+For each of `--seeds` replicas it trains every strategy on the profile's dataset (generated and split first
+if the work directory does not hold them yet), evaluates it on the test set Q, and prints the paper's
+layout: rho_u, rho_v, P30, P+30 (LED-P relative to BAS = 0 % and UB = 100 %, per seed), median error D and
+the LED AUC, each with its 95 % confidence interval over the replicas, and the one-sided Mann-Whitney U
+p-value of "LED-P-30 beats BAS-30" in P30. Finished runs are reused, so an interrupted benchmark continues.
+
+Run: `python benchmarks/paper_table.py --profile sim-mini --seeds 5 [--work runs/paper-table] [--with-100]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cfkit.dataset.build import build_dataset
+from cfkit.dataset.recipe import load_recipe
+from cfkit.learn.evaluate import evaluate
+from cfkit.learn.metrics import confidence_interval_95, mann_whitney_greater, relative_improvement
+from cfkit.learn.train import TrainConfig, train
+from cfkit.sim.generate import GenerateConfig, generate
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the table: a strategy, its share of T_l, its pretext weight and epochs."""
+
+    name: str
+    strategy: str
+    labeled_fraction: float | None
+    lam: float | None
+    epochs: int
+
+
+# Profiles: which recipe makes the data and how long each strategy trains. Each strategy's epochs are
+# passes over its own training set, as in the paper (so LED-P and UB, whose sets hold T_u, cost more).
+PROFILES = {
+    "sim-mini": {
+        "recipe": ROOT / "datasets" / "sim-mini.yaml",
+        "rows": [
+            Row("DUMMY", "dummy", 0.3, None, 1),
+            Row("BAS-30", "bas", 0.3, None, 200),
+            Row("LED-P-30", "ledp", 0.3, 0.001, 40),
+            Row("UB", "ub", None, None, 40),
+        ],
+        "rows_100": [
+            Row("BAS-100", "bas", None, None, 100),
+            Row("LED-P-100", "ledp", None, 0.0005, 30),
+        ],
+    },
+}
+FIGURES = ("rho_u", "rho_v", "p30", "median_error_px", "led_auc")
+
+
+def make_dataset(recipe_path: Path, work: Path) -> Path:
+    recipe = load_recipe(recipe_path)
+    recordings, dataset = work / "recordings", work / "dataset"
+    if not (dataset / "manifest.json").is_file():
+        if not any(recordings.glob("*.mcap")):
+            options = dict(recipe.generate)
+            for key in ("led_interval_s", "distance_range_m", "environments"):
+                if key in options:
+                    options[key] = tuple(options[key])
+            print(f"generating recordings: {options}", flush=True)
+            generate(GenerateConfig(out=recordings, workers=2, **options))
+        print(f"splitting with {recipe_path.name}", flush=True)
+        build_dataset([recordings], recipe, dataset, force=True)
+    return dataset
+
+
+def run_row(row: Row, seed: int, dataset: Path, work: Path) -> dict:
+    out = work / "runs" / f"{row.name.lower()}-s{seed}"
+    if not ((out / "model.pt").is_file() or (out / "dummy.json").is_file()):
+        if out.exists():
+            import shutil
+
+            shutil.rmtree(out)
+        config = TrainConfig(dataset=str(dataset), out=str(out), strategy=row.strategy, lam=row.lam,
+                             labeled_fraction=row.labeled_fraction, epochs=row.epochs, seed=seed)
+        started = time.perf_counter()
+        train(config)
+        print(f"  trained {row.name} seed {seed} in {time.perf_counter() - started:.0f} s", flush=True)
+    if not (out / "eval.json").is_file():
+        evaluate(out, dataset)
+    return json.loads((out / "eval.json").read_text())
+
+
+def fmt(values: list[float], percent: bool = True) -> str:
+    mean, half = confidence_interval_95(np.array(values))
+    scale = 100.0 if percent else 1.0
+    return f"{mean * scale:6.1f} +-{half * scale:4.1f}" if np.isfinite(half) else f"{mean * scale:6.1f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--profile", default="sim-mini", choices=sorted(PROFILES))
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--work", type=Path, default=ROOT / "runs" / "paper-table")
+    parser.add_argument("--with-100", action="store_true", help="also BAS-100 and LED-P-100 (all of T_l)")
+    args = parser.parse_args()
+    started = time.perf_counter()
+    profile = PROFILES[args.profile]
+    work = args.work / args.profile
+    dataset = make_dataset(profile["recipe"], work)
+    rows = profile["rows"] + (profile["rows_100"] if args.with_100 else [])
+    results: dict[str, list[dict]] = {row.name: [] for row in rows}
+    for seed in range(args.seeds):
+        for row in rows:
+            results[row.name].append(run_row(row, seed, dataset, work))
+    p30 = {name: [r["p30"] for r in runs] for name, runs in results.items()}
+    print(f"\nprofile {args.profile}, {args.seeds} replicas, dataset {dataset}")
+    print(f"{'model':10s} {'rho_u [%]':>13s} {'rho_v [%]':>13s} {'P30 [%]':>13s} {'P+30 [%]':>13s} "
+          f"{'D [px]':>13s} {'AUC [%]':>13s}")
+    summary = {}
+    for row in rows:
+        runs = results[row.name]
+        plus = ""
+        if row.strategy == "ledp":
+            base = "BAS-30" if row.name.endswith("30") else "BAS-100"
+            if base in p30 and "UB" in p30:
+                gains = [relative_improvement(m, b, u) for m, b, u in zip(p30[row.name], p30[base], p30["UB"],
+                                                                          strict=True)]
+                plus = fmt(gains)
+                summary[row.name + " P+30"] = gains
+        values = {k: [r[k] for r in runs] for k in FIGURES}
+        correlation = ("-", "-") if row.strategy == "dummy" else (fmt(values["rho_u"]), fmt(values["rho_v"]))
+        print(f"{row.name:10s} {correlation[0]:>13s} {correlation[1]:>13s} {fmt(values['p30']):>13s} {plus:>13s} "
+              f"{fmt(values['median_error_px'], percent=False):>13s} "
+              f"{'-' if row.strategy == 'dummy' else fmt(values['led_auc']):>13s}")
+        summary[row.name] = values
+    p_value = mann_whitney_greater(np.array(p30["LED-P-30"]), np.array(p30["BAS-30"]))
+    print(f"\none-sided Mann-Whitney U, LED-P-30 > BAS-30 in P30: p = {p_value:.3f} (target < 0.05)")
+    if "LED-P-30 P+30" in summary:
+        print(f"LED-P-30 P+30: {np.mean(summary['LED-P-30 P+30']) * 100:.1f} % (target >= 30 %, the paper: 30.9 %)")
+    elapsed = time.perf_counter() - started
+    print(f"whole benchmark: {elapsed / 60:.1f} min (target < 60 min on this machine)")
+    (work / "results.json").write_text(json.dumps({"profile": args.profile, "seeds": args.seeds, "rows": summary,
+                                                   "mann_whitney_p": p_value, "minutes": elapsed / 60}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
