@@ -32,7 +32,9 @@ def train(
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the model's parameters and MACs per frame and "
                                                           "the training set, then stop."),
 ) -> None:
-    """Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
+    """Train the FCN with one strategy (ledp, bas, ub, dummy) into a run directory.
+
+    Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
     model.pt); Ctrl-C leaves a checkpoint that --resume continues."""
     from rich.console import Console
 

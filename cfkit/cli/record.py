@@ -46,7 +46,9 @@ def record_command(
     rerun: str = typer.Option(None, "--rerun", help="Watch live in Rerun: 'serve' (web viewer on 127.0.0.1), a "
                               "FILE.rrd to write, or a running viewer's rerun+http://HOST:PORT/proxy URL."),
 ) -> None:
-    """Check every link, take off both drones, fly the scripted target trajectory and observer motion with the LED
+    """Fly and record one data-collection sequence with two Crazyflies.
+
+    Check every link, take off both drones, fly the scripted target trajectory and observer motion with the LED
     schedule, record everything to one MCAP file and land both at the end, on Ctrl-C, on link loss, low battery,
     lost tracking or a geofence breach. A second Ctrl-C stops the motors at once. The file is valid whatever
     happens."""

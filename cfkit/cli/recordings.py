@@ -14,7 +14,9 @@ def register(app: typer.Typer) -> None:
 
 
 def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset directory.")) -> None:
-    """Describe a recording (duration, topics with schema, count and rate, dropped and late frames,
+    """Describe a recording or a dataset directory.
+
+    Describe a recording (duration, topics with schema, count and rate, dropped and late frames,
     metadata, whether the file was closed cleanly) or a dataset directory (counts per split)."""
     from rich.console import Console
     from rich.table import Table

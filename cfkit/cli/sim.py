@@ -67,7 +67,9 @@ def generate(
     workers: int = typer.Option(1, "--workers", help="Sequences generated in parallel processes."),
     force: bool = typer.Option(False, "--force", help="Replace the contents of an existing --out directory."),
 ) -> None:
-    """Simulate recording sequences in virtual time (as fast as it renders) and write them as MCAP, with the
+    """Simulate recordings in virtual time, one MCAP file per sequence.
+
+    Simulate recording sequences in virtual time (as fast as it renders) and write them as MCAP, with the
     simulator's ground truth and a coverage report (table and PNG) per sequence."""
     from rich.console import Console
     from rich.table import Table
@@ -120,7 +122,9 @@ def serve(
     battery: float = typer.Option(0.9, "--battery", help="Both drones' state of charge at boot, 0-1."),
     seconds: float = typer.Option(0.0, "--seconds", help="Stop after this long (0: at Ctrl-C)."),
 ) -> None:
-    """Run the simulated world in real time: CRTP per drone over UDP (stock cflib connects), the observer's AI-deck
+    """Serve the simulated drones, camera and motion capture in real time.
+
+    Run the simulated world in real time: CRTP per drone over UDP (stock cflib connects), the observer's AI-deck
     streaming CPX frames with the LEDs the target really shows, and motion capture of both drones, with optional
     faults. Prints its endpoints as URIs, then serves until Ctrl-C (or SIGTERM)."""
     import signal

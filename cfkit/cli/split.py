@@ -22,7 +22,9 @@ def split(
     force: bool = typer.Option(False, "--force", help="Replace an existing --out directory."),
     summary: Path = typer.Option(None, "--summary", help="Only print the counts of an existing dataset directory."),
 ) -> None:
-    """Label every frame from the recorded poses and LED commands, partition by sequence into T_l (few
+    """Build a dataset directory (T_l, T_u, Q) from recordings.
+
+    Label every frame from the recorded poses and LED commands, partition by sequence into T_l (few
     position-labelled frames), T_u (the other training frames) and Q (held-out sequences), and write the
     dataset directory (images.npy, labels.npz, manifest.json, coverage.png)."""
     from cfkit.dataset.format import open_dataset, summary_lines

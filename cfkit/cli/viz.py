@@ -52,7 +52,9 @@ def replay(
     grpc_port: int = typer.Option(9876, "--grpc-port", help=_GRPC_HELP),
     batch: int = typer.Option(32, "--batch", help="Frames per model batch."),
 ) -> None:
-    """Replay a recording in Rerun on its own clock: camera image with the true (and predicted) target point and
+    """Replay a recording in Rerun (with a model's predictions, optionally).
+
+    Replay a recording in Rerun on its own clock: camera image with the true (and predicted) target point and
     heat map, both drones and the camera frustum in 3D, trajectories, LED state and switches, setpoints and
     tracking errors, laid out so the first screen is useful."""
     from cfkit.cli.common import progress
@@ -86,7 +88,9 @@ def dataset(
     port: int = typer.Option(9090, "--port", help=_PORT_HELP),
     grpc_port: int = typer.Option(9876, "--grpc-port", help=_GRPC_HELP),
 ) -> None:
-    """Show a dataset: every frame with its label, LED state, exposure and split (browsable by sequence), the
+    """Show a dataset directory in Rerun.
+
+    Show a dataset: every frame with its label, LED state, exposure and split (browsable by sequence), the
     label-position scatter and histograms."""
     from cfkit.dataset.format import SPLIT_CODES, open_dataset
     from cfkit.errors import ConfigError
@@ -112,7 +116,9 @@ def run(
     port: int = typer.Option(9090, "--port", help=_PORT_HELP),
     grpc_port: int = typer.Option(9876, "--grpc-port", help=_GRPC_HELP),
 ) -> None:
-    """Show where a model fails and where it works: the worst and best test frames with label, prediction and
+    """Show a training run in Rerun: worst and best test frames, errors, metrics.
+
+    Show where a model fails and where it works: the worst and best test frames with label, prediction and
     position map, the error distribution, and the metrics per epoch."""
     from cfkit.dataset.format import open_dataset
     from cfkit.errors import ConfigError
