@@ -12,6 +12,8 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     """Pearson correlation coefficient (NaN when either input is constant)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
+    if a.size == 0:
+        return float("nan")
     a = a - a.mean()
     b = b - b.mean()
     denominator = np.sqrt((a * a).sum() * (b * b).sum())

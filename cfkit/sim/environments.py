@@ -398,7 +398,7 @@ def _mocap_lab(rng: np.random.Generator) -> _RoomPlan:
             c.rect(0, 0.18, width, 0.06, 0.35)
             c.rect(0, 0.3, width, 0.03, 0.3)
             for x in np.arange(0.8, width - 0.4, 1.6):
-                tx.paint_mocap_camera(c, x + rng.uniform(-0.2, 0.2), 0.45, rng.uniform(3.0, 6.0))
+                tx.paint_mocap_camera(c, x + rng.uniform(-0.2, 0.2), 0.45, rng.uniform(1.2, 2.2))
             for _ in range(3):  # cable runs
                 y = rng.uniform(0.6, 1.2)
                 c.line(0, y, width, y + rng.uniform(-0.3, 0.3), 0.015, 0.04)
@@ -410,8 +410,8 @@ def _mocap_lab(rng: np.random.Generator) -> _RoomPlan:
         _billboard([-sx / 2 + 0.7, 0.2, 0.65], 1.2, 1.3, _desk_with_monitor(rng, 1.8), rng),
         _billboard([-sx / 2 + 1.3, -0.7, 0.5], 0.55, 1.0, _chair(rng), rng),
         _billboard([-sx / 2 + 0.4, 2.3, 0.7], 1.0, 1.4, _spare_parts_rack(rng), rng),
-        _billboard([sx / 2 - 0.6, -sy / 2 + 0.6, 0.9], 0.6, 1.8, _tripod_camera(rng, 5.0), rng),
-        _billboard([sx / 2 - 0.6, sy / 2 - 0.6, 0.9], 0.6, 1.8, _tripod_camera(rng, 4.0), rng),
+        _billboard([sx / 2 - 0.6, -sy / 2 + 0.6, 0.9], 0.6, 1.8, _tripod_camera(rng, 2.0), rng),
+        _billboard([sx / 2 - 0.6, sy / 2 - 0.6, 0.9], 0.6, 1.8, _tripod_camera(rng, 1.6), rng),
         _billboard([2.0, sy / 2 - 0.5, 0.4], 1.0, 0.8, _boxes(rng), rng),
         _billboard([-2.5, -sy / 2 + 0.5, 0.6], 0.8, 1.2, _cabinet(rng), rng),
     ]

@@ -385,7 +385,7 @@ class Renderer:
                       elevation: float, distance: float) -> list[tuple[np.ndarray, float]]:
         """Lit LEDs as (camera-frame position, peak radiance): bright from above, dim from below."""
         elevation_deg = np.rad2deg(elevation)
-        visibility = _clamp((elevation_deg + 30.0) / 40.0, 0.08, 1.0)
+        visibility = _clamp((elevation_deg + 40.0) / 45.0, 0.25, 1.0)
         toward_camera = camera_in_body[:2] / max(np.linalg.norm(camera_in_body[:2]), 1e-9)
         out = []
         for k, on in enumerate(target.leds):
@@ -393,7 +393,7 @@ class Renderer:
                 continue
             v = visibility
             if cf.LED_POSITIONS_BODY[k, :2] @ toward_camera < 0:  # far side: partly hidden behind the body
-                v *= 0.4 + 0.6 * _clamp(elevation_deg / 25.0, 0.0, 1.0)
+                v *= 0.6 + 0.4 * _clamp(elevation_deg / 25.0, 0.0, 1.0)
             # The LED is a point source seen through a soft lens: the glow dims with distance but its size does not.
             peak = _LED_PEAK * cf.LED_EMISSION[k] * v / max(distance, 0.25)
             out.append((T_camera_body.apply(cf.LED_POSITIONS_BODY[k]), peak))
@@ -413,7 +413,9 @@ class Renderer:
             cu, cv = round(u), round(v)
             fu, fv = u - cu, v - cv
             r2 = (xx - fu) ** 2 + (yy - fv) ** 2
-            spot = peak * (np.exp(-r2 / (2 * 0.8**2)) + 0.05 * np.exp(-r2 / (2 * 2.6**2)))
+            # A clipped core and the HM01B0's bloom around it (the lens's veiling glare): a lit LED shows as a
+            # bright blob a few pixels across, not a single hot pixel.
+            spot = peak * (np.exp(-r2 / (2 * 1.0**2)) + 0.3 * np.exp(-r2 / (2 * 2.2**2)))
             x0, y0 = cu - half, cv - half
             ix0, iy0 = max(0, x0), max(0, y0)
             ix1, iy1 = min(w, x0 + 2 * half + 1), min(h, y0 + 2 * half + 1)
