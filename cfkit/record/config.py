@@ -52,20 +52,15 @@ def parse_geofence(text: str) -> tuple[float, float, float, float, float, float]
 
 
 @dataclass(frozen=True, kw_only=True)
-class RecordConfig:
-    """One recording flight.
+class FlightConfig:
+    """What every two-drone flight (`cfkit record`, `cfkit fly-track`) needs: links, safety limits, output.
 
     Attributes:
         target: the target drone's cflib URI (`radio://0/80/2M/E7E7E7E702`, `udp://127.0.0.1:19851`, ...).
         observer: the observer drone's cflib URI (it carries the AI-deck).
-        camera: the AI-deck's stream, `tcp://HOST[:PORT]`.
+        camera: the AI-deck's stream, `tcp://HOST[:PORT]` (empty only where a flight says it needs no camera).
         mocap: the motion capture (`vicon://HOST`, ..., `sim://HOST:PORT`; see `cfkit.io.uris`).
         out: the MCAP file to write (never overwritten).
-        duration_s: length of the scripted part, s.
-        led_mode: LED schedule (`toggle`, `on`, `off`, `independent`).
-        exposure: exposure setting to use and record: a name of `EXPOSURE_SETTINGS` or its index (set on a camera
-            that has a `camera.exposure` parameter, only recorded otherwise); None: the camera's (or "unknown").
-        seed: seed of the flight plan and the LED schedule (`cfkit sim generate --seed` plans the same).
         bodies: role -> rigid-body name in the motion-capture system.
         geofence: `(xmin, ymin, zmin, xmax, ymax, zmax)` in m, world frame; None: the simulated room's flight
             volume (only with the simulator's `sim://` motion capture).
@@ -73,10 +68,12 @@ class RecordConfig:
             `simlink://`.
         calibration: camera calibration file (YAML/JSON); None: the nominal AI-deck calibration.
         environment: name of the room or lab for the metadata; empty: the simulated room's name, if any.
+        exposure: exposure setting to use and record: a name of `EXPOSURE_SETTINGS` or its index (set on a camera
+            that has a `camera.exposure` parameter, only recorded otherwise); None: the camera's (or "unknown").
         setpoint_hz: rate of the streamed setpoints, Hz (the firmware levels out after 0.5 s without one).
         connect_timeout_s: per link, s.
         takeoff_speed_m_s: climb rate of the takeoff, m/s.
-        approach_speed_m_s: speed of the move from the takeoff point to the plan's start, m/s.
+        approach_speed_m_s: speed of the move from the takeoff point to the flight's start, m/s.
         land_speed_m_s: descent rate of the landing, m/s.
         min_takeoff_battery_v: refuse to take off below this battery voltage (motors off), V.
         low_battery_v: land when a battery stays below this in flight (under load), V.
@@ -85,7 +82,6 @@ class RecordConfig:
         telemetry_timeout_s: land when a drone sends no state for this long, s.
         geofence_tolerance_m: how far outside the geofence a drone may stray before both land, m.
         land_timeout_s: after the landing's own duration, how long to wait for the drones to be down, s.
-        coverage_png: write `<out>.coverage.png` at the end.
         fsync: fsync the file every second (survives a power loss).
     """
 
@@ -94,15 +90,12 @@ class RecordConfig:
     camera: str
     mocap: str
     out: Path
-    duration_s: float = 60.0
-    led_mode: str = "toggle"
-    exposure: str | None = None
-    seed: int = 0
     bodies: dict[str, str] = field(default_factory=lambda: {role: role for role in ROLES})
     geofence: tuple[float, float, float, float, float, float] | None = None
     simulated: bool | None = None
     calibration: Path | None = None
     environment: str = ""
+    exposure: str | None = None
     setpoint_hz: float = 20.0
     connect_timeout_s: float = 10.0
     takeoff_speed_m_s: float = 0.4
@@ -115,7 +108,6 @@ class RecordConfig:
     telemetry_timeout_s: float = 1.5
     geofence_tolerance_m: float = 0.2
     land_timeout_s: float = 4.0
-    coverage_png: bool = True
     fsync: bool = True
 
     def __post_init__(self) -> None:
@@ -124,16 +116,15 @@ class RecordConfig:
             object.__setattr__(self, "calibration", Path(self.calibration))
         for name in ("target", "observer", "camera", "mocap"):
             value = getattr(self, name)
+            if name in self.optional_links() and value in (None, ""):
+                object.__setattr__(self, name, "")
+                continue
             if not isinstance(value, str) or not value.strip():
                 raise ConfigError(f"--{name} is required (a URI)")
         if self.target.strip() == self.observer.strip():
             raise ConfigError(f"--target and --observer are the same drone ({self.target})")
         if self.out.suffix.lower() != ".mcap":
             raise ConfigError(f"--out {self.out}: expected a file ending in .mcap")
-        if not 0 < self.duration_s <= MAX_DURATION_S:
-            raise ConfigError(f"--duration must be within 0-{MAX_DURATION_S:g} s, got {self.duration_s}")
-        if self.led_mode not in LED_MODES:
-            raise ConfigError(f"unknown LED mode {self.led_mode!r}; choose from {', '.join(LED_MODES)}")
         if self.exposure is not None:
             exposure_setting(self.exposure)
         if set(self.bodies) != set(ROLES) or not all(self.bodies.values()):
@@ -153,6 +144,10 @@ class RecordConfig:
         if not self.low_battery_for_s >= 0 or not self.geofence_tolerance_m >= 0:
             raise ConfigError("low_battery_for_s and geofence_tolerance_m must not be negative")
 
+    def optional_links(self) -> tuple[str, ...]:
+        """Links this flight may go without (e.g. the camera of an onboard tracking flight); none by default."""
+        return ()
+
     @property
     def is_simulated(self) -> bool:
         """Whether the recording is marked simulated (`simulated`, or guessed from the URIs)."""
@@ -164,6 +159,32 @@ class RecordConfig:
     def uri(self, role: str) -> str:
         """The URI of a drone by role."""
         return {"target": self.target, "observer": self.observer}[role]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RecordConfig(FlightConfig):
+    """One recording flight: the links and limits of `FlightConfig`, and what to fly and record.
+
+    Attributes:
+        duration_s: length of the scripted part, s.
+        led_mode: LED schedule (`toggle`, `on`, `off`, `independent`).
+        seed: seed of the flight plan and the LED schedule (`cfkit sim generate --seed` plans the same).
+        coverage_png: write `<out>.coverage.png` at the end.
+
+    The links, safety limits and output options are `FlightConfig`'s.
+    """
+
+    duration_s: float = 60.0
+    led_mode: str = "toggle"
+    seed: int = 0
+    coverage_png: bool = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0 < self.duration_s <= MAX_DURATION_S:
+            raise ConfigError(f"--duration must be within 0-{MAX_DURATION_S:g} s, got {self.duration_s}")
+        if self.led_mode not in LED_MODES:
+            raise ConfigError(f"unknown LED mode {self.led_mode!r}; choose from {', '.join(LED_MODES)}")
 
 
 def exposure_setting(value: str | int) -> tuple[int, str]:

@@ -20,7 +20,7 @@ from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.geometry.transforms import Transform
 from cfkit.io.ports import Camera, CrazyflieLink, DroneState, Mocap
-from cfkit.record.config import ROLES, RecordConfig, exposure_setting
+from cfkit.record.config import ROLES, FlightConfig, RecordConfig, exposure_setting
 from cfkit.record.control import RecordControl
 from cfkit.record.plan import DroneSetpoint, FlightPlan
 from cfkit.record.safety import SafetyLimits, describe_geofence, outside_geofence, plan_approach
@@ -34,18 +34,19 @@ ON_FLOOR_M = 0.15  # a drone higher than this (motion capture) before takeoff is
 
 @dataclass
 class RecordPorts:
-    """The four links of a recording flight, built but not opened (`record` opens and closes them)."""
+    """The four links of a flight, built but not opened (the flight opens and closes them); `camera` is None
+    for a flight without a camera stream."""
 
     target: CrazyflieLink
     observer: CrazyflieLink
-    camera: Camera
+    camera: Camera | None
     mocap: Mocap
 
     def link(self, role: str) -> CrazyflieLink:
         return self.target if role == "target" else self.observer
 
 
-def make_ports(config: RecordConfig) -> RecordPorts:
+def make_ports(config: FlightConfig) -> RecordPorts:
     """The adapters for the configured URIs (nothing is opened).
 
     Raises:
@@ -54,8 +55,8 @@ def make_ports(config: RecordConfig) -> RecordPorts:
     from cfkit.io.crazyflie import CflibLink
     from cfkit.io.uris import open_camera, open_mocap
 
-    return RecordPorts(CflibLink(config.target), CflibLink(config.observer), open_camera(config.camera),
-                       open_mocap(config.mocap))
+    camera = open_camera(config.camera) if config.camera else None
+    return RecordPorts(CflibLink(config.target), CflibLink(config.observer), camera, open_mocap(config.mocap))
 
 
 @dataclass(frozen=True)
@@ -103,8 +104,8 @@ def not_interrupted(control: RecordControl) -> None:
         raise Interrupted(f"interrupted before takeoff ({control.why}); nothing flew")
 
 
-def connect(ports: RecordPorts, config: RecordConfig, control: RecordControl, opened: list) -> None:
-    """Open every link in turn (appending each to `opened`, for the caller to close).
+def connect(ports: RecordPorts, config: FlightConfig, control: RecordControl, opened: list) -> None:
+    """Open every link in turn (appending each to `opened`, for the caller to close); a missing camera is skipped.
 
     Raises:
         LinkTimeout: a link did not answer (named: `target Crazyflie at ...`, `AI-deck camera at ...`).
@@ -114,6 +115,8 @@ def connect(ports: RecordPorts, config: RecordConfig, control: RecordControl, op
     steps = (("target", ports.target), ("observer", ports.observer), ("camera", ports.camera),
              ("mocap", ports.mocap))
     for role, port in steps:
+        if port is None:
+            continue
         not_interrupted(control)
         log.info("connecting the %s at %s", role, port.uri)
         try:
@@ -145,27 +148,13 @@ def check(ports: RecordPorts, config: RecordConfig, control: RecordControl) -> F
         DroneRefused: a drone cannot fly (locked, battery, not on the floor).
         LinkTimeout: the camera or the motion capture sent nothing.
     """
-    calibration = CameraCalibration.aideck()
-    if config.calibration is not None:
-        calibration = CameraCalibration.load(config.calibration)
-    elif not config.is_simulated:
-        log.warning("no --calibration: using the nominal AI-deck calibration; calibrate your camera")
+    calibration = load_calibration(config)
     T_body_camera = camera_extrinsics()
-    frame = ports.camera.read(config.connect_timeout_s)
-    height, width = frame.image.shape[:2]
-    if (width, height) != (calibration.width, calibration.height):
-        raise ConfigError(f"the camera at {config.camera} sends {width}x{height} frames but the calibration is "
-                          f"for {calibration.width}x{calibration.height}")
+    check_camera(ports.camera, calibration, config)
     poses = first_poses(ports.mocap, config, control)
+    limits = flight_limits(config, ports.mocap)
+    fence_min, fence_max = limits.geofence_min, limits.geofence_max
     info = getattr(ports.mocap, "info", {}) or {}
-    if config.geofence is not None:
-        fence_min, fence_max = tuple(config.geofence[:3]), tuple(config.geofence[3:])
-    elif "flight_min" in info and "flight_max" in info:
-        fence_min, fence_max = tuple(info["flight_min"]), tuple(info["flight_max"])
-    else:
-        raise ConfigError(f"the motion capture at {config.mocap} does not say where its room is: give --geofence")
-    limits = SafetyLimits(fence_min, fence_max, config.geofence_tolerance_m, config.low_battery_v,
-                          config.low_battery_for_s, config.tracking_timeout_s, config.telemetry_timeout_s)
     script = sequence_script(config.seed, 0, config.duration_s, fence_min, fence_max, calibration, T_body_camera,
                              config.led_mode)
     states = {role: check_drone(role, ports.link(role), poses[role], limits, config) for role in ROLES}
@@ -182,7 +171,47 @@ def check(ports: RecordPorts, config: RecordConfig, control: RecordControl) -> F
     return FlightSetup(calibration, T_body_camera, limits, script, exposure, environment, states, floor)
 
 
-def first_poses(mocap: Mocap, config: RecordConfig, control: RecordControl) -> dict[str, np.ndarray]:
+def load_calibration(config: FlightConfig) -> CameraCalibration:
+    """The camera calibration of `config.calibration`, else the nominal AI-deck one (with a warning on hardware)."""
+    if config.calibration is not None:
+        return CameraCalibration.load(config.calibration)
+    if not config.is_simulated:
+        log.warning("no --calibration: using the nominal AI-deck calibration; calibrate your camera")
+    return CameraCalibration.aideck()
+
+
+def check_camera(camera: Camera, calibration: CameraCalibration, config: FlightConfig) -> None:
+    """A first frame arrives, of the calibration's size.
+
+    Raises:
+        LinkTimeout: no frame within `connect_timeout_s`.
+        ConfigError: another frame size.
+    """
+    frame = camera.read(config.connect_timeout_s)
+    height, width = frame.image.shape[:2]
+    if (width, height) != (calibration.width, calibration.height):
+        raise ConfigError(f"the camera at {config.camera} sends {width}x{height} frames but the calibration is "
+                          f"for {calibration.width}x{calibration.height}")
+
+
+def flight_limits(config: FlightConfig, mocap: Mocap) -> SafetyLimits:
+    """The geofence (`config.geofence`, else the simulated room's, from the motion capture's hello) and limits.
+
+    Raises:
+        ConfigError: no geofence given and the motion capture does not say where its room is.
+    """
+    info = getattr(mocap, "info", {}) or {}
+    if config.geofence is not None:
+        fence_min, fence_max = tuple(config.geofence[:3]), tuple(config.geofence[3:])
+    elif "flight_min" in info and "flight_max" in info:
+        fence_min, fence_max = tuple(info["flight_min"]), tuple(info["flight_max"])
+    else:
+        raise ConfigError(f"the motion capture at {config.mocap} does not say where its room is: give --geofence")
+    return SafetyLimits(fence_min, fence_max, config.geofence_tolerance_m, config.low_battery_v,
+                        config.low_battery_for_s, config.tracking_timeout_s, config.telemetry_timeout_s)
+
+
+def first_poses(mocap: Mocap, config: FlightConfig, control: RecordControl) -> dict[str, np.ndarray]:
     """Both bodies' positions, waiting until each was seen (`connect_timeout_s`)."""
     bodies = config.bodies
     found: dict[str, np.ndarray] = {}
@@ -210,7 +239,7 @@ def first_poses(mocap: Mocap, config: RecordConfig, control: RecordControl) -> d
 
 
 def check_drone(role: str, link: CrazyflieLink, position: np.ndarray, limits: SafetyLimits,
-                config: RecordConfig) -> DroneState:
+                config: FlightConfig) -> DroneState:
     """One drone ready to take off: unlocked, charged, on the floor inside the geofence; returns its state."""
     what = f"{role} Crazyflie"
     try:

@@ -70,12 +70,16 @@ class Streams:
         on_lost: called as `(role, why)` when a send finds a link dead.
         on_problem: called with the reason to land when a thread fails.
         since_ns: frames and poses received before this (queued while connecting) are not recorded.
+        on_frame: gets every frame after it was recorded, on the camera thread (must return quickly).
+
+    `camera` may be None (a flight without a camera stream): then no camera thread runs.
     """
 
-    def __init__(self, *, camera: Camera, mocap: Mocap, links: dict[str, CrazyflieLink], bodies: dict[str, str],
+    def __init__(self, *, camera: Camera | None, mocap: Mocap, links: dict[str, CrazyflieLink], bodies: dict[str, str],
                  recorder: SequenceRecorder, monitor: SafetyMonitor, calibration: CameraCalibration,
                  T_body_camera: Transform, notify: Notifier, lost: dict[str, str],
-                 on_lost: Callable[[str, str], None], on_problem: Callable[[Abort], None], since_ns: int):
+                 on_lost: Callable[[str, str], None], on_problem: Callable[[Abort], None], since_ns: int,
+                 on_frame: Callable[[CameraFrame], None] | None = None):
         self.camera = camera
         self.mocap = mocap
         self.links = links
@@ -89,6 +93,7 @@ class Streams:
         self.on_lost = on_lost
         self.on_problem = on_problem
         self.since_ns = since_ns
+        self.on_frame = on_frame
         self.coverage = Coverage(calibration.width, calibration.height)
         self.frames = 0
         self.visible = 0
@@ -107,7 +112,8 @@ class Streams:
 
     def start(self) -> None:
         """Start the threads and feed the estimators."""
-        for name, loop in (("camera", self._camera_loop), ("mocap", self._mocap_loop), ("led", self._led_loop)):
+        loops = [("camera", self._camera_loop)] if self.camera is not None else []
+        for name, loop in [*loops, ("mocap", self._mocap_loop), ("led", self._led_loop)]:
             thread = threading.Thread(target=self._guarded, args=(name, loop), name=f"cfkit-record-{name}",
                                       daemon=True)
             thread.start()
@@ -165,6 +171,8 @@ class Streams:
             self.frame_times.append(time.monotonic())
             truth = self._cover(frame)
             self.notify("frame", frame.image, frame.capture_time_ns, frame.frame_id, truth=truth)
+            if self.on_frame is not None:
+                self.on_frame(frame)
 
     def _cover(self, frame: CameraFrame) -> tuple[float, float] | None:
         """Add the frame to the coverage from the latest poses; the target's image point if in view."""
