@@ -55,7 +55,7 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import demo, export, learn, record, recordings, sim, split, viz
+    from cfkit.cli import demo, export, learn, record, recordings, sim, split, track, viz
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
@@ -65,6 +65,7 @@ def _register() -> None:
     learn.register(app)
     viz.register(app)
     export.register(app)
+    track.register(app)
 
 
 _register()

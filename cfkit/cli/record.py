@@ -138,8 +138,9 @@ def status_table(status):
 
 
 @contextlib.contextmanager
-def live_status() -> Iterator[Callable]:
-    """An `on_status` callback that shows the figures with `rich.live` on stderr (4 refreshes a second)."""
+def live_status(render: Callable = status_table) -> Iterator[Callable]:
+    """An `on_status` callback that shows the figures (`render(status)`, a rich renderable) with `rich.live` on
+    stderr (4 refreshes a second)."""
     from rich.console import Console
     from rich.live import Live
 
@@ -148,7 +149,7 @@ def live_status() -> Iterator[Callable]:
     with Live(console=console, refresh_per_second=4, transient=False, auto_refresh=True) as live:
         def on_status(status) -> None:
             latest["status"] = status
-            live.update(status_table(status))
+            live.update(render(status))
 
         yield on_status
     if not console.is_terminal:

@@ -40,8 +40,9 @@ from cfkit.deploy.intmodel import (
     IntLayer,
     output_size,
 )
-from cfkit.errors import InputError
+from cfkit.errors import ConfigError, InputError
 
+BLOB_FILE = "model_int8.bin"  # the name `cfkit export` gives it
 MAGIC = b"CFKN"
 FORMAT_VERSION = 1
 HEADER_SIZE = 64
@@ -241,3 +242,22 @@ def c_header(blob: bytes, model: IntegerModel, band_rows: int, arena_bytes: int)
         lines.append("    " + ", ".join(f"0x{b:02X}" for b in blob[start:start + 16]) + ",")
     lines += ["};", "", "#endif /* CFK_MODEL_INT8_H */", ""]
     return "\n".join(lines)
+
+
+def find_blob(run_dir: str | Path | None, blob: str | Path | None, option: str = "--blob") -> Path:
+    """The int8 blob to use: `blob` (a file, or a `cfkit export` directory), else `RUN/model_int8.bin`;
+    `option` names the command-line option in the messages.
+
+    Raises:
+        ConfigError: none found (the message says how to make one).
+    """
+    if blob is not None:
+        path = Path(blob)
+        path = path / BLOB_FILE if path.is_dir() else path
+        if not path.is_file():
+            raise ConfigError(f"{option} {blob}: no such file (expected {BLOB_FILE} written by cfkit export)")
+        return path
+    if run_dir is not None and (Path(run_dir) / BLOB_FILE).is_file():
+        return Path(run_dir) / BLOB_FILE
+    raise ConfigError(f"--int8 needs the integer network: run `cfkit export {run_dir or 'RUN'} --out DIR` and "
+                      f"pass --blob DIR (or put {BLOB_FILE} into the run directory)")

@@ -397,6 +397,8 @@ def _servo_library(path: str) -> ctypes.CDLL:
     lib.cfk_servo_disengage.argtypes = [ctypes.c_void_p]
     lib.cfk_servo_on_prediction.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoPredictionC)]
     lib.cfk_servo_update.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoStateC), ctypes.POINTER(ServoSetpointC)]
+    lib.cfk_servo_prediction_from_msg.argtypes = [ctypes.POINTER(_Msg), ctypes.c_uint32,
+                                                  ctypes.POINTER(ServoPredictionC)]
     return lib
 
 
@@ -426,6 +428,26 @@ class ServoCore:
 
     def engage(self, state: dict) -> None:
         self.lib.cfk_servo_engage(self._servo, ctypes.byref(ServoStateC(**state)))
+
+    def set_params(self, params: dict) -> None:
+        """`cfk_servo_set_params` with the defaults overridden by `params` (what the app does every tick)."""
+        p = ServoParamsC()
+        self.lib.cfk_servo_default_params(ctypes.byref(p))
+        for name, value in params.items():
+            setattr(p, name, value)
+        self.lib.cfk_servo_set_params(self._servo, ctypes.byref(p))
+
+    def on_message(self, data: bytes, arrival_ms: int) -> dict | None:
+        """A 16-byte GAP8 result as the STM32 app takes it: `cfk_msg_decode`, `cfk_servo_prediction_from_msg`,
+        `cfk_servo_on_prediction`; the prediction as a dict, or None for a message that does not decode."""
+        msg = _Msg()
+        if len(data) != 16 or not self.lib.cfk_msg_decode(bytes(data), ctypes.byref(msg)):
+            return None
+        prediction = ServoPredictionC()
+        self.lib.cfk_servo_prediction_from_msg(ctypes.byref(msg), int(arrival_ms) & 0xFFFFFFFF,
+                                               ctypes.byref(prediction))
+        self.lib.cfk_servo_on_prediction(self._servo, ctypes.byref(prediction))
+        return {name: getattr(prediction, name) for name, _ in ServoPredictionC._fields_}
 
     def disengage(self) -> None:
         self.lib.cfk_servo_disengage(self._servo)

@@ -17,6 +17,7 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Self
 
@@ -178,6 +179,36 @@ class CflibLink:
             if lost is not None:
                 raise LinkLost(WHAT, self.uri, lost)
             raise LinkTimeout(WHAT, self.uri, timeout_s, "connected, but no log data came")
+
+    def start_log(self, name: str, variables: Sequence[tuple[str, str]], period_ms: int,
+                  on_data: Callable[[int, dict], None]) -> None:
+        """Stream a further log block in the background (until the link closes).
+
+        Args:
+            name: the block's name (for cflib's messages).
+            variables: `(full name, cflib type)` pairs, e.g. `("cfkservo.mode", "uint8_t")`; at most 26 bytes.
+            period_ms: period, ms (10-2540).
+            on_data: called as `on_data(timestamp_ms, {name: value})` from cflib's thread, for every packet.
+
+        Raises:
+            ConfigError: the drone does not log one of the variables, the block is too large or the period bad.
+        """
+        from cflib.crazyflie.log import LogConfig
+
+        if not 10 <= period_ms <= 2540:
+            raise ConfigError(f"log period must be within 10-2540 ms, got {period_ms}")
+        cf = self._live()
+        conf = LogConfig(name=name, period_in_ms=int(period_ms))
+        for variable, ctype in variables:
+            conf.add_variable(variable, ctype)
+        try:
+            cf.log.add_config(conf)
+        except KeyError as exc:
+            raise ConfigError(f"the Crazyflie at {self.uri} does not log what {name} needs: {exc.args[0]}") from None
+        except AttributeError as exc:
+            raise ConfigError(f"log block {name} is larger than a log packet holds: {exc}") from None
+        conf.data_received_cb.add_callback(lambda timestamp, data, logconf: on_data(int(timestamp), dict(data)))
+        conf.start()
 
     def _start_state_log(self) -> None:
         from cflib.crazyflie.log import LogConfig

@@ -16,6 +16,7 @@ Conventions for every port:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, Self, runtime_checkable
 
@@ -210,6 +211,11 @@ class CrazyflieLink(Protocol):
 
     def state(self) -> DroneState:
         """The latest state estimate; `LinkTimeout` if no log packet arrived recently."""
+        ...
+
+    def start_log(self, name: str, variables: Sequence[tuple[str, str]], period_ms: int,
+                  on_data: Callable[[int, dict], None]) -> None:
+        """Stream a further log block (`(variable, type)` pairs) to `on_data(timestamp_ms, values)`."""
         ...
 
     def stats(self) -> LinkStats: ...

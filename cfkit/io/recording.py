@@ -37,7 +37,10 @@ from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
 from cfkit.io.proto.cfkit.ground_truth_pb2 import GroundTruth as GroundTruthMsg
 from cfkit.io.proto.cfkit.led_state_pb2 import LedState
+from cfkit.io.proto.cfkit.prediction_pb2 import Prediction as PredictionMsg
+from cfkit.io.proto.cfkit.servo_state_pb2 import ServoState
 from cfkit.io.proto.cfkit.setpoint_pb2 import Setpoint
+from cfkit.io.proto.cfkit.tracking_error_pb2 import TrackingError
 from cfkit.leds import led_states, shared_state
 
 log = logging.getLogger(__name__)
@@ -51,6 +54,10 @@ TOPIC_TF = "/tf"
 TOPIC_MOCAP_TF = "/mocap/tf"
 TOPIC_LED = "/target/led"
 TOPIC_GROUND_TRUTH = "/sim/ground_truth"
+# cfkit fly-track adds these three.
+TOPIC_PREDICTION = "/observer/prediction"
+TOPIC_SERVO = "/observer/servo"
+TOPIC_TRACKING_ERROR = "/track/error"
 CAMERA_FRAME = "observer/camera"
 WORLD_FRAME = "world"
 
@@ -77,6 +84,9 @@ SCHEMAS: dict[str, type[Message]] = {
     setpoint_topic("target"): Setpoint,
     setpoint_topic("observer"): Setpoint,
     TOPIC_GROUND_TRUTH: GroundTruthMsg,
+    TOPIC_PREDICTION: PredictionMsg,
+    TOPIC_SERVO: ServoState,
+    TOPIC_TRACKING_ERROR: TrackingError,
 }
 
 FLUSH_INTERVAL_NS = 1_000_000_000
@@ -222,6 +232,47 @@ def ground_truth_message(
     message = GroundTruthMsg(frame_id=int(frame_id), u=float(u), v=float(v), visible=bool(visible),
                              distance=float(distance_m), x=t[0], y=t[1], z=t[2], qx=q[0], qy=q[1], qz=q[2], qw=q[3],
                              led=int(led), exposure=int(exposure))
+    _timestamp(message, time_ns)
+    return message
+
+
+def prediction_message(frame_id: int, u: float, v: float, confidence: float, led_probability: float, model: str,
+                       inference_s: float, time_ns: int) -> PredictionMsg:
+    """`cfkit.Prediction` of one frame (`time_ns`: the frame's capture time)."""
+    message = PredictionMsg(frame_id=int(frame_id), u=float(u), v=float(v), confidence=float(confidence),
+                            led_probability=float(led_probability), model=model, inference_time=float(inference_s))
+    _timestamp(message, time_ns)
+    return message
+
+
+def servo_message(mode: int, kind: int, time_ns: int, *, err_u: float = 0.0, err_v: float = 0.0,
+                  velocity: np.ndarray | None = None, position: np.ndarray | None = None, yaw: float = 0.0,
+                  prediction_age_s: float = 0.0, frame_id: int = 0, latency_s: float = 0.0,
+                  source: str = "ground") -> ServoState:
+    """`cfkit.ServoState`; `mode` and `kind` are the values of `cfkit.track.servo.Mode` and `SetpointKind`."""
+    message = ServoState(mode=int(mode), kind=int(kind), err_u=float(err_u), err_v=float(err_v), yaw=float(yaw),
+                         prediction_age=float(prediction_age_s), frame_id=int(frame_id), latency=float(latency_s),
+                         source=source)
+    if velocity is not None:
+        message.vx, message.vy, message.vz = (float(v) for v in velocity)
+    if position is not None:
+        message.x, message.y, message.z = (float(v) for v in position)
+    _timestamp(message, time_ns)
+    return message
+
+
+def tracking_error_message(time_ns: int, trajectory_time_s: float, target: np.ndarray, observer: np.ndarray,
+                           ideal: np.ndarray, observer_plane: np.ndarray, ideal_plane: np.ndarray,
+                           off_plane_m: float) -> TrackingError:
+    """`cfkit.TrackingError`: measured and ideal positions (world, m) and plane coordinates `(y, z)`, m."""
+    dy, dz = (float(a - b) for a, b in zip(observer_plane, ideal_plane, strict=True))
+    message = TrackingError(trajectory_time=float(trajectory_time_s), error=float(np.hypot(dy, dz)), error_y=dy,
+                            error_z=dz, off_plane=float(off_plane_m))
+    message.target_x, message.target_y, message.target_z = (float(v) for v in target)
+    message.observer_x, message.observer_y, message.observer_z = (float(v) for v in observer)
+    message.ideal_x, message.ideal_y, message.ideal_z = (float(v) for v in ideal)
+    message.observer_plane_y, message.observer_plane_z = (float(v) for v in observer_plane)
+    message.ideal_plane_y, message.ideal_plane_z = (float(v) for v in ideal_plane)
     _timestamp(message, time_ns)
     return message
 

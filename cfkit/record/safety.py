@@ -29,8 +29,10 @@ LOW_BATTERY = "low battery"
 LOST_TRACKING = "lost tracking"
 GEOFENCE = "geofence breach"
 CAMERA_LOST = "camera lost"
+TARGET_LOST = "target lost"  # fly-track: the observer's servo saw no confident detection for its landing timeout
 FAILED = "failed"
-REASONS = (COMPLETED, INTERRUPTED, EMERGENCY, LINK_LOST, LOW_BATTERY, LOST_TRACKING, GEOFENCE, CAMERA_LOST, FAILED)
+REASONS = (COMPLETED, INTERRUPTED, EMERGENCY, LINK_LOST, LOW_BATTERY, LOST_TRACKING, GEOFENCE, CAMERA_LOST,
+           TARGET_LOST, FAILED)
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,10 @@ import logging
 import math
 import struct
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import ClassVar
+from typing import ClassVar, Protocol
 
 import numpy as np
 
@@ -108,6 +108,26 @@ HL_TAKEOFF_VEL, HL_LAND_VEL, HL_GO_TO_2 = 9, 10, 12
 
 LOC_EMERGENCY_STOP, LOC_EMERGENCY_STOP_WATCHDOG, LOC_EXT_POSE, LOC_EXT_POSE_PACKED = 3, 4, 8, 9
 
+class FirmwareApp(Protocol):
+    """An app in the simulated firmware (the Crazyflie app layer's `appMain`, its params and logs)."""
+
+    def log_vars(self) -> list[LogVar]: ...
+
+    def param_vars(self) -> list[ParamVar]: ...
+
+    def bind(self, firmware: SimCrazyflie) -> None:
+        """Called once the firmware is built."""
+        ...
+
+    def reset(self) -> None:
+        """The firmware rebooted."""
+        ...
+
+    def tick(self, now_s: float) -> None:
+        """Every firmware cycle, under the firmware's lock."""
+        ...
+
+
 @dataclass(frozen=True)
 class SimCrazyflieConfig:
     """How a simulated Crazyflie is built.
@@ -150,6 +170,8 @@ class SimCrazyflie:
             `led.bitmask` drives `world.led_bitmask`.
         config: build options (arming, battery, noise).
         lock: the lock that guards `world` (the runtime's); a private one when the firmware is used alone.
+        apps: onboard apps (`FirmwareApp`, e.g. `cfkit.sim.onboard.ServoApp`): their parameters and log
+            variables join the TOCs, and they run every firmware cycle.
     """
 
     def __init__(
@@ -158,6 +180,7 @@ class SimCrazyflie:
         role: str = "target",
         config: SimCrazyflieConfig | None = None,
         lock: threading.RLock | None = None,
+        apps: Sequence[FirmwareApp] = (),
     ):
         if role not in ("observer", "target"):
             raise ValueError(f"role must be 'observer' or 'target', got {role!r}")
@@ -169,12 +192,15 @@ class SimCrazyflie:
         self._sinks: list[Callable[[bytes], None]] = []
         self.malformed = 0  # packets the firmware could not decode (dropped, as its ASSERTs would reset it)
         self.toc_item_requests = 0  # TOC entries fetched by clients (a client with a TOC cache fetches none)
-        self.log_toc = Toc(self._log_vars())
-        self.param_toc = Toc(self._param_vars())
+        self.apps = list(apps)
+        self.log_toc = Toc(self._log_vars() + [v for app in self.apps for v in app.log_vars()])
+        self.param_toc = Toc(self._param_vars() + [v for app in self.apps for v in app.param_vars()])
         self.params = ParamStore(self.param_toc)
         self.log_blocks = LogBlocks(self.log_toc)
         with self.lock:
             self._boot()
+            for app in self.apps:
+                app.bind(self)
 
     # ------------------------------------------------------------------ boot and wiring
 
@@ -228,6 +254,8 @@ class SimCrazyflie:
         with self.lock:
             self._cut_motors()
             self._boot()
+            for app in self.apps:
+                app.reset()
 
     def attach(self, sink: Callable[[bytes], None]) -> None:
         """Send this firmware's unsolicited packets (log data) to `sink` (a transport), from the runtime thread."""
@@ -566,6 +594,42 @@ class SimCrazyflie:
         target[2] = max(0.0, target[2])
         self.dynamics.set_position_setpoint(target, yaw=yaw, velocity=velocity)
 
+    # ------------------------------------------------------------------ onboard apps' commander
+
+    def app_setpoint(self, kind: str, position: Sequence[float] = (0.0, 0.0, 0.0),
+                     velocity: Sequence[float] = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
+        """A setpoint from an onboard app, as `commanderSetSetpoint(..., COMMANDER_PRIORITY_CRTP)` gives it: the
+        priority of streamed setpoints (the high-level planner stops), refreshed every call (no watchdog).
+
+        Args:
+            kind: `velocity` (world velocity, absolute yaw), `position` (world position, yaw), `descend` (hold x,
+                y of `position`, vertical speed `velocity[2]`) or `stop` (motors off).
+            position: m, world.
+            velocity: m/s, world.
+            yaw: absolute, rad.
+        """
+        with self.lock:
+            p, v = np.array(position, dtype=float), np.array(velocity, dtype=float)
+            if kind == "velocity":
+                self._set_stream(_Stream("velocity", self._est_position(), v, float(yaw)))
+            elif kind == "position":
+                self._set_stream(_Stream("position", p, np.zeros(3), float(yaw)))
+            elif kind == "descend":
+                # The position integrates the vertical speed in `tick`, as a hover setpoint's height does.
+                prev = self._stream
+                if prev is not None and prev.kind == "hover" and not self._levelled:
+                    p[2] = prev.position[2]
+                self._set_stream(_Stream("hover", p, np.array([0.0, 0.0, v[2]]), float(yaw)))
+            elif kind == "stop":
+                self._set_stream(_Stream("stop", self._est_position(), np.zeros(3), self.dynamics.state.yaw))
+            else:
+                raise ValueError(f"unknown app setpoint kind {kind!r}")
+
+    def app_relax_priority(self) -> None:
+        """`commanderRelaxPriority()`: the high-level commander may take over again."""
+        with self.lock:
+            self._stream_priority = False
+
     # ------------------------------------------------------------------ high-level commander
 
     def _high_level(self, channel: int, data: bytes) -> list:
@@ -821,6 +885,8 @@ class SimCrazyflie:
             now = self.world.time_s
             s = self.dynamics.state
             self._fall(dt)
+            for app in self.apps:
+                app.tick(now)
             if self._motors_on:
                 self._last_thrust_s = now
                 if s.position[2] < 0.0:  # the floor

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from cfkit.sim.crazyflie import SimCrazyflie, SimCrazyflieConfig
 from cfkit.sim.world import SimWorld
@@ -53,12 +53,13 @@ class SimRuntime:
         self.steps = 0
         self.resyncs = 0
 
-    def add_crazyflie(self, role: str, config: SimCrazyflieConfig | None = None) -> SimCrazyflie:
-        """Give the world's `role` drone (`"observer"` or `"target"`) its firmware, stepped by this runtime."""
+    def add_crazyflie(self, role: str, config: SimCrazyflieConfig | None = None, apps: Sequence = ()) -> SimCrazyflie:
+        """Give the world's `role` drone (`"observer"` or `"target"`) its firmware (with onboard `apps`), stepped
+        by this runtime."""
         with self.lock:
             if role in self.crazyflies:
                 raise ValueError(f"{role} already has a simulated Crazyflie")
-            cf = SimCrazyflie(self.world, role, config, lock=self.lock)
+            cf = SimCrazyflie(self.world, role, config, lock=self.lock, apps=apps)
             self.crazyflies[role] = cf
             return cf
 

@@ -26,6 +26,7 @@ import contextlib
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -35,6 +36,7 @@ from cfkit.sim.crazyflie import SimCrazyflie, SimCrazyflieConfig
 from cfkit.sim.crtp_server import BASE_PORT, ROLES, CrazyflieService
 from cfkit.sim.link_faults import LinkFaults
 from cfkit.sim.mocap_server import MocapDropouts, MocapServer
+from cfkit.sim.onboard import Gap8App, ServoApp, servo_library
 from cfkit.sim.runtime import SimRuntime
 from cfkit.sim.sensor import exposure_index
 from cfkit.sim.world import SimWorld
@@ -74,6 +76,9 @@ class ServeConfig:
         inprocess: also register the drones as `simlink://<name>` for cflib in this process.
         namespace: prefix of the in-process names (`simlink://<namespace>-<role>`), to run several in one process.
         rate_hz: physics and firmware rate, Hz.
+        onboard_model: the observer runs the onboard tracking apps (`cfkit.sim.onboard`) with this integer
+            network (`model_int8.bin`, or a `cfkit export` directory); None: a stock observer.
+        gap8_fps: the simulated GAP8's inference rate, Hz.
     """
 
     drones: int = 2
@@ -99,6 +104,8 @@ class ServeConfig:
     inprocess: bool = True
     namespace: str = ""
     rate_hz: float = 100.0
+    onboard_model: Path | None = None
+    gap8_fps: float = 21.0
 
     def __post_init__(self) -> None:
         from cfkit.sim.environments import environment_names
@@ -128,6 +135,10 @@ class ServeConfig:
             raise ConfigError("--mocap-dropout-duration must be >= 0 and --mocap-frame-loss within [0, 1)")
         if not 0.0 <= self.battery <= 1.0 or not self.battery_flight_time_s > 0:
             raise ConfigError(f"--battery must be a state of charge within 0-1, got {self.battery}")
+        if self.onboard_model is not None:
+            object.__setattr__(self, "onboard_model", Path(self.onboard_model))
+        if not 0 < self.gap8_fps <= 100:
+            raise ConfigError(f"--gap8-fps must be within 0-100, got {self.gap8_fps}")
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -150,6 +161,9 @@ class SimEndpoints:
         service: the CRTP servers.
         camera_server: the AI-deck server.
         mocap_server: the motion-capture server.
+        firmware: role -> the simulated firmware.
+        gap8: the observer's simulated GAP8 app (with `onboard_model`).
+        servo_app: the observer's simulated STM32 servo app (with `onboard_model`).
     """
 
     crazyflies: dict[str, str]
@@ -163,6 +177,8 @@ class SimEndpoints:
     camera_server: AideckServer
     mocap_server: MocapServer
     firmware: dict[str, SimCrazyflie] = field(default_factory=dict)
+    gap8: Gap8App | None = None
+    servo_app: ServoApp | None = None
 
     def describe(self) -> list[str]:
         """One `name uri` line per endpoint, copy-pasteable."""
@@ -214,6 +230,9 @@ def serve(config: ServeConfig) -> Iterator[SimEndpoints]:
         with runtime.lock:
             return {role: getattr(world, role).pose for role in roles}
 
+    gap8, servo_app = None, None
+    if config.onboard_model is not None:
+        gap8, servo_app = _onboard_apps(config, world, runtime, firmware)
     info = {"environment": env.name, "flight_min": [float(v) for v in env.flight_min],
             "flight_max": [float(v) for v in env.flight_max], "simulated": True}
     dropouts = MocapDropouts(every_s=config.mocap_dropout_every_s, duration_s=config.mocap_dropout_s,
@@ -240,9 +259,44 @@ def serve(config: ServeConfig) -> Iterator[SimEndpoints]:
         stack.callback(mocap.stop)
         runtime.start()
         stack.callback(runtime.stop)
+        if gap8 is not None:
+            gap8.start()
+            stack.callback(gap8.stop)
         log.info("simulated world %s running (seed %d)", env.name, config.seed)
         yield SimEndpoints(
             crazyflies=service.endpoints(), simlink=dict(service.simlink_uris), camera=camera.uri, mocap=mocap.uri,
             config=config, world=world, runtime=runtime, service=service, camera_server=camera, mocap_server=mocap,
-            firmware=dict(service.crazyflies),
+            firmware=dict(service.crazyflies), gap8=gap8, servo_app=servo_app,
         )
+
+
+def _onboard_apps(config: ServeConfig, world: SimWorld, runtime: SimRuntime,
+                  firmware: SimCrazyflieConfig) -> tuple[Gap8App, ServoApp]:
+    """The observer's GAP8 and STM32 apps: its firmware is built here, with the servo app in it.
+
+    Raises:
+        InputError: the network cannot be read.
+        ConfigError: it does not fit the camera.
+        BuildError: the C servo core does not build.
+    """
+    from cfkit.deploy.blob import find_blob, load_blob
+
+    model = load_blob(find_blob(None, config.onboard_model, "--onboard-model"))
+    calibration = world.calibration
+    height, width = model.in_size
+    if calibration.height * width != calibration.width * height:
+        raise ConfigError(f"--onboard-model takes {width}x{height} images, the camera sends "
+                          f"{calibration.width}x{calibration.height}: another aspect ratio")
+    servo_app = ServoApp(servo_library())
+    runtime.add_crazyflie("observer", firmware, apps=[servo_app])
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, 21]))
+
+    def capture() -> np.ndarray:
+        # Like the AI-deck server: the instant copied under the lock, rendered outside it (own sensor noise).
+        with runtime.lock:
+            scene = world.scene()
+        return world.scene_renderer.render(scene, rng)
+
+    gap8 = Gap8App(model, capture, servo_app.receive, fps=config.gap8_fps, clock=lambda: runtime.now_ns() / 1e9)
+    log.info("observer runs the onboard apps: %s network, GAP8 at %g fps", model.variant, config.gap8_fps)
+    return gap8, servo_app

@@ -1,0 +1,259 @@
+"""The observer's onboard apps, simulated: what `firmware_app/` runs on a real AI-deck and Crazyflie.
+
+- `Gap8App` stands for `firmware_app/gap8/app/main.c`: it captures a frame of the simulated camera (the world
+  rendered at that instant, with its own sensor noise), feeds it to the integer network (the numpy reference,
+  bit-exact with the C core the GAP8 runs), decodes it with integers and sends the 16-byte result message
+  (`cfkit.deploy.message`) to the STM32 app, as CPX APP packets do. A frame's result arrives one inference
+  time (`1 / fps`, the GAP8's frame period) after its capture, and the next capture follows at once (the real
+  app captures into a second buffer while the cluster works).
+- `ServoApp` stands for `firmware_app/stm32/src/cfk_servo_app.c` inside the simulated Crazyflie firmware: the
+  same `cfkservo.*` parameters and logs, a 100 Hz loop reading the state estimate, feeding the queued results
+  to the **C servo core** (`firmware_app/stm32/core/cfk_servo.c`, host-compiled, through ctypes) and sending
+  its setpoints to the commander at the streamed-setpoint priority; `enable = 0` disengages and relaxes the
+  priority so that a high-level landing from the host takes over.
+
+So a host drives the onboard path only through CRTP, exactly as on hardware: set `cfkservo.*` parameters,
+`cfkservo.enable = 1`, read the `cfkservo` logs.
+
+Frames larger than the network's input are area-resized onto it (`cfkit.deploy.intmodel.camera_input`, the
+HM01B0's 2 x 2 binning for a 160 x 160 network on 320 x 320 frames); the real GAP8 app crops instead (its
+networks take the full 320 x 320 frame).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from cfkit.deploy import ccore
+from cfkit.deploy.intmodel import IntegerModel, camera_input, decode_integer, run_integer
+from cfkit.deploy.message import ResultMessage, encode
+from cfkit.sim.cf_toc import LogVar, ParamVar
+from cfkit.sim.crtp import LOG_FLOAT, LOG_UINT8, LOG_UINT32, PARAM_FLOAT, PARAM_UINT8, PARAM_UINT32
+
+log = logging.getLogger(__name__)
+
+CONTROL_PERIOD_S = 0.01  # the STM32 app's loop: 100 Hz
+QUEUE_LENGTH = 4  # the app's FreeRTOS queue of results
+GAP8_FPS = 21.0  # the paper's measured onboard rate
+
+# Parameter name -> (field of cfk_servo_params_t, parameter type), as cfk_servo_app.c declares them
+_PARAMS = {
+    "klat": ("k_lateral", PARAM_FLOAT), "kvert": ("k_vertical", PARAM_FLOAT), "vmax": ("max_speed", PARAM_FLOAT),
+    "tu": ("target_u", PARAM_FLOAT), "tv": ("target_v", PARAM_FLOAT), "minconf": ("min_confidence", PARAM_FLOAT),
+    "hoverms": ("hover_after_ms", PARAM_UINT32), "landms": ("land_after_ms", PARAM_UINT32),
+    "landv": ("land_speed", PARAM_FLOAT), "landz": ("landed_height", PARAM_FLOAT),
+}
+
+
+def cache_dir() -> Path:
+    """Where the host-compiled cores live: `$XDG_CACHE_HOME/cfkit/ccore`, else `~/.cache/cfkit/ccore`."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "cfkit" / "ccore"
+
+
+def servo_library() -> Path:
+    """The STM32 servo core built with `-O2` for this host, cached by the hash of its sources and the compiler.
+
+    Raises:
+        BuildError: no C compiler, or it failed.
+    """
+    root = ccore.firmware_dir()
+    _, includes, _ = ccore.TARGETS["stm32"]
+    digest = hashlib.sha256(ccore.compiler().encode())
+    for folder in includes:
+        for path in sorted((root / folder).glob("*.[ch]")):
+            digest.update(path.name.encode() + path.read_bytes())
+    out = cache_dir() / digest.hexdigest()[:16]
+    library = out / "libcfk_stm32.so"
+    if not library.is_file():
+        out.mkdir(parents=True, exist_ok=True)
+        built = ccore.build("stm32", out, sanitize=False, name=f"libcfk_stm32.{os.getpid()}.tmp.so")
+        built.replace(library)  # atomic: another process building the same never sees half a file
+    return library
+
+
+class ServoApp:
+    """The STM32 servo app in a simulated Crazyflie (see the module docstring).
+
+    Args:
+        library: the STM32 core (`servo_library()`).
+    """
+
+    def __init__(self, library: str | Path):
+        self.library = Path(library)
+        self.defaults = ccore.ServoCore.default_params(library)
+        self.firmware = None  # the SimCrazyflie, once bound
+        self._inbox: queue.Queue[tuple[bytes, int]] = queue.Queue()
+        self.reset()
+
+    def reset(self) -> None:
+        """Power-on state (the firmware's reboot)."""
+        self.params = dict(self.defaults)
+        self.enable = 0
+        self.engaged = False
+        self.engage_ms = 0
+        self.last_valid_ms: int | None = None
+        self.next_tick_s: float | None = None
+        self.logs = {"mode": 0, "erru": 0.0, "errv": 0.0, "vx": 0.0, "vy": 0.0, "vz": 0.0, "conf": 0.0, "led": 0.0,
+                     "age": 0, "frames": 0, "badcrc": 0}
+        self.core = ccore.ServoCore(self.library)
+        while not self._inbox.empty():
+            self._inbox.get_nowait()
+
+    # ------------------------------------------------------------------ the TOC entries
+
+    def log_vars(self) -> list[LogVar]:
+        types = {"mode": LOG_UINT8, "age": LOG_UINT32, "frames": LOG_UINT32, "badcrc": LOG_UINT32}
+        return [LogVar("cfkservo", name, types.get(name, LOG_FLOAT), lambda name=name: float(self.logs[name]))
+                for name in self.logs]
+
+    def param_vars(self) -> list[ParamVar]:
+        entries = [ParamVar("cfkservo", "enable", PARAM_UINT8, 0, on_write=self._on_enable)]
+        for name, (field, kind) in _PARAMS.items():
+            entries.append(ParamVar("cfkservo", name, kind, self.defaults[field],
+                                    on_write=lambda value, field=field: self._on_param(field, value)))
+        return entries
+
+    def _on_enable(self, value: float) -> None:
+        self.enable = int(value)
+
+    def _on_param(self, field: str, value: float) -> None:
+        self.params[field] = value
+
+    # ------------------------------------------------------------------ wiring
+
+    def bind(self, firmware) -> None:
+        """Run inside `firmware` (a `SimCrazyflie`, which calls `tick`)."""
+        self.firmware = firmware
+
+    def receive(self, data: bytes) -> None:
+        """A CPX APP packet from the GAP8 (any thread): queued with its arrival time, as the CPX callback does."""
+        arrival_ms = round(self.firmware.world.time_s * 1000) if self.firmware is not None else 0
+        if self._inbox.qsize() < QUEUE_LENGTH:  # xQueueSend with no wait drops what does not fit
+            self._inbox.put((bytes(data), arrival_ms))
+
+    # ------------------------------------------------------------------ the 100 Hz loop
+
+    def tick(self, now_s: float) -> None:
+        """Called by the firmware every cycle (under its lock); runs the app's loop at 100 Hz."""
+        if self.next_tick_s is not None and now_s + 1e-9 < self.next_tick_s:
+            return
+        self.next_tick_s = now_s + CONTROL_PERIOD_S
+        cf = self.firmware
+        position, yaw = cf.state_estimate()
+        now_ms = round(now_s * 1000) & 0xFFFFFFFF
+        state = {"time_ms": now_ms, "x": float(position[0]), "y": float(position[1]), "z": float(position[2]),
+                 "yaw": float(yaw)}
+        self.core.set_params(self.params)
+        if self.enable and not self.engaged:
+            self.core.engage(state)
+            self.engaged, self.engage_ms, self.last_valid_ms = True, now_ms, None
+        elif not self.enable and self.engaged:
+            self.core.disengage()
+            cf.app_relax_priority()
+            self.engaged = False
+        while not self._inbox.empty():
+            data, arrival_ms = self._inbox.get_nowait()
+            prediction = self.core.on_message(data, arrival_ms)
+            if prediction is None:
+                self.logs["badcrc"] += 1
+                continue
+            self.logs["frames"] = (self.logs["frames"] + 1) & 0xFFFFFFFF
+            self.logs["conf"], self.logs["led"] = prediction["confidence"], prediction["led"]
+            if prediction["confidence"] >= self.params["min_confidence"]:
+                self.last_valid_ms = prediction["time_ms"]
+        command = self.core.update(state)
+        kind = command["kind"]
+        if kind == 1:
+            cf.app_setpoint("velocity", velocity=(command["vx"], command["vy"], command["vz"]), yaw=command["yaw"])
+        elif kind == 2:
+            cf.app_setpoint("position", position=(command["x"], command["y"], command["z"]), yaw=command["yaw"])
+        elif kind == 3:
+            cf.app_setpoint("descend", position=(command["x"], command["y"], float(position[2])),
+                            velocity=(0.0, 0.0, command["vz"]), yaw=command["yaw"])
+        elif kind == 4:
+            cf.app_setpoint("stop")
+        self.logs.update(mode=command["mode"], erru=command["err_u"], errv=command["err_v"], vx=command["vx"],
+                         vy=command["vy"], vz=command["vz"])
+        since = self.last_valid_ms if self.last_valid_ms is not None else self.engage_ms
+        self.logs["age"] = (now_ms - since) & 0xFFFFFFFF
+
+
+class Gap8App:
+    """The GAP8 inference app on the simulated AI-deck (see the module docstring): a thread.
+
+    Args:
+        model: the integer network.
+        capture: returns the camera frame of the current instant (uint8) and its world time (s).
+        send: takes each 16-byte result (the CPX link to the STM32 app).
+        fps: the GAP8's frame rate, Hz (its inference time is `1 / fps`).
+        clock: world time now, s.
+    """
+
+    def __init__(self, model: IntegerModel, capture: Callable[[], np.ndarray], send: Callable[[bytes], None],
+                 fps: float = GAP8_FPS, clock: Callable[[], float] = time.monotonic):
+        if not 0 < fps <= 100:
+            raise ValueError(f"the GAP8 frame rate must be within 0-100 fps, got {fps}")
+        self.model = model
+        self.capture = capture
+        self.send = send
+        self.period_s = 1.0 / fps
+        self.clock = clock
+        self.frames = 0
+        self.late = 0  # frames whose inference took longer on this host than on the GAP8
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="cfkit-sim-gap8", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+
+    def infer(self, frame: np.ndarray, frame_id: int) -> bytes:
+        """One frame's result message, as the GAP8 computes it."""
+        maps = run_integer(self.model, camera_input(frame, self.model.in_size))
+        result = decode_integer(maps, self.model.stride, self.model.logit_frac_bits)
+        # In the frame's pixels (the network may take a binned frame), 1/16 px.
+        sx, sy = frame.shape[1] / self.model.in_size[1], frame.shape[0] / self.model.in_size[0]
+        u_q4 = round((result.u_q4 + 8) * sx - 8)
+        v_q4 = round((result.v_q4 + 8) * sy - 8)
+        return encode(ResultMessage(frame_id & 0xFFFFFFFF, max(0, min(0xFFFF, u_q4)), max(0, min(0xFFFF, v_q4)),
+                                    result.led_q16, result.confidence_q16))
+
+    def _run(self) -> None:
+        next_capture = self.clock()
+        while not self._stop.is_set():
+            wait = next_capture - self.clock()
+            if wait > 0 and self._stop.wait(wait):
+                return
+            began = self.clock()
+            try:
+                message = self.infer(self.capture(), self.frames)
+            except Exception:  # a simulated deck that fails must not take the simulator down: it goes silent
+                log.exception("simulated GAP8 app failed; it stops")
+                return
+            self.frames += 1
+            done = began + self.period_s
+            if self.clock() > done:
+                self.late += 1
+            elif self._stop.wait(max(0.0, done - self.clock())):
+                return
+            self.send(message)
+            next_capture = max(done, self.clock())
+

@@ -1,0 +1,242 @@
+"""`cfkit track-report`: the figures of `cfkit fly-track` recordings (paper section V-E and Fig. 7).
+
+From each recording's `/track/error` messages (the observer against its ideal position on its plane, as
+recorded during the flight) over the trajectory (`trajectory_time >= 0`): the mean and standard deviation of
+the absolute position error on the plane (the paper's 4.2 cm, sigma 4.0 cm for LED-P-30); from
+`/observer/servo`, the capture -> setpoint latency of the ground loop (median and 95th percentile); from
+`/observer/prediction`, the share of confident predictions. A figure shows the measured and the ideal `y` and
+`z` of the observer over time (as the paper's Fig. 7), one colour per run; several runs also give a comparison
+table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cfkit.errors import InputError
+from cfkit.io import recording as rec
+from cfkit.io.recording_reader import open_recording
+
+TRACK_METADATA = "cfkit.track"
+FLIGHT_METADATA = "cfkit.flight"
+
+
+@dataclass
+class TrackRun:
+    """One fly-track recording, read back.
+
+    Attributes:
+        path: the file.
+        name: its stem.
+        info: the `cfkit.track` metadata (plan, mode, network, controller).
+        flight: the `cfkit.flight` metadata (how it ended), if the file has it.
+        t_s: trajectory time of each error sample, s.
+        observer_yz: measured observer plane coordinates `(N, 2)`, m.
+        ideal_yz: ideal ones `(N, 2)`, m.
+        error_m: position error on the plane `(N,)`, m.
+        latencies_ms: capture -> setpoint latencies of the ground loop, ms.
+        predictions: predictions recorded.
+        confident: of which at least the servo's confidence threshold.
+    """
+
+    path: Path
+    name: str
+    info: dict[str, str]
+    flight: dict[str, str]
+    t_s: np.ndarray
+    observer_yz: np.ndarray
+    ideal_yz: np.ndarray
+    error_m: np.ndarray
+    latencies_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    predictions: int = 0
+    confident: int = 0
+
+    @property
+    def label(self) -> str:
+        """`name (network, mode)`."""
+        network = self.info.get("network", "?")
+        model = Path(self.info.get("model", "")).name
+        return f"{self.name} ({model + ', ' if model else ''}{network}, {self.info.get('mode', '?')})"
+
+    def summary(self) -> dict:
+        """The figures of this run (NaN where there are no samples)."""
+        e, lat = self.error_m, self.latencies_ms
+        return {
+            "run": self.name, "file": str(self.path), "mode": self.info.get("mode", ""),
+            "network": self.info.get("network", ""), "model": self.info.get("model", ""),
+            "trajectory": self.info.get("trajectory", ""), "reason": self.flight.get("reason", "unknown"),
+            "tracked_s": float(self.t_s.max()) if len(self.t_s) else 0.0, "samples": len(e),
+            "error_mean_m": float(e.mean()) if len(e) else math.nan,
+            "error_std_m": float(e.std()) if len(e) else math.nan,
+            "error_median_m": float(np.median(e)) if len(e) else math.nan,
+            "error_max_m": float(e.max()) if len(e) else math.nan,
+            "latency_median_ms": float(np.median(lat)) if len(lat) else math.nan,
+            "latency_p95_ms": float(np.percentile(lat, 95)) if len(lat) else math.nan,
+            "latency_count": len(lat), "predictions": self.predictions, "confident": self.confident,
+        }
+
+
+def load_run(path: str | Path) -> TrackRun:
+    """Read a fly-track recording.
+
+    Raises:
+        InputError: unreadable, or not a fly-track recording (no `/track/error` messages).
+    """
+    path = Path(path)
+    recording = open_recording(path)
+    metadata = recording.metadata()
+    info = dict(metadata.get(TRACK_METADATA, {}))
+    threshold = float(info.get("min_confidence", 0.5))
+    samples = []
+    for message in recording.messages(rec.TOPIC_TRACKING_ERROR):
+        m = message.decode()
+        if m.trajectory_time >= 0:
+            samples.append((m.trajectory_time, m.observer_plane_y, m.observer_plane_z, m.ideal_plane_y,
+                            m.ideal_plane_z, m.error))
+    if not samples:
+        raise InputError(path, f"no tracking error samples ({rec.TOPIC_TRACKING_ERROR}): not a cfkit fly-track "
+                               "recording, or it ended before the target moved")
+    data = np.array(samples, dtype=float)
+    latencies = [m.decode().latency * 1000.0 for m in recording.messages(rec.TOPIC_SERVO)]
+    latencies = np.array([x for x in latencies if x > 0], dtype=float)
+    predictions = confident = 0
+    for message in recording.messages(rec.TOPIC_PREDICTION):
+        predictions += 1
+        confident += message.decode().confidence >= threshold
+    return TrackRun(path, path.stem, info, dict(metadata.get(FLIGHT_METADATA, {})), data[:, 0], data[:, 1:3],
+                    data[:, 3:5], data[:, 5], latencies, predictions, confident)
+
+
+def _cm(value: float) -> str:
+    return "-" if not math.isfinite(value) else f"{100 * value:.1f}"
+
+
+def _ms(value: float) -> str:
+    return "-" if not math.isfinite(value) else f"{value:.1f}"
+
+
+def describe(run: TrackRun) -> str:
+    """One line: the run's error and latency figures."""
+    s = run.summary()
+    line = (f"{run.name}: {s['trajectory']}, {s['mode']} ({s['network']}), {s['tracked_s']:.1f} s tracked: position "
+            f"error on the plane mean {_cm(s['error_mean_m'])} cm, std {_cm(s['error_std_m'])} cm "
+            f"({s['samples']} samples)")
+    if s["latency_count"]:
+        line += f"; latency capture -> setpoint median {_ms(s['latency_median_ms'])} ms, p95 " \
+                f"{_ms(s['latency_p95_ms'])} ms"
+    if s["predictions"]:
+        line += f"; {s['confident'] / s['predictions']:.0%} of {s['predictions']} predictions confident"
+    return line + f"; {s['reason']}"
+
+
+COLUMNS = ("run", "network", "mode", "trajectory", "error mean (cm)", "error std (cm)", "latency median (ms)",
+           "latency p95 (ms)", "confident", "ended")
+
+
+def comparison_rows(runs: list[TrackRun]) -> list[list[str]]:
+    """The comparison table's rows (strings, `COLUMNS` order)."""
+    rows = []
+    for run in runs:
+        s = run.summary()
+        model = Path(s["model"]).name
+        rows.append([s["run"], f"{model} ({s['network']})" if model else s["network"], s["mode"], s["trajectory"],
+                     _cm(s["error_mean_m"]), _cm(s["error_std_m"]), _ms(s["latency_median_ms"]),
+                     _ms(s["latency_p95_ms"]),
+                     f"{s['confident'] / s['predictions']:.0%}" if s["predictions"] else "-", s["reason"]])
+    return rows
+
+
+def format_table(runs: list[TrackRun]) -> str:
+    """The comparison table as aligned text (Markdown-compatible)."""
+    rows = [list(COLUMNS), *comparison_rows(runs)]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS))]
+    lines = ["| " + " | ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)) + " |" for row in rows]
+    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    return "\n".join(lines)
+
+
+def plot(runs: list[TrackRun], out: str | Path) -> Path:
+    """Measured vs ideal `y` and `z` of the observer over time (Fig. 7), one colour per run; a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, run in enumerate(runs):
+        colour = colours[i % len(colours)]
+        s = run.summary()
+        for axis, k in zip(axes, (0, 1), strict=True):
+            axis.plot(run.t_s, run.ideal_yz[:, k], color=colour, linestyle="--", linewidth=1.0,
+                      label=f"ideal ({run.name})" if len(runs) > 1 else "ideal")
+            axis.plot(run.t_s, run.observer_yz[:, k], color=colour, linewidth=1.5,
+                      label=(f"{run.label}: {_cm(s['error_mean_m'])} cm" if len(runs) > 1 else "measured"))
+    axes[0].set_ylabel("y (m, lateral)")
+    axes[1].set_ylabel("z (m)")
+    axes[1].set_xlabel("time (s)")
+    title = runs[0].info.get("trajectory", "") + " trajectory: observer measured vs ideal"
+    if len(runs) == 1:
+        s = runs[0].summary()
+        title += f"\n{runs[0].label}: error mean {_cm(s['error_mean_m'])} cm, std {_cm(s['error_std_m'])} cm"
+    axes[0].set_title(title, fontsize=10)
+    for axis in axes:
+        axis.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+@dataclass(frozen=True)
+class Report:
+    """What `track_report` produced.
+
+    Attributes:
+        runs: the recordings read.
+        lines: one line per run.
+        table: the comparison table (several runs), or "".
+        plot: the figure.
+        json: the figures as JSON, if written.
+    """
+
+    runs: list[TrackRun]
+    lines: list[str]
+    table: str
+    plot: Path
+    json: Path | None = None
+
+
+def track_report(paths: list[str | Path], plot_path: str | Path | None = None,
+                 json_path: str | Path | None = None) -> Report:
+    """Read fly-track recordings, write the figure (and the figures as JSON), return the report.
+
+    Args:
+        paths: one or more recordings.
+        plot_path: the PNG to write; default `<first file>.track.png`.
+        json_path: also write every run's figures here.
+
+    Raises:
+        InputError: no file, or one that is not a fly-track recording.
+    """
+    if not paths:
+        raise InputError(Path("."), "no recordings given")
+    runs = [load_run(p) for p in paths]
+    first = Path(paths[0])
+    out = Path(plot_path) if plot_path is not None else first.with_suffix(".track.png")
+    plot(runs, out)
+    written = None
+    if json_path is not None:
+        written = Path(json_path)
+        clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.summary().items()}
+                 for r in runs]
+        written.write_text(json.dumps(clean, indent=2) + "\n")
+    return Report(runs, [describe(r) for r in runs], format_table(runs) if len(runs) > 1 else "", out, written)
