@@ -284,11 +284,10 @@ class _TrackFlight(TwoDroneFlight):
         self._stop_inference = threading.Event()
         self._inference: threading.Thread | None = None
         self.skipped_frames = 0  # frames the network had no time for (it always takes the newest)
-        # onboard mode: the latest values of the app's log blocks
-        self._app_a: dict | None = None
+        # onboard mode: the app's log samples (block A, in order) and the latest block B
+        self._app_samples: queue.Queue[tuple[int, dict]] = queue.Queue()
         self._app_b: dict = {}
-        self._app_seq = 0
-        self._app_lock = threading.Lock()
+        self._app_frames: int | None = None
 
     # ------------------------------------------------------------------ before flight
 
@@ -617,24 +616,27 @@ class _TrackFlight(TwoDroneFlight):
         self.servo_mode = Mode.HOVER
 
     def _on_app_a(self, timestamp_ms: int, values: dict) -> None:
-        with self._app_lock:
-            self._app_a = values
-            self._app_seq += 1
+        self._app_samples.put((time.time_ns(), values))  # cflib's thread: the control loop records them
 
     def _on_app_b(self, timestamp_ms: int, values: dict) -> None:
-        with self._app_lock:
-            self._app_b = values
+        self._app_b = values  # one assignment: safe across threads
 
     def _watch_app(self) -> None:
-        """Record the app's latest state; a landing app means the target stayed lost."""
-        with self._app_lock:
-            a, b, seq = self._app_a, dict(self._app_b), self._app_seq
-        if a is None or seq == getattr(self, "_app_seen", -1):
-            return
-        self._app_seen = seq
+        """Record every log sample of the app since the last tick; a landing app means the target stayed lost."""
+        while True:
+            try:
+                stamp, a = self._app_samples.get_nowait()
+            except queue.Empty:
+                break
+            self._app_sample(stamp, a, dict(self._app_b))
+        if self.servo_mode in (Mode.LAND, Mode.LANDED):
+            raise AbortFlight(Abort(TARGET_LOST, f"the observer's servo app saw no confident detection for "
+                                                 f"{self.params.land_after_s:g} s and lands", "observer"))
+
+    def _app_sample(self, stamp: int, a: dict, b: dict) -> None:
         p = self.params
-        stamp = time.time_ns()
-        mode = Mode(int(a["cfkservo.mode"])) if int(a["cfkservo.mode"]) in Mode._value2member_map_ else Mode.IDLE
+        raw_mode = int(a["cfkservo.mode"])
+        mode = Mode(raw_mode) if raw_mode in Mode._value2member_map_ else Mode.IDLE
         self.servo_mode = mode
         frames = int(a["cfkservo.frames"])
         err_u, err_v = float(a["cfkservo.erru"]), float(a["cfkservo.errv"])
@@ -645,9 +647,10 @@ class _TrackFlight(TwoDroneFlight):
         self.recorder.writer.write(rec.TOPIC_SERVO, rec.servo_message(
             int(mode), int(kind), stamp, err_u=err_u, err_v=err_v, velocity=velocity, yaw=self.plan.plane.yaw_rad,
             prediction_age_s=age_s, frame_id=frames, source="onboard"), stamp, stamp)
-        previous = getattr(self, "_app_frames", None)
-        self._app_frames = frames
+        previous, self._app_frames = self._app_frames, frames
         if previous is not None and frames != previous:
+            # One message per sample with new results: the newest one's confidence and LED probability, and the
+            # point the app steers on (its last confident prediction's error; NaN when it is not tracking).
             new = (frames - previous) % (1 << 32)
             confidence = float(a["cfkservo.conf"])
             self.predictions += new
@@ -659,9 +662,6 @@ class _TrackFlight(TwoDroneFlight):
                 frames, u, v, confidence, float(a["cfkservo.led"]), "onboard", 0.0, stamp), stamp, stamp)
         self.notify("scalar", "servo/err_u_px", err_u, stamp)
         self.notify("scalar", "servo/err_v_px", err_v, stamp)
-        if mode in (Mode.LAND, Mode.LANDED):
-            raise AbortFlight(Abort(TARGET_LOST, f"the observer's servo app saw no confident detection for "
-                                                 f"{p.land_after_s:g} s and lands", "observer"))
 
     def _before_land(self, role: str) -> None:
         if role != "observer" or self.config.mode != "onboard":
