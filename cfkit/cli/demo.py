@@ -22,9 +22,11 @@ def demo(
 ) -> None:
     """Run cfkit end to end on the simulator and write every result under --out.
 
-    Today: a contact sheet of simulated AI-deck frames per room (preview-*.png), two short simulated
-    recordings with their coverage reports (recordings/), then a 10 s recording flight with `cfkit record`
-    against `cfkit sim serve` running in the background (flight.mcap).
+    In order: a contact sheet of simulated AI-deck frames per room (preview-*.png); three short simulated
+    recordings with their coverage reports (recordings/); a recording flight with `cfkit record` against
+    `cfkit sim serve` running in the background (flight.mcap); the dataset split (data/); a short training of
+    BAS, LED-P and DUMMY and their evaluation (runs/); the int8 export of the BAS model (deploy/); the flight
+    replayed in Rerun with that model's predictions (flight.rrd, when the viz extra is installed).
     """
     import cv2
 
@@ -39,9 +41,10 @@ def demo(
         path = out / f"preview-{name}.png"
         cv2.imwrite(str(path), contact_sheet(frames, notes))
         typer.echo(f"wrote {path}")
-    config = GenerateConfig(out=out / "recordings", sequences=2, duration_s=10.0, fps=10.0, seed=seed)
+    config = GenerateConfig(out=out / "recordings", sequences=3, duration_s=12.0, fps=10.0, seed=seed,
+                            distance_range_m=(0.25, 1.1), led_interval_s=(0.5, 2.0), workers=2)
     with progress() as bar:
-        task = bar.add_task("recording 2 simulated sequences", total=None)
+        task = bar.add_task("recording 3 simulated sequences", total=None)
         reports = generate(config, lambda done, total: bar.update(task, completed=done, total=total))
     for report in reports:
         typer.echo(f"wrote {report.path} ({report.frames} frames, {report.environment}, exposure {report.exposure}; "
@@ -50,6 +53,47 @@ def demo(
         raise ConfigError(f"--flight must be 0 (no flight) or a duration in seconds, got {flight}")
     if flight > 0:
         fly(out / "flight.mcap", seed, flight)
+    learn(out, seed)
+
+
+def learn(out: Path, seed: int) -> None:
+    """Split everything recorded, train and evaluate three strategies briefly, export, replay."""
+    from cfkit.cli import export as export_cli
+    from cfkit.cli.learn import evaluate, train
+    from cfkit.dataset.build import build_dataset
+    from cfkit.dataset.format import open_dataset, summary_lines
+    from cfkit.dataset.recipe import SplitConfig
+
+    inputs = [out / "recordings"] + ([out / "flight.mcap"] if (out / "flight.mcap").exists() else [])
+    data = out / "data"
+    build_dataset(inputs, SplitConfig(name="demo", labeled=60, size=160, test_fraction=0.34, seed=seed), data)
+    for line in summary_lines(open_dataset(data)):
+        typer.echo(line)
+    runs = out / "runs"
+    # Demo-sized: a few minutes in all. The paper's comparison is benchmarks/paper_table.py.
+    for strategy, epochs in (("dummy", 1), ("bas", 60), ("ledp", 8)):
+        train(dataset=data, strategy=strategy, lam=None, labeled=None, labeled_fraction=None, epochs=epochs, batch=64,
+              seed=seed, device="cpu", precision="bf16", variant="reference", out=runs / strategy, resume=False,
+              dry_run=False)
+        evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
+    export_cli.export(run=runs / "bas", out=out / "deploy", calib=data, qat_epochs=0, calib_frames=64, band_rows=1,
+                      seed=seed, force=False)
+    replay_flight(out, runs / "bas")
+
+
+def replay_flight(out: Path, model: Path) -> None:
+    """The flight in Rerun with the model's predictions, if rerun-sdk is installed (the viz extra)."""
+    import importlib.util
+
+    if not (out / "flight.mcap").exists():
+        return
+    if importlib.util.find_spec("rerun") is None:
+        typer.echo("skipped the Rerun replay: install the viz extra (pip install 'cfkit[viz]')")
+        return
+    from cfkit.cli.viz import replay
+
+    replay(recording=out / "flight.mcap", model=model, save=out / "flight.rrd", serve=False, port=9090,
+           grpc_port=9876, batch=32)
 
 
 def fly(path: Path, seed: int, duration_s: float = 10.0) -> None:

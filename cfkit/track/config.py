@@ -68,7 +68,7 @@ class TrackConfig(FlightConfig):
     max_speed_mps: float = 0.5
     hover_after_s: float = 0.75
     land_after_s: float = 5.0
-    min_confidence: float = 0.5
+    min_confidence: float = 0.2
     settle_s: float = 1.0
     servo_log_ms: int = 20
 

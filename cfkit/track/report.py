@@ -91,7 +91,7 @@ def load_run(path: str | Path) -> TrackRun:
     recording = open_recording(path)
     metadata = recording.metadata()
     info = dict(metadata.get(TRACK_METADATA, {}))
-    threshold = float(info.get("min_confidence", 0.5))
+    threshold = float(info.get("min_confidence", 0.2))
     samples = []
     for message in recording.messages(rec.TOPIC_TRACKING_ERROR):
         m = message.decode()

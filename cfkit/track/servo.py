@@ -61,7 +61,8 @@ class ServoParams:
         max_speed_mps: bound on the speed in the image plane, m/s.
         target_u_px: image column to hold the target on (the principal point cx for centring), px.
         target_v_px: image row to hold the target on, px.
-        min_confidence: predictions below this confidence count as "target not seen".
+        min_confidence: predictions below this confidence count as "target not seen". The confidence is the
+            position map's peak: a perfect network gives 0.2-0.8 (the disk's cover of the best 8-px cell).
         hover_after_s: hover when the newest confident prediction is older than this, s.
         land_after_s: land when it is older than this, s.
         land_speed_mps: descent speed while landing, m/s.
@@ -73,7 +74,7 @@ class ServoParams:
     max_speed_mps: float = 0.5
     target_u_px: float = 160.0
     target_v_px: float = 160.0
-    min_confidence: float = 0.5
+    min_confidence: float = 0.2
     hover_after_s: float = 0.75
     land_after_s: float = 5.0
     land_speed_mps: float = 0.3

@@ -61,9 +61,9 @@ def test_low_confidence_means_lost_and_lost_for_long_means_land_then_stop():
     servo = ServoController(ServoParams(land_after_s=2.0, land_speed_mps=0.25))
     servo.engage(_at(0.0, x=1.0, y=2.0, z=1.0))
     for t in (0.1, 0.5, 1.0, 1.9):
-        sp = servo.update(_at(t, x=1.0, y=2.0), Prediction(t, 100, 100, 0.2))  # predictions, but not confident
+        sp = servo.update(_at(t, x=1.0, y=2.0), Prediction(t, 100, 100, 0.1))  # predictions, but not confident
     assert sp.mode == Mode.HOVER
-    land = servo.update(_at(2.1, x=1.1, y=2.1, z=0.9), Prediction(2.1, 100, 100, 0.2))
+    land = servo.update(_at(2.1, x=1.1, y=2.1, z=0.9), Prediction(2.1, 100, 100, 0.1))
     assert land.mode == Mode.LAND and land.kind == SetpointKind.DESCEND
     assert (land.x_m, land.y_m, land.vz_mps) == (1.1, 2.1, -0.25)
     # a confident prediction no longer brings it back: landing is final

@@ -85,7 +85,7 @@ typedef struct {
 } cfk_servo_t;
 
 /* The defaults of cfkit.track.servo.ServoParams, as an initializer for static parameter blocks. */
-#define CFK_SERVO_DEFAULT_PARAMS {0.004f, 0.004f, 0.5f, 160.0f, 160.0f, 0.5f, 750u, 5000u, 0.3f, 0.1f}
+#define CFK_SERVO_DEFAULT_PARAMS {0.004f, 0.004f, 0.5f, 160.0f, 160.0f, 0.2f, 750u, 5000u, 0.3f, 0.1f}
 
 size_t cfk_servo_struct_size(void);
 void cfk_servo_default_params(cfk_servo_params_t *params);
