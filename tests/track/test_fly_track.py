@@ -1,0 +1,172 @@
+"""`fly_track()` closing the loop on the simulator in real time: the ground loop (frames over CPX -> the trained
+network -> the servo -> setpoints over cflib), the onboard path (the simulated observer runs the int8 network
+and the C servo core; the host only sets parameters and reads logs), hovering when detections stop, landing on
+a lost target and on Ctrl-C. The network is a small one trained on the simulator (`tracking_run`); nothing is
+mocked but the network's eyes in the hover test, which are closed on purpose."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from cfkit.io import recording as rec
+from cfkit.io.recording_reader import open_recording
+from cfkit.record.safety import COMPLETED, TARGET_LOST
+from cfkit.track.config import TrackConfig
+from cfkit.track.fly_track import fly_track
+from cfkit.track.inference import FramePrediction, make_predictor
+from cfkit.track.report import load_run
+from cfkit.track.servo import Mode, SetpointKind
+from tests.record.helpers import landed, simulator
+from tests.sim.helpers import wait_until
+
+ROLES = ("target", "observer")
+CFKIT = [sys.executable, "-c", "from cfkit.cli import main; main()"]
+
+
+def track_config(sim, out, run, **changes) -> TrackConfig:
+    """A short slow sweep with brisk moves to the start (the tests' bound)."""
+    settings = {"target": sim.simlink["target"], "observer": sim.simlink["observer"], "camera": sim.camera,
+                "mocap": sim.mocap, "out": out, "model": run, "trajectory": "sweep", "duration_s": 8.0,
+                "period_s": 12.0, "amplitude_y_m": 0.25, "amplitude_z_m": 0.15, "connect_timeout_s": 5.0,
+                "takeoff_speed_m_s": 1.0, "approach_speed_m_s": 1.0, "land_speed_m_s": 0.8, "fsync": False,
+                **changes}
+    return TrackConfig(**settings)
+
+
+def watch_view(sim):
+    """An `on_status` callback that notes, a few times a second while the target flies its trajectory, whether
+    the simulated world has the target in the observer's camera view (and how far off centre)."""
+    seen = []
+
+    def on_status(status) -> None:
+        if status.phase == "tracking":
+            with sim.runtime.lock:
+                truth = sim.world.ground_truth()
+            seen.append((truth.visible, float(np.hypot(truth.u - 160.0, truth.v - 160.0))))
+
+    on_status.seen = seen
+    return on_status
+
+
+def test_the_ground_loop_keeps_the_target_in_view_on_a_slow_sweep(tracking_run, tmp_path):
+    out = tmp_path / "ground.mcap"
+    with simulator(env="mocap-lab") as sim:
+        view = watch_view(sim)
+        result = fly_track(track_config(sim, out, tracking_run), on_status=view)
+        assert all(landed(sim, role) for role in ROLES)
+    assert len(view.seen) > 10 and all(visible for visible, _ in view.seen)
+    assert np.median([off_centre for _, off_centre in view.seen]) < 60.0  # px of 320: kept in the middle
+    assert result.reason == COMPLETED and result.clean and result.landed == {"target": True, "observer": True}
+    assert result.error_mean_m < 0.15 and result.error_samples > 100
+    assert result.servo_time_s.get("TRACK", 0.0) > 0.8 * 8.0
+    # Every prediction steered at once: capture -> setpoint well under the 50 ms target here.
+    assert len(result.latencies_ms) > 50 and result.latency_ms(50) < 50.0
+    recording = open_recording(out)
+    servo = [m.decode() for m in recording.messages(rec.TOPIC_SERVO)]
+    assert {s.source for s in servo} == {"ground"} and any(s.mode == Mode.TRACK for s in servo)
+    assert sum(1 for _ in recording.messages(rec.TOPIC_PREDICTION)) == result.predictions
+    meta = recording.metadata()
+    assert meta["cfkit.track"]["mode"] == "ground" and meta["cfkit.track"]["trajectory"] == "sweep"
+    assert meta["cfkit.flight"]["reason"] == "completed"
+    report = load_run(out).summary()  # track-report reads back the figures the flight measured
+    assert abs(report["error_mean_m"] - result.error_mean_m) < 1e-9
+
+
+def test_onboard_the_simulated_observer_runs_the_int8_network_and_the_c_servo(tracking_run, tmp_path):
+    out = tmp_path / "onboard.mcap"
+    with simulator(env="mocap-lab", onboard_model=tracking_run) as sim:
+        view = watch_view(sim)
+        result = fly_track(track_config(sim, out, tracking_run, mode="onboard"), on_status=view)
+        assert all(landed(sim, role) for role in ROLES)
+        assert len(view.seen) > 10 and all(visible for visible, _ in view.seen)
+        assert sim.gap8.frames > 50  # the simulated GAP8 app ran the network on its own captures
+    # The tiny integer network now and then locks onto something else for a moment: the median, not the mean.
+    assert result.reason == COMPLETED and np.median(load_run(out).error_m) < 0.15
+    assert result.latencies_ms == [] and result.confident > 0.8 * result.predictions > 40
+    servo = [m.decode() for m in open_recording(out).messages(rec.TOPIC_SERVO)]
+    assert {s.source for s in servo} == {"onboard"} and any(s.mode == Mode.TRACK for s in servo)
+
+
+class Blindfold:
+    """The trained network, until `close()`: then it sees nothing (confidence 0), as when the target leaves
+    the image or the network fails to find it."""
+
+    def __init__(self, run):
+        self.network = make_predictor(run, (320, 320))
+        self.name = self.network.name
+        self.closed_at: int | None = None
+
+    def close(self) -> None:
+        self.closed_at = time.time_ns()
+
+    def __call__(self, frame: np.ndarray) -> FramePrediction:
+        prediction = self.network(frame)
+        if self.closed_at is None:
+            return prediction
+        return FramePrediction(prediction.u_px, prediction.v_px, 0.0, prediction.led_probability, prediction.inference_s)
+
+
+def test_the_observer_hovers_when_detections_stop_and_both_land_when_the_target_stays_lost(tracking_run, tmp_path):
+    out = tmp_path / "blind.mcap"
+    eyes = Blindfold(tracking_run)
+    started = []
+
+    def on_status(status) -> None:
+        if status.phase == "tracking" and not started:
+            started.append(time.monotonic())
+        elif started and time.monotonic() - started[0] > 1.5 and eyes.closed_at is None:
+            eyes.close()
+
+    with simulator(env="mocap-lab") as sim:
+        result = fly_track(track_config(sim, out, tracking_run, duration_s=20.0, land_after_s=2.0), predictor=eyes,
+                           on_status=on_status)
+        assert all(landed(sim, role) for role in ROLES)
+    assert eyes.closed_at is not None
+    assert result.reason == TARGET_LOST and result.landed == {"target": True, "observer": True} and result.clean
+    servo = [(m.log_time_ns, m.decode()) for m in open_recording(out).messages(rec.TOPIC_SERVO)]
+    after = [(t, s) for t, s in servo if t > eyes.closed_at]
+    assert after[0][1].mode == Mode.TRACK  # the last confident detection still steers...
+    hover = next(t for t, s in after if s.mode == Mode.HOVER)
+    assert 0.7 <= (hover - eyes.closed_at) / 1e9 <= 1.0  # ...for 750 ms, then it holds its position
+    held = [s for t, s in after if s.mode == Mode.HOVER]
+    assert all(s.kind == SetpointKind.POSITION for s in held) and len(held) > 10
+    positions = np.array([[s.x, s.y, s.z] for s in held])
+    assert np.ptp(positions, axis=0).max() < 1e-6  # one position, held
+    # land_after_s after the last detection the target counts as lost: the flight ends and both land.
+    assert 1.9 <= (after[-1][0] - eyes.closed_at) / 1e9 <= 2.6
+
+
+def test_ctrl_c_during_tracking_lands_both_drones_and_leaves_a_valid_file(tracking_run, tmp_path):
+    out = tmp_path / "interrupted.mcap"
+    with simulator(env="mocap-lab", inprocess=False) as sim:
+        command = ["fly-track", "--target", sim.crazyflies["target"], "--observer", sim.crazyflies["observer"],
+                   "--camera", sim.camera, "--mocap", sim.mocap, "--model", str(tracking_run), "--duration", "60",
+                   "--out", str(out)]
+        proc = subprocess.Popen([*CFKIT, *command], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            def tracking() -> bool:
+                if proc.poll() is not None or not out.exists():
+                    return proc.poll() is not None
+                return any(True for _ in open_recording(out).messages(rec.TOPIC_TRACKING_ERROR))
+
+            assert wait_until(tracking, 90.0, 0.2)
+            assert proc.poll() is None, proc.communicate()
+            proc.send_signal(signal.SIGINT)
+            stdout, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 130, stderr
+        assert "interrupted" in stderr and "landed: target, observer" in stderr and "Traceback" not in stderr
+        assert all(landed(sim, role) for role in ROLES)
+    assert f"wrote {out}" in stdout
+    recording = open_recording(out)
+    assert recording.clean and recording.metadata()["cfkit.flight"]["reason"] == "interrupted"
