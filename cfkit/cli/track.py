@@ -49,7 +49,9 @@ def fly_track_command(
     period: float = typer.Option(16.0, "--period", help="Period of the sweep and the figure eight, s."),
     time_constant: float = typer.Option(0.5, "--time-constant", help="The servo's time constant at the start "
                                         "distance, s (sets its gains)."),
-    min_confidence: float = typer.Option(0.2, "--min-confidence", help="Detections below this count as not seen (the peak of the position map: a perfect network gives 0.2-0.8, by where the target falls in its 8-px cell)."),
+    min_confidence: float = typer.Option(
+        0.2, "--min-confidence", help="Detections below this count as not seen (the position map's peak; a perfect "
+        "network gives 0.2-0.8, by where the target falls in its 8-px cell)."),
     land_after: float = typer.Option(5.0, "--land-after", help="Land when the target stays unseen this long, s."),
     led_mode: str = typer.Option("on", "--led-mode", help="Target LEDs: on, off, toggle or independent."),
     seed: int = typer.Option(0, "--seed", help="Seed of the LED schedule."),

@@ -109,7 +109,8 @@ class Blindfold:
         prediction = self.network(frame)
         if self.closed_at is None:
             return prediction
-        return FramePrediction(prediction.u_px, prediction.v_px, 0.0, prediction.led_probability, prediction.inference_s)
+        return FramePrediction(prediction.u_px, prediction.v_px, 0.0, prediction.led_probability,
+                               prediction.inference_s)
 
 
 def test_the_observer_hovers_when_detections_stop_and_both_land_when_the_target_stays_lost(tracking_run, tmp_path):

@@ -33,8 +33,9 @@ def craft(path, errors_y, errors_z, latencies_s=(), confidences=(), network="flo
             stamp = T0 + i * 50_000_000
             ideal = np.array([0.0, 0.2 * np.sin(t), 1.0])
             observer = ideal + np.array([0.0, dy, dz])
+            target = ideal + np.array([1.0, 0.0, 0.0])
             writer.write(rec.TOPIC_TRACKING_ERROR, rec.tracking_error_message(
-                stamp, t, ideal + [1.0, 0, 0], observer, ideal, observer[1:], ideal[1:], 0.0), stamp, stamp)
+                stamp, t, target, observer, ideal, observer[1:], ideal[1:], 0.0), stamp, stamp)
         for i, latency in enumerate(latencies_s):
             stamp = T0 + i * 50_000_000
             writer.write(rec.TOPIC_SERVO, rec.servo_message(int(Mode.TRACK), int(SetpointKind.VELOCITY), stamp,
