@@ -19,14 +19,17 @@ def demo(
     seed: int = typer.Option(0, "--seed", help="Random seed."),
     force: bool = typer.Option(False, "--force", help="Replace the contents of an existing --out directory."),
     flight: float = typer.Option(10.0, "--flight", help="Length of the recording flight's plan, s (0: no flight)."),
+    track: float = typer.Option(20.0, "--track", help="Length of the tracking flight's trajectory, s (0: none)."),
 ) -> None:
     """Run cfkit end to end on the simulator and write every result under --out.
 
-    In order: a contact sheet of simulated AI-deck frames per room (preview-*.png); three short simulated
-    recordings with their coverage reports (recordings/); a recording flight with `cfkit record` against
-    `cfkit sim serve` running in the background (flight.mcap); the dataset split (data/); a short training of
-    BAS, LED-P and DUMMY and their evaluation (runs/); the int8 export of the BAS model (deploy/); the flight
-    replayed in Rerun with that model's predictions (flight.rrd, when the viz extra is installed).
+    In order: a contact sheet of simulated AI-deck frames per room (preview-*.png); six short simulated
+    recordings in the mocap lab with their coverage reports (recordings/); a recording flight with `cfkit record`
+    against `cfkit sim serve` running in the background (flight.mcap); the dataset split, 96 x 96 (data/);
+    DUMMY, BAS and LED-P on 60 labelled frames and UB on all of them, trained briefly and evaluated (runs/); the
+    int8 export of the UB network (deploy/); the flight replayed in Rerun with its predictions (flight.rrd, with
+    the viz extra); a tracking flight with `cfkit fly-track` and its `cfkit track-report` (track/). About two
+    minutes on a laptop; the paper's comparison at full size is benchmarks/paper_table.py.
     """
     import cv2
 
@@ -35,29 +38,41 @@ def demo(
     from cfkit.sim.generate import GenerateConfig, generate
     from cfkit.sim.preview import contact_sheet, render_previews
 
+    if flight < 0 or track < 0:
+        raise ConfigError(f"--flight and --track must be 0 (none) or a duration in seconds, got {flight} and {track}")
     out = prepare_output_dir(out, force)
     for name in environment_names():
         frames, notes = render_previews(name, seed, 16)
         path = out / f"preview-{name}.png"
         cv2.imwrite(str(path), contact_sheet(frames, notes))
         typer.echo(f"wrote {path}")
-    config = GenerateConfig(out=out / "recordings", sequences=3, duration_s=12.0, fps=10.0, seed=seed,
-                            distance_range_m=(0.25, 1.1), led_interval_s=(0.5, 2.0), workers=2)
+    # The tracking flight happens in the mocap lab: the networks learn that room.
+    config = GenerateConfig(out=out / "recordings", sequences=6, duration_s=10.0, fps=8.0, seed=seed,
+                            environments=(TRACK_ROOM,), distance_range_m=(0.35, 1.0), led_interval_s=(0.5, 2.0),
+                            workers=2)
     with progress() as bar:
-        task = bar.add_task("recording 3 simulated sequences", total=None)
+        task = bar.add_task(f"recording {config.sequences} simulated sequences", total=None)
         reports = generate(config, lambda done, total: bar.update(task, completed=done, total=total))
     for report in reports:
         typer.echo(f"wrote {report.path} ({report.frames} frames, {report.environment}, exposure {report.exposure}; "
                    f"target in view in {report.coverage['visible']}) and {report.coverage_png.name}")
-    if flight < 0:
-        raise ConfigError(f"--flight must be 0 (no flight) or a duration in seconds, got {flight}")
     if flight > 0:
         fly(out / "flight.mcap", seed, flight)
-    learn(out, seed)
+    tracker = learn(out, seed)
+    if track > 0:
+        fly_tracking(out / "track", tracker, seed, track)
 
 
-def learn(out: Path, seed: int) -> None:
-    """Split everything recorded, train and evaluate three strategies briefly, export, replay."""
+TRACK_ROOM = "mocap-lab"
+# (strategy, labelled frames or None for all, epochs): demo-sized, about a minute of training in all.
+DEMO_RUNS = (("dummy", 60, 1), ("bas", 60, 150), ("ledp", 60, 20), ("ub", None, 30))
+
+
+def learn(out: Path, seed: int) -> Path:
+    """Split everything recorded, train and evaluate each strategy briefly, export UB, replay the flight with it;
+    returns the UB run (the network the tracking flight uses)."""
+    import torch
+
     from cfkit.cli import export as export_cli
     from cfkit.cli.learn import evaluate, train
     from cfkit.dataset.build import build_dataset
@@ -66,19 +81,66 @@ def learn(out: Path, seed: int) -> None:
 
     inputs = [out / "recordings"] + ([out / "flight.mcap"] if (out / "flight.mcap").exists() else [])
     data = out / "data"
-    build_dataset(inputs, SplitConfig(name="demo", labeled=60, size=160, test_fraction=0.34, seed=seed), data)
+    build_dataset(inputs, SplitConfig(name="demo", labeled=300, size=96, test_fraction=0.25, seed=seed), data)
     for line in summary_lines(open_dataset(data)):
         typer.echo(line)
     runs = out / "runs"
-    # Demo-sized: a few minutes in all. The paper's comparison is benchmarks/paper_table.py.
-    for strategy, epochs in (("dummy", 1), ("bas", 60), ("ledp", 8)):
-        train(dataset=data, strategy=strategy, lam=None, labeled=None, labeled_fraction=None, epochs=epochs, batch=64,
-              seed=seed, device="cpu", precision="bf16", variant="reference", out=runs / strategy, resume=False,
-              dry_run=False)
-        evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
-    export_cli.export(run=runs / "bas", out=out / "deploy", calib=data, qat_epochs=0, calib_frames=64, band_rows=1,
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a 96-px network on small batches: more threads only contend
+    try:
+        for strategy, labeled, epochs in DEMO_RUNS:
+            train(dataset=data, strategy=strategy, lam=None, labeled=labeled, labeled_fraction=None, epochs=epochs,
+                  batch=64, seed=seed, device="cpu", precision="bf16", variant="reference", out=runs / strategy,
+                  resume=False, dry_run=False)
+            evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
+    finally:
+        torch.set_num_threads(threads)
+    summarize(runs)
+    export_cli.export(run=runs / "ub", out=out / "deploy", calib=data, qat_epochs=0, calib_frames=64, band_rows=1,
                       seed=seed, force=False)
-    replay_flight(out, runs / "bas")
+    replay_flight(out, runs / "ub")
+    return runs / "ub"
+
+
+def summarize(runs: Path) -> None:
+    """One line per run: P30 and the median error on the test split."""
+    import json
+
+    typer.echo("demo runs on the test split (P30, median error; 60 labelled frames but UB, which has them all):")
+    for strategy, labeled, epochs in DEMO_RUNS:
+        figures = json.loads((runs / strategy / "eval.json").read_text())
+        every = figures.get("all", figures)
+        typer.echo(f"  {strategy:<6} {labeled or 'all'!s:>4} labels, {epochs:>3} epochs: P30 {every['p30']:.1%}, "
+                   f"median error {every['median_error_px']:.1f} px")
+
+
+def fly_tracking(out: Path, run: Path, seed: int, duration_s: float) -> None:
+    """`cfkit fly-track` with `run` against the simulator (in this process, over UDP, TCP and sim://), then
+    `cfkit track-report` on it."""
+    from cfkit.cli.record import live_status, quiet_cflib
+    from cfkit.cli.track import report, status_table
+    from cfkit.sim.serve import ServeConfig, serve
+    from cfkit.track.config import TrackConfig
+    from cfkit.track.fly_track import fly_track
+    from cfkit.track.report import track_report
+
+    out.mkdir()
+    path = out / "ground.mcap"
+    with serve(ServeConfig(base_port=0, camera_port=0, mocap_port=0, env=TRACK_ROOM, seed=seed, fps=15.0,
+                           inprocess=False)) as sim:
+        typer.echo(f"tracking flight: cfkit fly-track --target {sim.crazyflies['target']} --observer "
+                   f"{sim.crazyflies['observer']} --camera {sim.camera} --mocap {sim.mocap} --model {run} "
+                   f"--trajectory sweep --duration {duration_s:g} --out {path}")
+        config = TrackConfig(target=sim.crazyflies["target"], observer=sim.crazyflies["observer"], camera=sim.camera,
+                             mocap=sim.mocap, out=path, model=run, trajectory="sweep", duration_s=duration_s,
+                             period_s=12.0, amplitude_y_m=0.25, amplitude_z_m=0.15, seed=seed)
+        with quiet_cflib(), live_status(status_table) as on_status:
+            result = fly_track(config, on_status=on_status)
+    report(result)
+    figures = track_report([path], out / "tracking.png")
+    for line in figures.lines:
+        typer.echo(line)
+    typer.echo(f"wrote {figures.plot}")
 
 
 def replay_flight(out: Path, model: Path) -> None:
@@ -103,7 +165,7 @@ def fly(path: Path, seed: int, duration_s: float = 10.0) -> None:
     from cfkit.record.record import record
     from cfkit.sim.serve import ServeConfig, serve
 
-    with serve(ServeConfig(base_port=0, camera_port=0, mocap_port=0, env="office", seed=seed, fps=15.0,
+    with serve(ServeConfig(base_port=0, camera_port=0, mocap_port=0, env=TRACK_ROOM, seed=seed, fps=15.0,
                            inprocess=False)) as sim:
         typer.echo(f"flying against the simulator: {sim.record_command(str(path))} --duration {duration_s:g}")
         config = RecordConfig(target=sim.crazyflies["target"], observer=sim.crazyflies["observer"],

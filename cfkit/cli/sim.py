@@ -121,6 +121,12 @@ def serve(
     mocap_frame_loss: float = typer.Option(0.0, "--mocap-frame-loss", help="Probability of losing a mocap frame."),
     battery: float = typer.Option(0.9, "--battery", help="Both drones' state of charge at boot, 0-1."),
     seconds: float = typer.Option(0.0, "--seconds", help="Stop after this long (0: at Ctrl-C)."),
+    onboard_model: Path = typer.Option(None, "--onboard-model", help="The observer runs the onboard tracking apps "
+                                       "(the int8 network on its GAP8, the C servo core on its STM32) with this "
+                                       "integer network: model_int8.bin or a directory holding it (cfkit "
+                                       "export's); for cfkit fly-track --mode onboard."),
+    gap8_fps: float = typer.Option(21.0, "--gap8-fps", help="The simulated GAP8's inference rate with "
+                                   "--onboard-model, Hz."),
 ) -> None:
     """Serve the simulated drones, camera and motion capture in real time.
 
@@ -138,7 +144,8 @@ def serve(
                          mocap_port=mocap_port, env=env, seed=seed, fps=fps, camera_jpeg=jpeg, exposure=exposure,
                          loss=loss, latency_ms=latency, camera_drop_every_s=camera_drop_every, mocap_hz=mocap_hz,
                          mocap_dropout_every_s=mocap_dropout_every, mocap_dropout_s=mocap_dropout_duration,
-                         mocap_frame_loss=mocap_frame_loss, battery=battery, inprocess=False)
+                         mocap_frame_loss=mocap_frame_loss, battery=battery, onboard_model=onboard_model,
+                         gap8_fps=gap8_fps, inprocess=False)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

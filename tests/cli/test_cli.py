@@ -75,20 +75,31 @@ def test_preview_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, messag
     assert "Traceback" not in err
 
 
-def test_demo_writes_previews_recordings_and_a_flight_and_refuses_to_overwrite(capsys, tmp_path):
+def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path):
+    import json
+
     from cfkit.io.recording_reader import open_recording
 
     out_dir = tmp_path / "demo"
-    code, out, _ = run(capsys, "demo", "--out", str(out_dir), "--flight", "2")  # a short flight: the test's bound
+    # Short flights: the test's bound.
+    code, out, _ = run(capsys, "demo", "--out", str(out_dir), "--flight", "2", "--track", "6")
     assert code == 0
     assert sorted(p.name for p in out_dir.iterdir()) == [
-        "flight.coverage.png", "flight.mcap", "preview-mocap-lab.png", "preview-office.png", "preview-warehouse.png",
-        "recordings"]
-    assert sorted(p.name for p in (out_dir / "recordings").glob("*.mcap")) == ["seq-0000.mcap", "seq-0001.mcap"]
+        "data", "deploy", "flight.coverage.png", "flight.mcap", "flight.rrd", "preview-mocap-lab.png",
+        "preview-office.png", "preview-warehouse.png", "recordings", "runs", "track"]
+    assert len(list((out_dir / "recordings").glob("seq-*.mcap"))) == 6
     flight = open_recording(out_dir / "flight.mcap")
     assert flight.clean and flight.metadata()["cfkit.flight"]["reason"] == "completed"
     assert "cfkit record --target udp://127.0.0.1:" in out
+    assert (out_dir / "data" / "manifest.json").is_file()
+    figures = {s: json.loads((out_dir / "runs" / s / "eval.json").read_text()) for s in ("dummy", "bas", "ledp", "ub")}
+    assert figures["ub"]["p30"] > figures["dummy"]["p30"]  # all labels beat a constant guess
+    assert (out_dir / "deploy" / "model_int8.bin").is_file()
+    tracking = open_recording(out_dir / "track" / "ground.mcap")
+    assert tracking.clean and tracking.metadata()["cfkit.flight"]["reason"] == "completed"
+    assert (out_dir / "track" / "tracking.png").is_file()
+    assert "ground: sweep, ground (float)" in out and "position error on the plane mean" in out
     code, _, err = run(capsys, "demo", "--out", str(out_dir))
     assert code == 2 and "already exists" in err
-    assert run(capsys, "demo", "--out", str(out_dir), "--force", "--flight", "0")[0] == 0
-    assert not (out_dir / "flight.mcap").exists()
+    code, _, err = run(capsys, "demo", "--out", str(out_dir), "--force", "--track", "-1")
+    assert code == 2 and "--track" in err and (out_dir / "flight.mcap").exists()  # checked before replacing
