@@ -48,12 +48,15 @@ PROFILES = {
         "rows": [
             Row("DUMMY", "dummy", 0.3, None, 1),
             Row("BAS-30", "bas", 0.3, None, 200),
-            Row("LED-P-30", "ledp", 0.3, 0.001, 40),
-            Row("UB", "ub", None, None, 40),
+            Row("LED-P-30", "ledp", 0.3, 0.001, 20),
+            # The control: LED-P-30's batches (T_l and T_u) and steps with the pretext switched off, which tells
+            # the pretext's effect apart from that of LED-P's longer epochs.
+            Row("LEDP0-30", "ledp", 0.3, 0.0, 20),
+            Row("UB", "ub", None, None, 20),
         ],
         "rows_100": [
             Row("BAS-100", "bas", None, None, 100),
-            Row("LED-P-100", "ledp", None, 0.0005, 30),
+            Row("LED-P-100", "ledp", None, 0.001, 20),
         ],
     },
 }

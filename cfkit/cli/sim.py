@@ -64,6 +64,9 @@ def generate(
     seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same files."),
     env: list[str] = typer.Option(None, "--env", help="Rooms to rotate over (repeat the option); default: all."),
     led_mode: str = typer.Option("toggle", "--led-mode", help="LED schedule: toggle, on, off or independent."),
+    led_interval: str = typer.Option("1,4", "--led-interval", help="MIN,MAX seconds between LED switches."),
+    distance_range: str = typer.Option("0.2,2", "--distance-range", help="MIN,MAX camera-to-target distance the "
+                                       "flights cover, m."),
     workers: int = typer.Option(1, "--workers", help="Sequences generated in parallel processes."),
     force: bool = typer.Option(False, "--force", help="Replace the contents of an existing --out directory."),
 ) -> None:
@@ -81,7 +84,8 @@ def generate(
 
     config = GenerateConfig(out=out, sequences=sequences, duration_s=duration, fps=fps, seed=seed,
                             environments=tuple(env) if env else tuple(environment_names()), led_mode=led_mode,
-                            workers=workers)
+                            led_interval_s=_pair(led_interval, "--led-interval"),
+                            distance_range_m=_pair(distance_range, "--distance-range"), workers=workers)
     prepare_output_dir(out, force)
     with progress() as bar:
         task = bar.add_task(f"generating {sequences} sequences", total=None)
@@ -164,3 +168,12 @@ def serve(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     typer.echo("stopped")
+
+
+def _pair(text: str, option: str) -> tuple[float, float]:
+    """`MIN,MAX` as two floats."""
+    try:
+        low, high = (float(part) for part in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{option} takes MIN,MAX (two numbers), got {text!r}") from None
+    return low, high

@@ -88,7 +88,9 @@ class GenerateConfig:
             raise ConfigError(f"unknown environment {unknown[0] if unknown else '(none)'!r}; choose from "
                               f"{', '.join(environment_names())}")
         if not 0 < self.led_interval_s[0] <= self.led_interval_s[1]:
-            raise ConfigError(f"bad LED switch interval {self.led_interval_s}")
+            raise ConfigError(f"bad LED switch interval {self.led_interval_s}: MIN,MAX with 0 < MIN <= MAX, s")
+        if not 0.1 <= self.distance_range_m[0] < self.distance_range_m[1] <= 4.0:
+            raise ConfigError(f"bad distance range {self.distance_range_m}: MIN,MAX within 0.1-4 m, MIN < MAX")
         if self.led_mode not in LED_MODES:
             raise ConfigError(f"unknown LED mode {self.led_mode!r}; choose from {', '.join(LED_MODES)}")
         if self.workers < 1:

@@ -42,7 +42,8 @@ def run(capsys, *args):
 def test_cli_generate_info_recover(capsys, tmp_path):
     out = tmp_path / "rec"
     code, stdout, _ = run(capsys, "sim", "generate", "--out", str(out), "--sequences", "1", "--duration", "2",
-                          "--fps", "5", "--env", "office", "--led-mode", "independent")
+                          "--fps", "5", "--env", "office", "--led-mode", "independent", "--led-interval", "0.5,1",
+                          "--distance-range", "0.4,0.9")
     assert code == 0 and "wrote 1 recordings" in stdout
     path = out / "seq-0000.mcap"
     assert cv2.imread(str(out / "seq-0000.coverage.png")) is not None
@@ -69,6 +70,8 @@ def test_cli_generate_info_recover(capsys, tmp_path):
         (["sim", "generate", "--out", "{tmp}/x", "--env", "moon"], "unknown environment"),
         (["sim", "generate", "--out", "{tmp}/x", "--led-mode", "disco"], "unknown LED mode"),
         (["sim", "generate", "--out", "{tmp}/x", "--sequences", "0"], "at least 1"),
+        (["sim", "generate", "--out", "{tmp}/x", "--led-interval", "2"], "MIN,MAX"),
+        (["sim", "generate", "--out", "{tmp}/x", "--distance-range", "1,0.5"], "bad distance range"),
         (["recover", "{tmp}/text.mcap", "{tmp}/out.mcap"], "not an MCAP file"),
     ],
 )

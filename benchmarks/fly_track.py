@@ -1,0 +1,81 @@
+"""Closed-loop tracking on the simulator: the tracking error of LED-P-30 against BAS-30 on the same trajectory
+and seeds (the paper: 4.2 cm vs 11.9 cm), and the ground loop's latency from frame capture to setpoint (target:
+under 50 ms).
+
+Each run flies `cfkit fly-track` (the library call, ground mode, float network) against `cfkit sim serve` in
+this process (mocap lab, 15 fps, over UDP, TCP and sim://), once per seed, then `cfkit track-report`'s figures
+of every flight. Give the two trained run directories (`cfkit train` on a dataset of the mocap lab, e.g. the
+sim-mini recipe, with `--labeled-fraction 0.3`):
+
+    python benchmarks/fly_track.py --ledp runs/led-p-30 --bas runs/bas-30 [--seeds 0 1 2] [--duration 30]
+
+The figures are medians over the seeds of each run's mean error; the ratio is BAS-30 / LED-P-30 (the paper:
+2.8). Nothing here trains: the comparison is only as good as the two networks given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+from pathlib import Path
+
+
+def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str):
+    """One tracking flight on a fresh simulator; its `TrackResult`."""
+    from cfkit.sim.serve import ServeConfig, serve
+    from cfkit.track.config import TrackConfig
+    from cfkit.track.fly_track import fly_track
+
+    with serve(ServeConfig(base_port=0, camera_port=0, mocap_port=0, env="mocap-lab", seed=seed, fps=15.0,
+                           inprocess=False)) as sim:
+        config = TrackConfig(target=sim.crazyflies["target"], observer=sim.crazyflies["observer"],
+                             camera=sim.camera, mocap=sim.mocap, out=out, model=run, trajectory=trajectory,
+                             duration_s=duration_s, seed=seed, fsync=False)
+        return fly_track(config)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ledp", type=Path, required=True, help="LED-P-30 run directory")
+    parser.add_argument("--bas", type=Path, required=True, help="BAS-30 run directory")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--duration", type=float, default=30.0, help="trajectory length, s")
+    parser.add_argument("--trajectory", default="sweep")
+    parser.add_argument("--out", type=Path, default=None, help="keep the recordings here (default: a temp dir)")
+    args = parser.parse_args()
+
+    from cfkit.track.report import format_table, load_run
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        figures: dict[str, list] = {}
+        paths = []
+        for name, run in (("led-p-30", args.ledp), ("bas-30", args.bas)):
+            for seed in args.seeds:
+                path = out / f"{name}-seed{seed}.mcap"
+                result = fly(run, path, seed, args.duration, args.trajectory)
+                paths.append(path)
+                figures.setdefault(name, []).append(result)
+                print(f"{name} seed {seed}: {result.reason}; error mean {result.error_mean_m * 100:.1f} cm, std "
+                      f"{result.error_std_m * 100:.1f} cm; latency median {result.latency_ms(50):.1f} ms, p95 "
+                      f"{result.latency_ms(95):.1f} ms; {result.confident}/{result.predictions} confident",
+                      flush=True)
+        print()
+        print(format_table([load_run(p) for p in paths]))
+        print()
+        medians = {name: statistics.median(r.error_mean_m for r in results) for name, results in figures.items()}
+        latencies = [lat for results in figures.values() for r in results for lat in r.latencies_ms]
+        print(f"tracking error, median over {len(args.seeds)} seeds of the mean: LED-P-30 "
+              f"{medians['led-p-30'] * 100:.1f} cm, BAS-30 {medians['bas-30'] * 100:.1f} cm, ratio BAS/LED-P "
+              f"{medians['bas-30'] / medians['led-p-30']:.2f} (paper: 11.9 / 4.2 = 2.83; target: LED-P-30 lower)")
+        latencies.sort()
+        median = latencies[len(latencies) // 2]
+        p95 = latencies[int(0.95 * (len(latencies) - 1))]
+        print(f"ground loop latency capture -> setpoint over {len(latencies)} frames: median {median:.1f} ms, p95 "
+              f"{p95:.1f} ms (target under 50 ms: {'met' if median < 50 else 'NOT met'})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,159 @@
+"""Training and inference speed of cfkit at 320x320, against a loop like the public reference code's.
+
+One run, same data (a simulated dataset at 320x320), same model (`reference` variant), same allocator
+settings for both loops (glibc's thresholds raised, as `cfkit train` does; the reference notes show the
+default allocator halves both):
+
+- baseline: a plain eager fp32 loop that augments sample by sample on the CPU, as the public reference code
+  does (a `torch.utils.data.Dataset` whose `__getitem__` reads one frame, casts it to float64, flips, rotates
+  and shifts it with OpenCV and draws its target map at input resolution; a `DataLoader` batches 64);
+- cfkit: `cfkit train` itself (bf16 autocast, whole-batch augmentation, target maps from a table).
+
+It prints samples/s of each (median over repeats, alternating the two), their ratio (target: at least 4x),
+the fraction of this CPU's measured matmul peak that cfkit's training reaches, and inference frames/s at
+batch 1 and 64. Run: `python benchmarks/train_speed.py [--frames 512] [--repeats 3]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from cfkit.dataset.build import build_dataset
+from cfkit.dataset.format import open_dataset
+from cfkit.dataset.recipe import SplitConfig
+from cfkit.learn.model import LedPretextFCN, macs_per_frame
+from cfkit.learn.train import TrainConfig, keep_large_allocations, train
+from cfkit.sim.generate import GenerateConfig, generate
+
+
+class ReferenceStyleDataset(Dataset):
+    """Per-sample reading and augmentation in float64, the way the reference code's dataset works."""
+
+    def __init__(self, images: np.ndarray, u: np.ndarray, v: np.ndarray, led: np.ndarray, seed: int = 0):
+        self.images, self.u, self.v, self.led = images, u, v, led
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __getitem__(self, i: int):
+        image = np.asarray(self.images[i], dtype=np.float64) / 255.0
+        h, w = image.shape
+        u, v = float(self.u[i]), float(self.v[i])
+        if self.rng.random() < 0.5:
+            image = image[:, ::-1].copy()
+            u = w - 1 - u
+        angle = self.rng.uniform(-9, 9)
+        shift = self.rng.uniform(-32, 32, 2)
+        matrix = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle, 1.0)
+        matrix[:, 2] += shift
+        image = cv2.warpAffine(image, matrix, (w, h), borderMode=cv2.BORDER_REPLICATE)
+        u, v = matrix @ np.array([u, v, 1.0])
+        yy, xx = np.mgrid[0:h, 0:w]
+        distance = np.sqrt((xx - u) ** 2 + (yy - v) ** 2)
+        target = (1 - np.tanh((distance - 4.0) / 1.0)) / 2
+        target = target.reshape(h // 8, 8, w // 8, 8).mean(axis=(1, 3))
+        return (torch.from_numpy(image[None].astype(np.float32)), torch.from_numpy(target.astype(np.float32)),
+                torch.tensor(float(self.led[i] == 1)))
+
+
+def baseline_samples_per_s(dataset_dir: Path, seconds: float) -> float:
+    ds = open_dataset(dataset_dir)
+    rows = np.flatnonzero(ds.labels["split"] != 2)
+    data = ReferenceStyleDataset(ds.images[rows], ds.labels["u"][rows], ds.labels["v"][rows], ds.labels["led"][rows])
+    loader = DataLoader(data, batch_size=64, shuffle=True, num_workers=0, drop_last=True)
+    model = LedPretextFCN("reference")
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+    done, started = 0, None
+    while True:
+        for images, targets, led in loader:
+            logits = model(images)
+            position = torch.sigmoid(logits[:, 0])
+            task = ((position - targets) ** 2).mean()
+            probability = torch.sigmoid(logits[:, 1]).mean(dim=(1, 2)).clamp(1e-6, 1 - 1e-6)
+            pretext = torch.nn.functional.binary_cross_entropy(probability, led)
+            loss = 0.999 * task + 0.001 * pretext
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            if started is None:  # the first batch warms up allocations
+                started = time.perf_counter()
+                continue
+            done += len(images)
+            if time.perf_counter() - started > seconds:
+                return done / (time.perf_counter() - started)
+
+
+def cfkit_samples_per_s(dataset_dir: Path, work: Path, repeat: int) -> float:
+    out = work / f"cfkit-{repeat}"
+    train(TrainConfig(dataset=str(dataset_dir), out=str(out), strategy="ub", epochs=2, seed=repeat))
+    epochs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    return float(epochs[-1]["samples_per_s"])  # the second epoch: allocations warm
+
+
+def matmul_peak_gflops(dtype: torch.dtype) -> float:
+    a = torch.randn(2048, 2048).to(dtype)
+    b = torch.randn(2048, 2048).to(dtype)
+    for _ in range(2):
+        a @ b
+    started = time.perf_counter()
+    n = 6
+    for _ in range(n):
+        a @ b
+    return n * 2 * 2048**3 / (time.perf_counter() - started) / 1e9
+
+
+def inference_fps(batch: int, seconds: float = 3.0) -> float:
+    model = LedPretextFCN("reference").eval()
+    x = torch.rand(batch, 1, 320, 320)
+    with torch.inference_mode():
+        model(x)
+        done, started = 0, time.perf_counter()
+        while time.perf_counter() - started < seconds:
+            model(x)
+            done += batch
+    return done / (time.perf_counter() - started)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=512, help="training frames of the benchmark dataset")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seconds", type=float, default=40.0, help="length of each baseline measurement")
+    args = parser.parse_args()
+    keep_large_allocations()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        sequences = 4
+        generate(GenerateConfig(out=work / "rec", sequences=sequences, fps=10.0,
+                                duration_s=math.ceil(args.frames * 2 / sequences / 10.0), workers=2))
+        dataset = build_dataset([work / "rec"], SplitConfig(labeled=64, test_fraction=0.5), work / "ds").path
+        baseline, ours = [], []
+        for repeat in range(args.repeats):  # alternate: the machine's load drifts
+            baseline.append(baseline_samples_per_s(dataset, args.seconds))
+            ours.append(cfkit_samples_per_s(dataset, work, repeat))
+            print(f"repeat {repeat + 1}: baseline {baseline[-1]:.1f}, cfkit {ours[-1]:.1f} samples/s", flush=True)
+    b, c = float(np.median(baseline)), float(np.median(ours))
+    flops_per_sample = 3 * 2 * macs_per_frame("reference", 320, 320)  # forward + backward ~ 3x the forward
+    peak_bf16, peak_fp32 = matmul_peak_gflops(torch.bfloat16), matmul_peak_gflops(torch.float32)
+    print(f"training at 320x320, batch 64: baseline (eager fp32, per-sample augmentation) {b:.1f} samples/s, "
+          f"cfkit train {c:.1f} samples/s: {c / b:.2f}x (target 4x)")
+    print(f"matmul peak of this CPU: bf16 {peak_bf16:.0f} GFLOP/s, fp32 {peak_fp32:.0f} GFLOP/s; cfkit's training "
+          f"reaches {c * flops_per_sample / 1e9:.1f} GFLOP/s = {c * flops_per_sample / 1e9 / peak_bf16:.1%} of the "
+          f"bf16 peak")
+    print(f"inference at 320x320 (fp32, eval): batch 1 {inference_fps(1):.0f} frames/s, batch 64 "
+          f"{inference_fps(64):.0f} frames/s")
+
+
+if __name__ == "__main__":
+    main()
