@@ -9,6 +9,7 @@ Light effects of the lens and sensor (LED glow and bloom, motion blur, defocus) 
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import cv2
@@ -140,13 +141,21 @@ class Renderer:
         self._canvas_K_inv = np.linalg.inv(self.canvas_K)
         self._map_x = (u_und + ox).astype(np.float32)
         self._map_y = (v_und + oy).astype(np.float32)
-        self._face_mask = np.zeros(self.canvas_size[::-1], np.uint8)
+        # Scratch space per thread: `cfkit sim serve` renders for the AI-deck stream and the simulated GAP8 at once.
+        self._scratch = threading.local()
         self._parts = cf.PARTS
         self._part_points = np.concatenate([p.points for p in self._parts])
         self._part_slices = np.cumsum([0] + [len(p.points) for p in self._parts])
         self._part_centres = np.array([p.points.mean(axis=0) for p in self._parts])
 
     # --- public API -----------------------------------------------------------------------------------------
+
+    def _face_mask(self) -> np.ndarray:
+        """This thread's polygon mask of the canvas's size."""
+        mask = getattr(self._scratch, "face_mask", None)
+        if mask is None:
+            mask = self._scratch.face_mask = np.zeros(self.canvas_size[::-1], np.uint8)
+        return mask
 
     def render(
         self,
@@ -232,7 +241,7 @@ class Renderer:
             row_y = (y_off + ppm * face.sign_b * (o[b] - face.ref_b)) * eye[k] + ppm * face.sign_b * depth * eye[b]
             H = np.stack([row_x, row_y, eye[k]]) @ R @ self._canvas_K_inv
             atlas = env.atlas_levels[level]
-            mask = self._face_mask
+            mask = self._face_mask()
             mask.fill(0)
             cv2.fillConvexPoly(mask, np.round(uv * 16).astype(np.int32), 1, cv2.LINE_8, 4)
             # Warp band by band, each band only as wide as the polygon there: a face's bounding box can be

@@ -120,3 +120,17 @@ def test_motion_blur_smears_the_target_by_its_image_motion(office):
     expected_px = office.calibration.fx * speed * exposure_s / distance
     assert abs(blur_px - expected_px) < 0.2 * expected_px
     assert np.isclose(moving.coverage.sum(), still.coverage.sum(), rtol=0.02)  # blur moves, never adds
+
+
+def test_two_threads_rendering_at_once_get_the_frames_of_a_serial_run(office):
+    # `cfkit sim serve --onboard-model` renders for the AI-deck stream and the simulated GAP8 at the same time.
+    from concurrent.futures import ThreadPoolExecutor
+
+    scenes = [sample_scene(office, np.random.default_rng(seed)) for seed in (11, 12)]
+    expected = [office.render(scene, np.random.default_rng(1)) for scene in scenes]
+
+    def render_often(i: int) -> bool:
+        return all(np.array_equal(office.render(scenes[i], np.random.default_rng(1)), expected[i]) for _ in range(12))
+
+    with ThreadPoolExecutor(2) as pool:
+        assert all(pool.map(render_often, [0, 1, 0, 1]))
