@@ -55,11 +55,21 @@ def watch_view(sim):
 
 
 def test_the_ground_loop_keeps_the_target_in_view_on_a_slow_sweep(tracking_run, tmp_path):
+    from cfkit.viz import entities as E
+    from cfkit.viz.live import LiveViewer
+    from tests.viz.rrd import Rrd
+
     out = tmp_path / "ground.mcap"
+    viewer = LiveViewer.open(save=tmp_path / "live.rrd")  # what --rerun FILE.rrd does
     with simulator(env="mocap-lab") as sim:
         view = watch_view(sim)
-        result = fly_track(track_config(sim, out, tracking_run), on_status=view)
+        try:
+            result = fly_track(track_config(sim, out, tracking_run), on_status=view, listener=viewer)
+        finally:
+            viewer.close()
         assert all(landed(sim, role) for role in ROLES)
+    live = Rrd(tmp_path / "live.rrd")  # the live view: frames with their predictions, the error on the plane
+    assert live.rows(E.IMAGE) > 20 and live.rows(E.PREDICTION) > 20 and live.rows("/scalars/track/error_m") > 50
     assert len(view.seen) > 10 and all(visible for visible, _ in view.seen)
     assert np.median([off_centre for _, off_centre in view.seen]) < 60.0  # px of 320: kept in the middle
     assert result.reason == COMPLETED and result.clean and result.landed == {"target": True, "observer": True}
