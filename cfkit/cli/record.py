@@ -166,6 +166,12 @@ def report(result) -> None:
                    f"{result.scripted_s:.1f} s of the plan, target in view in {c.get('visible', 0)}, "
                    f"image cells {c.get('cells_covered', 0.0):.0%}"
                    + (f"; coverage in {result.coverage_png.name}" if result.coverage_png else ""))
+    raise_unless_completed(result)
+
+
+def raise_unless_completed(result) -> None:
+    """A flight that ended early becomes the error that says why, what landed and whether the file is valid
+    (exit code 130 for Ctrl-C, 1 for a safety landing)."""
     if result.completed:
         return
     landed = [role for role, ok in result.landed.items() if ok]

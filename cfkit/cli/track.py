@@ -8,8 +8,6 @@ from pathlib import Path
 
 import typer
 
-from cfkit.errors import FlightAborted, Interrupted
-
 FLY_EXAMPLE = ("Example: cfkit fly-track --target udp://127.0.0.1:19851 --observer udp://127.0.0.1:19850 "
                "--camera tcp://127.0.0.1:5000 --mocap sim://127.0.0.1:19900 --model runs/train/led-p-30 "
                "--trajectory sweep --duration 30 --out led-p-30.mcap  (against `cfkit sim serve`)")
@@ -112,6 +110,8 @@ def status_table(status):
 
 def report(result) -> None:
     """Print how the flight went; raise the error that gives the exit code of an early end."""
+    from cfkit.cli.record import raise_unless_completed
+
     if result.path is not None:
         mean = _number(result.error_mean_m * 100, ".1f", " cm")
         std = _number(result.error_std_m * 100, ".1f", " cm")
@@ -121,13 +121,7 @@ def report(result) -> None:
             line += (f"; latency capture -> setpoint median {result.latency_ms(50):.1f} ms, p95 "
                      f"{result.latency_ms(95):.1f} ms ({len(result.latencies_ms)} frames)")
         typer.echo(line)
-    if result.completed:
-        return
-    landed = [role for role, ok in result.landed.items() if ok]
-    outcome = f"landed: {', '.join(landed) or 'none'}; the file is {'valid' if result.clean else 'cut off'}"
-    if result.reason in ("interrupted", "emergency stop"):
-        raise Interrupted(f"{result.reason}: {result.detail}; {outcome}")
-    raise FlightAborted(result.reason, result.detail, outcome)
+    raise_unless_completed(result)
 
 
 def track_report_command(

@@ -89,7 +89,7 @@ def wrap_angle(angle: float) -> float:
 class TwoDroneFlight:
     """One flight of a target and an observer: its links, threads and state machine (`run` is the whole of it).
 
-    Subclasses implement `_preflight`, `_metadata` and `_fly`, and may extend `_check_more`, `_before_land`,
+    Subclasses implement `_preflight` and `_fly`, and may extend `_metadata`, `_check_more`, `_before_land`,
     `_flight_summary` and `_frame_sink`.
 
     Args:
@@ -173,8 +173,14 @@ class TwoDroneFlight:
         raise NotImplementedError
 
     def _metadata(self) -> SequenceMetadata:
-        """The `cfkit.sequence` record of the file."""
-        raise NotImplementedError
+        """The `cfkit.sequence` record of the file (from the config's `duration_s`, `led_mode` and `seed`)."""
+        config = self.config
+        extra = {**self.base_extra(), "duration_s": f"{config.duration_s:g}", "sequence_index": "0"}
+        return SequenceMetadata(
+            sequence_id=config.out.stem, exposure=self.exposure_name, led_mode=config.led_mode, seed=config.seed,
+            simulated=config.is_simulated, calibration=self.calibration, T_body_camera=self.T_body_camera,
+            environment=self.environment, created_utc=self.created_utc(), extra=extra,
+        )
 
     def _fly(self) -> None:
         """Every phase from the threads' start to the end of the main phase (returning = completed)."""

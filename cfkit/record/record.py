@@ -39,7 +39,6 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.errors import LinkLost
-from cfkit.io.recording import SequenceMetadata
 from cfkit.record.config import ROLES, RecordConfig
 from cfkit.record.control import RecordControl, handle_interrupts
 from cfkit.record.flight import FLIGHT_METADATA, AbortFlight, TwoDroneFlight, check_output
@@ -145,15 +144,6 @@ class _Flight(TwoDroneFlight):
         self.exposure_name, self.environment = setup.exposure, setup.environment
         self.states = dict(setup.states)
         self.monitor = SafetyMonitor(self.limits, ROLES)
-
-    def _metadata(self) -> SequenceMetadata:
-        config = self.config
-        extra = {**self.base_extra(), "duration_s": f"{config.duration_s:g}", "sequence_index": "0"}
-        return SequenceMetadata(
-            sequence_id=config.out.stem, exposure=self.exposure_name, led_mode=config.led_mode, seed=config.seed,
-            simulated=config.is_simulated, calibration=self.calibration, T_body_camera=self.T_body_camera,
-            environment=self.environment, created_utc=self.created_utc(), extra=extra,
-        )
 
     def _fly(self) -> None:
         self._start_streams()

@@ -49,7 +49,6 @@ from cfkit.errors import CfkitError, ConfigError, LinkLost, LinkTimeout
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.io import recording as rec
 from cfkit.io.ports import CameraFrame
-from cfkit.io.recording import SequenceMetadata
 from cfkit.record.config import ROLES
 from cfkit.record.control import RecordControl, handle_interrupts
 from cfkit.record.flight import AbortFlight, TwoDroneFlight, check_output, wrap_angle
@@ -340,15 +339,6 @@ class _TrackFlight(TwoDroneFlight):
                                   "cfkit servo app (firmware_app/stm32, docs/deploy.md), or start the simulator "
                                   "with --onboard-model") from None
         self.monitor = SafetyMonitor(self.limits, ROLES)
-
-    def _metadata(self) -> SequenceMetadata:
-        config = self.config
-        extra = {**self.base_extra(), "duration_s": f"{config.duration_s:g}", "sequence_index": "0"}
-        return SequenceMetadata(
-            sequence_id=config.out.stem, exposure=self.exposure_name, led_mode=config.led_mode, seed=config.seed,
-            simulated=config.is_simulated, calibration=self.calibration, T_body_camera=self.T_body_camera,
-            environment=self.environment, created_utc=self.created_utc(), extra=extra,
-        )
 
     def _open_recording(self) -> None:
         super()._open_recording()

@@ -144,7 +144,9 @@ def test_the_observer_hovers_when_detections_stop_and_both_land_when_the_target_
     after = [(t, s) for t, s in servo if t > eyes.closed_at]
     assert after[0][1].mode == Mode.TRACK  # the last confident detection still steers...
     hover = next(t for t, s in after if s.mode == Mode.HOVER)
-    assert 0.7 <= (hover - eyes.closed_at) / 1e9 <= 1.0  # ...for 750 ms, then it holds its position
+    # ...for 750 ms after it, then it holds its position (the last one came up to a frame, 67 ms, before the
+    # blindfold).
+    assert 0.65 <= (hover - eyes.closed_at) / 1e9 <= 1.0
     held = [s for t, s in after if s.mode == Mode.HOVER]
     assert all(s.kind == SetpointKind.POSITION for s in held) and len(held) > 10
     positions = np.array([[s.x, s.y, s.z] for s in held])
