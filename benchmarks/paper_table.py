@@ -2,9 +2,10 @@
 
 For each of `--seeds` replicas it trains every strategy on the profile's dataset (generated and split first
 if the work directory does not hold them yet), evaluates it on the test set Q, and prints the paper's
-layout: rho_u, rho_v, P30, P+30 (LED-P relative to BAS = 0 % and UB = 100 %, per seed), median error D and
-the LED AUC, each with its 95 % confidence interval over the replicas, and the one-sided Mann-Whitney U
-p-value of "LED-P-30 beats BAS-30" in P30. Finished runs are reused, so an interrupted benchmark continues.
+layout: rho_u, rho_v, P30, P+30 (LED-P relative to BAS = 0 % and UB = 100 %, from the mean P30s), median
+error D and the LED AUC, each with its 95 % confidence interval over the replicas, and the one-sided
+Mann-Whitney U p-value of "LED-P-30 beats BAS-30" in P30. Finished runs are reused, so an interrupted
+benchmark continues.
 
 Run: `python benchmarks/paper_table.py --profile sim-mini --seeds 5 [--work runs/paper-table] [--with-100]`.
 """
@@ -41,23 +42,38 @@ class Row:
 
 
 # Profiles: which recipe makes the data and how long each strategy trains. Each strategy's epochs are
-# passes over its own training set, as in the paper (so LED-P and UB, whose sets hold T_u, cost more).
+# passes over its own training set, as in the paper (so LED-P and UB, whose sets hold T_u, cost about ten times
+# more per epoch than BAS-30). `sim-mini` is the paper's protocol, every strategy the same number of epochs,
+# shortened from 200 to 40 to fit an hour on the CPU. `sim-mini-bas200` gives BAS-30 the paper's full 200
+# epochs (about the compute of 20 LED-P epochs): the comparison at equal compute rather than equal epochs.
+# Both have the control row LEDP0-30: LED-P-30's batches (T_l and T_u) and steps with the pretext weight at 0,
+# which tells the pretext's effect apart from that of LED-P's longer epochs.
+SIM_MINI = ROOT / "datasets" / "sim-mini.yaml"
 PROFILES = {
     "sim-mini": {
-        "recipe": ROOT / "datasets" / "sim-mini.yaml",
+        "recipe": SIM_MINI,
+        "rows": [
+            Row("DUMMY", "dummy", 0.3, None, 1),
+            Row("BAS-30", "bas", 0.3, None, 40),
+            Row("LED-P-30", "ledp", 0.3, 0.001, 40),
+            Row("LEDP0-30", "ledp", 0.3, 0.0, 40),
+            Row("UB", "ub", None, None, 40),
+        ],
+        "rows_100": [
+            Row("BAS-100", "bas", None, None, 40),
+            Row("LED-P-100", "ledp", None, 0.0005, 40),
+        ],
+    },
+    "sim-mini-bas200": {
+        "recipe": SIM_MINI,
         "rows": [
             Row("DUMMY", "dummy", 0.3, None, 1),
             Row("BAS-30", "bas", 0.3, None, 200),
             Row("LED-P-30", "ledp", 0.3, 0.001, 20),
-            # The control: LED-P-30's batches (T_l and T_u) and steps with the pretext switched off, which tells
-            # the pretext's effect apart from that of LED-P's longer epochs.
             Row("LEDP0-30", "ledp", 0.3, 0.0, 20),
             Row("UB", "ub", None, None, 20),
         ],
-        "rows_100": [
-            Row("BAS-100", "bas", None, None, 100),
-            Row("LED-P-100", "ledp", None, 0.001, 20),
-        ],
+        "rows_100": [],
     },
 }
 FIGURES = ("rho_u", "rho_v", "p30", "median_error_px", "led_auc")
@@ -129,10 +145,13 @@ def main() -> None:
         if row.strategy == "ledp":
             base = "BAS-30" if row.name.endswith("30") else "BAS-100"
             if base in p30 and "UB" in p30:
-                gains = [relative_improvement(m, b, u) for m, b, u in zip(p30[row.name], p30[base], p30["UB"],
-                                                                          strict=True)]
-                plus = fmt(gains)
-                summary[row.name + " P+30"] = gains
+                # From the means over the replicas: per replica, the span UB - BAS can be near zero and the
+                # ratio meaningless.
+                means = [float(np.mean(p30[name])) for name in (row.name, base, "UB")]
+                # Undefined unless UB stands clearly above BAS (in the paper, about 94 % against 68 %).
+                gain = relative_improvement(*means) if means[2] - means[1] >= 0.02 else float("nan")
+                plus = f"{gain * 100:6.1f}" if np.isfinite(gain) else "n/a"
+                summary[row.name + " P+30"] = gain
         values = {k: [r[k] for r in runs] for k in FIGURES}
         correlation = ("-", "-") if row.strategy == "dummy" else (fmt(values["rho_u"]), fmt(values["rho_v"]))
         print(f"{row.name:10s} {correlation[0]:>13s} {correlation[1]:>13s} {fmt(values['p30']):>13s} {plus:>13s} "
@@ -142,7 +161,8 @@ def main() -> None:
     p_value = mann_whitney_greater(np.array(p30["LED-P-30"]), np.array(p30["BAS-30"]))
     print(f"\none-sided Mann-Whitney U, LED-P-30 > BAS-30 in P30: p = {p_value:.3f} (target < 0.05)")
     if "LED-P-30 P+30" in summary:
-        print(f"LED-P-30 P+30: {np.mean(summary['LED-P-30 P+30']) * 100:.1f} % (target >= 30 %, the paper: 30.9 %)")
+        print(f"LED-P-30 P+30: {summary['LED-P-30 P+30'] * 100:.1f} % (target >= 30 %, the paper: 30.9 %; NaN: UB "
+              "not above BAS-30)")
     elapsed = time.perf_counter() - started
     print(f"whole benchmark: {elapsed / 60:.1f} min (target < 60 min on this machine)")
     (work / "results.json").write_text(json.dumps({"profile": args.profile, "seeds": args.seeds, "rows": summary,
