@@ -110,8 +110,8 @@ def _number(value: float, fmt: str, unit: str = "") -> str:
     return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:{fmt}}{unit}"
 
 
-def status_table(status):
-    """The live figures: a title line, a table of both drones, the camera and coverage line."""
+def status_table(status, command: str = "cfkit record"):
+    """The live figures: a title line (`command`, the phase), a table of both drones, the camera and coverage."""
     from rich.console import Group
     from rich.table import Table
     from rich.text import Text
@@ -128,7 +128,7 @@ def status_table(status):
                       tracked, _number(status.mocap_hz.get(role), ".0f", " Hz"))
     led = f"0x{status.led_bitmask:02X}" if status.led_bitmask is not None else "-"
     lines = [
-        Text.from_markup(f"[bold]cfkit record[/bold]: {status.phase}, {plan}"),
+        Text.from_markup(f"[bold]{command}[/bold]: {status.phase}, {plan}"),
         table,
         Text(f"camera {status.fps:4.1f} fps, {status.frames} frames, {status.dropped_frames} dropped; LED {led}"),
         Text(f"coverage: target in view in {status.visible_frames} frames, {status.coverage_cells:.0%} of the "

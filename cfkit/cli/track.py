@@ -99,7 +99,7 @@ def status_table(status):
 
     from cfkit.cli.record import status_table as record_table
 
-    base = record_table(status)
+    base = record_table(status, "cfkit fly-track")
     error = f"error {_number(status.error_m * 100, '.1f', ' cm')} (mean {_number(status.mean_error_m * 100, '.1f')})"
     line = (f"{status.mode} servo {status.servo_mode or '-'}; {error}; {status.confident}/{status.predictions} "
             f"detections confident")
