@@ -28,8 +28,8 @@ def demo(
     against `cfkit sim serve` running in the background (flight.mcap); the dataset split, 96 x 96 (data/);
     DUMMY, BAS and LED-P on 60 labelled frames and UB on all of them, trained briefly and evaluated (runs/); the
     int8 export of the UB network (deploy/); the flight replayed in Rerun with its predictions (flight.rrd, with
-    the viz extra); a tracking flight with `cfkit fly-track` and its `cfkit track-report` (track/). About two
-    minutes on a laptop; the paper's comparison at full size is benchmarks/paper_table.py.
+    the viz extra); a tracking flight with `cfkit fly-track` and its `cfkit track-report` (track/). About three
+    minutes on a laptop; the paper's comparison is benchmarks/paper_table.py.
     """
     import cv2
 
@@ -64,8 +64,8 @@ def demo(
 
 
 TRACK_ROOM = "mocap-lab"
-# (strategy, labelled frames or None for all, epochs): demo-sized, about a minute of training in all.
-DEMO_RUNS = (("dummy", 60, 1), ("bas", 60, 150), ("ledp", 60, 20), ("ub", None, 30))
+# (strategy, labelled frames or None for all, epochs): demo-sized, about two minutes of training in all.
+DEMO_RUNS = (("dummy", 60, 1), ("bas", 60, 150), ("ledp", 60, 40), ("ub", None, 60))
 
 
 def learn(out: Path, seed: int) -> Path:
