@@ -64,6 +64,17 @@ PROFILES = {
             Row("LED-P-100", "ledp", None, 0.0005, 40),
         ],
     },
+    "sim-mini-10": {  # the paper's other low-label row: 10 % of T_l (100 frames), same protocol as sim-mini
+        "recipe": SIM_MINI,
+        "rows": [
+            Row("DUMMY", "dummy", 0.1, None, 1),
+            Row("BAS-10", "bas", 0.1, None, 40),
+            Row("LED-P-10", "ledp", 0.1, 0.001, 40),
+            Row("LEDP0-10", "ledp", 0.1, 0.0, 40),
+            Row("UB", "ub", None, None, 40),
+        ],
+        "rows_100": [],
+    },
     "sim-mini-bas200": {
         "recipe": SIM_MINI,
         "rows": [
@@ -143,7 +154,7 @@ def main() -> None:
         runs = results[row.name]
         plus = ""
         if row.strategy == "ledp":
-            base = "BAS-30" if row.name.endswith("30") else "BAS-100"
+            base = "BAS-" + row.name.rsplit("-", 1)[1]  # LED-P-30 and LEDP0-30 against BAS-30, ...
             if base in p30 and "UB" in p30:
                 # From the means over the replicas: per replica, the span UB - BAS can be near zero and the
                 # ratio meaningless.
@@ -158,15 +169,18 @@ def main() -> None:
               f"{fmt(values['median_error_px'], percent=False):>13s} "
               f"{'-' if row.strategy == 'dummy' else fmt(values['led_auc']):>13s}")
         summary[row.name] = values
-    p_value = mann_whitney_greater(np.array(p30["LED-P-30"]), np.array(p30["BAS-30"]))
-    print(f"\none-sided Mann-Whitney U, LED-P-30 > BAS-30 in P30: p = {p_value:.3f} (target < 0.05)")
-    if "LED-P-30 P+30" in summary:
-        print(f"LED-P-30 P+30: {summary['LED-P-30 P+30'] * 100:.1f} % (target >= 30 %, the paper: 30.9 %; NaN: UB "
-              "not above BAS-30)")
+    p_values = {}
+    for row in (r for r in rows if r.strategy == "ledp" and r.lam):
+        base = "BAS-" + row.name.rsplit("-", 1)[1]
+        if base in p30:
+            p_values[row.name] = mann_whitney_greater(np.array(p30[row.name]), np.array(p30[base]))
+            print(f"\none-sided Mann-Whitney U, {row.name} > {base} in P30: p = {p_values[row.name]:.3f} (target < "
+                  f"0.05); P+30 {summary[row.name + ' P+30'] * 100:.1f} % (target >= 30 %, the paper's LED-P-30: "
+                  "30.9 %; NaN: UB not above BAS)")
     elapsed = time.perf_counter() - started
     print(f"whole benchmark: {elapsed / 60:.1f} min (target < 60 min on this machine)")
     (work / "results.json").write_text(json.dumps({"profile": args.profile, "seeds": args.seeds, "rows": summary,
-                                                   "mann_whitney_p": p_value, "minutes": elapsed / 60}, indent=2))
+                                                   "mann_whitney_p": p_values, "minutes": elapsed / 60}, indent=2))
 
 
 if __name__ == "__main__":
