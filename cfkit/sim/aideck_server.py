@@ -30,6 +30,7 @@ from typing import Self
 import numpy as np
 
 from cfkit.io.cpx import STREAMER_ROUTE, ImageHeader, ImageType, image_packets
+from cfkit.sim.listen import tcp_listener
 
 log = logging.getLogger(__name__)
 
@@ -147,14 +148,7 @@ class AideckServer:
         """Bind, listen and start serving in a background thread; returns the bound address."""
         if self._thread is not None:
             raise RuntimeError("the AI-deck server is already started")
-        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            listener.bind((self.host, self.port))
-        except OSError:
-            listener.close()
-            raise
-        listener.listen(1)  # one client, as the ESP32
+        listener = tcp_listener(self.host, self.port, 1)  # one client, as the ESP32
         self._listener = listener
         self._address = listener.getsockname()[:2]
         self._stop.clear()

@@ -27,6 +27,7 @@ import numpy as np
 
 from cfkit.geometry.transforms import Transform
 from cfkit.io.mocap_stream import encode_frame, encode_hello
+from cfkit.sim.listen import tcp_listener
 
 log = logging.getLogger(__name__)
 
@@ -160,14 +161,7 @@ class MocapServer:
         """Bind, listen and start serving in a background thread; returns the bound address."""
         if self._thread is not None:
             raise RuntimeError("the mocap server is already started")
-        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            listener.bind((self.host, self.port))
-        except OSError:
-            listener.close()
-            raise
-        listener.listen(8)
+        listener = tcp_listener(self.host, self.port, 8)
         listener.setblocking(False)
         self._listener = listener
         self._address = listener.getsockname()[:2]

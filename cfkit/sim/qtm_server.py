@@ -44,6 +44,7 @@ from typing import Any, Self
 from xml.sax.saxutils import escape
 
 from cfkit.geometry.transforms import quat_to_matrix
+from cfkit.sim.listen import tcp_listener
 from cfkit.sim.mocap_server import DropoutSchedule, MocapDropouts, sample_poses
 
 log = logging.getLogger(__name__)
@@ -176,14 +177,7 @@ class QtmServer:
         """Bind, listen and serve in background threads; returns `(host, base port)`."""
         if self._listener is not None:
             raise RuntimeError("the QTM server is already started")
-        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            listener.bind((self.host, self.port + 1 if self.port else 0))  # ephemeral ports are never 1
-        except OSError:
-            listener.close()
-            raise
-        listener.listen(8)
+        listener = tcp_listener(self.host, self.port + 1 if self.port else 0, 8)  # ephemeral ports are never 1
         listener.settimeout(0.1)
         self._listener = listener
         host, tcp_port = listener.getsockname()[:2]
