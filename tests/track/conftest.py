@@ -25,8 +25,8 @@ def sanitized_stm32():
 
 @pytest.fixture(scope="session")
 def tracking_run(tmp_path_factory) -> Path:
-    """A tiny network that localizes the target on the simulator: 6 sequences of 10 s in the mocap lab (LEDs on,
-    the target 0.35-0.9 m away), 96 x 96, every label, 30 epochs (about 30 s on one core); with its integer
+    """A tiny network that localizes the target on the simulator: 8 sequences of 10 s in the mocap lab (LEDs on,
+    the target 0.35-0.9 m away), 96 x 96, every label, 60 epochs (about 80 s on one core); with its integer
     network as `model_int8.bin` (post-training quantization on 64 training frames)."""
     from cfkit.dataset.build import build_dataset
     from cfkit.dataset.format import open_dataset
@@ -37,13 +37,13 @@ def tracking_run(tmp_path_factory) -> Path:
     from cfkit.sim.generate import GenerateConfig, generate
 
     root = tmp_path_factory.mktemp("tracking-model")
-    generate(GenerateConfig(out=root / "rec", sequences=6, duration_s=10.0, fps=8.0, seed=5,
+    generate(GenerateConfig(out=root / "rec", sequences=8, duration_s=10.0, fps=8.0, seed=5,
                             environments=("mocap-lab",), led_mode="on", distance_range_m=(0.35, 0.9)))
     dataset = build_dataset([root / "rec"], _split(), root / "ds").path
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # two shared cores: more threads only contend
     try:
-        run = train(TrainConfig(dataset=str(dataset), out=str(root / "run"), strategy="ub", epochs=30, seed=0,
+        run = train(TrainConfig(dataset=str(dataset), out=str(root / "run"), strategy="ub", epochs=60, seed=0,
                                 device="cpu"))
         trained = load_trained(run)
         frames = np.asarray(open_dataset(dataset).images[:64])
