@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import itertools
+import os
+import signal
+import subprocess
+import sys
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
 from cfkit.record.config import RecordConfig
 from cfkit.sim.serve import ServeConfig, SimEndpoints, serve
+from tests.sim.helpers import wait_until
 
 _names = itertools.count()
+CFKIT = [sys.executable, "-c", "from cfkit.cli import main; main()"]
 
 
 @contextmanager
@@ -57,3 +63,20 @@ def landed(sim: SimEndpoints, role: str) -> bool:
         firmware = sim.firmware[role]
         return down(sim, role) and firmware._falling_vz is None and firmware.state.name not in ("LOCKED",
                                                                                                "EXCEPT_FREE_FALL")
+
+
+def interrupt_cli(args: list[str], ready: Callable[[], bool], timeout_s: float) -> tuple[int, str, str]:
+    """Run `cfkit ARGS` in a subprocess, press Ctrl-C (SIGINT) once `ready()` holds, and return its exit code,
+    stdout and stderr; fails if it ends on its own first. The process is killed if anything goes wrong."""
+    proc = subprocess.Popen([*CFKIT, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        assert wait_until(lambda: proc.poll() is not None or ready(), timeout_s, 0.05)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, stdout, stderr

@@ -2,17 +2,10 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-
 from cfkit.cli import main
 from cfkit.io.recording_reader import open_recording
-from tests.record.helpers import down, landed, simulator
-from tests.sim.helpers import wait_until
+from tests.record.helpers import down, interrupt_cli, landed, simulator
 
-CFKIT = [sys.executable, "-c", "from cfkit.cli import main; main()"]
 ROLES = ("target", "observer")
 
 
@@ -29,18 +22,9 @@ def airborne(sim) -> bool:
 def test_ctrl_c_lands_both_drones_and_leaves_a_valid_file(tmp_path):
     out = tmp_path / "flight.mcap"
     with simulator(inprocess=False) as sim:
-        proc = subprocess.Popen([*CFKIT, *command(sim, out, "--duration", "30")], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        try:
-            assert wait_until(lambda: airborne(sim) or proc.poll() is not None, 60.0, 0.05)
-            assert proc.poll() is None, proc.communicate()
-            proc.send_signal(signal.SIGINT)
-            stdout, stderr = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-        assert proc.returncode == 130, stderr
+        returncode, stdout, stderr = interrupt_cli(command(sim, out, "--duration", "30"), lambda: airborne(sim),
+                                                   60.0)
+        assert returncode == 130, stderr
         assert "cfkit: error: interrupted" in stderr and "landed: target, observer" in stderr
         assert "Traceback" not in stderr
         assert all(landed(sim, role) for role in ROLES)  # on the floor, motors off: landed, not dropped

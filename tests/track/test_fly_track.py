@@ -6,10 +6,6 @@ mocked but the network's eyes in the hover test, which are closed on purpose."""
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -22,11 +18,9 @@ from cfkit.track.fly_track import fly_track
 from cfkit.track.inference import FramePrediction, make_predictor
 from cfkit.track.report import load_run
 from cfkit.track.servo import Mode, SetpointKind
-from tests.record.helpers import landed, simulator
-from tests.sim.helpers import wait_until
+from tests.record.helpers import interrupt_cli, landed, simulator
 
 ROLES = ("target", "observer")
-CFKIT = [sys.executable, "-c", "from cfkit.cli import main; main()"]
 
 
 def track_config(sim, out, run, **changes) -> TrackConfig:
@@ -161,23 +155,11 @@ def test_ctrl_c_during_tracking_lands_both_drones_and_leaves_a_valid_file(tracki
         command = ["fly-track", "--target", sim.crazyflies["target"], "--observer", sim.crazyflies["observer"],
                    "--camera", sim.camera, "--mocap", sim.mocap, "--model", str(tracking_run), "--duration", "60",
                    "--out", str(out)]
-        proc = subprocess.Popen([*CFKIT, *command], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        try:
-            def tracking() -> bool:
-                if proc.poll() is not None or not out.exists():
-                    return proc.poll() is not None
-                return any(True for _ in open_recording(out).messages(rec.TOPIC_TRACKING_ERROR))
+        def tracking() -> bool:
+            return out.exists() and any(True for _ in open_recording(out).messages(rec.TOPIC_TRACKING_ERROR))
 
-            assert wait_until(tracking, 90.0, 0.2)
-            assert proc.poll() is None, proc.communicate()
-            proc.send_signal(signal.SIGINT)
-            stdout, stderr = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-        assert proc.returncode == 130, stderr
+        returncode, stdout, stderr = interrupt_cli(command, tracking, 90.0)
+        assert returncode == 130, stderr
         assert "interrupted" in stderr and "landed: target, observer" in stderr and "Traceback" not in stderr
         assert all(landed(sim, role) for role in ROLES)
     assert f"wrote {out}" in stdout
