@@ -40,6 +40,16 @@ class Row:
     lam: float | None
     epochs: int
 
+    @property
+    def base(self) -> str:
+        """The BAS row with the same labels (LED-P-30 and its variants against BAS-30, ...)."""
+        return "BAS-" + ("100" if self.labeled_fraction is None else f"{round(self.labeled_fraction * 100)}")
+
+    @property
+    def slug(self) -> str:
+        """The run directory's name (without the seed)."""
+        return self.name.lower().replace(" ", "-l")
+
 
 # Profiles: which recipe makes the data and how long each strategy trains. Each strategy's epochs are
 # passes over its own training set, as in the paper (so LED-P and UB, whose sets hold T_u, cost about ten times
@@ -56,6 +66,9 @@ PROFILES = {
             Row("DUMMY", "dummy", 0.3, None, 1),
             Row("BAS-30", "bas", 0.3, None, 40),
             Row("LED-P-30", "ledp", 0.3, 0.001, 40),
+            Row("LED-P-30 .01", "ledp", 0.3, 0.01, 40),  # the paper's other pretext weights for LED-P-30
+            Row("LED-P-30 .005", "ledp", 0.3, 0.005, 40),
+            Row("LED-P-30 .0005", "ledp", 0.3, 0.0005, 40),
             Row("LEDP0-30", "ledp", 0.3, 0.0, 40),
             Row("UB", "ub", None, None, 40),
         ],
@@ -107,7 +120,7 @@ def make_dataset(recipe_path: Path, work: Path) -> Path:
 
 
 def run_row(row: Row, seed: int, dataset: Path, work: Path) -> dict:
-    out = work / "runs" / f"{row.name.lower()}-s{seed}"
+    out = work / "runs" / f"{row.slug}-s{seed}"
     if not ((out / "model.pt").is_file() or (out / "dummy.json").is_file()):
         if out.exists():
             import shutil
@@ -147,14 +160,14 @@ def main() -> None:
             results[row.name].append(run_row(row, seed, dataset, work))
     p30 = {name: [r["p30"] for r in runs] for name, runs in results.items()}
     print(f"\nprofile {args.profile}, {args.seeds} replicas, dataset {dataset}")
-    print(f"{'model':10s} {'rho_u [%]':>13s} {'rho_v [%]':>13s} {'P30 [%]':>13s} {'P+30 [%]':>13s} "
+    print(f"{'model':15s} {'lambda':>7s} {'rho_u [%]':>13s} {'rho_v [%]':>13s} {'P30 [%]':>13s} {'P+30 [%]':>13s} "
           f"{'D [px]':>13s} {'AUC [%]':>13s}")
     summary = {}
     for row in rows:
         runs = results[row.name]
         plus = ""
         if row.strategy == "ledp":
-            base = "BAS-" + row.name.rsplit("-", 1)[1]  # LED-P-30 and LEDP0-30 against BAS-30, ...
+            base = row.base
             if base in p30 and "UB" in p30:
                 # From the means over the replicas: per replica, the span UB - BAS can be near zero and the
                 # ratio meaningless.
@@ -165,13 +178,15 @@ def main() -> None:
                 summary[row.name + " P+30"] = gain
         values = {k: [r[k] for r in runs] for k in FIGURES}
         correlation = ("-", "-") if row.strategy == "dummy" else (fmt(values["rho_u"]), fmt(values["rho_v"]))
-        print(f"{row.name:10s} {correlation[0]:>13s} {correlation[1]:>13s} {fmt(values['p30']):>13s} {plus:>13s} "
+        lam = f"{row.lam:g}" if row.strategy == "ledp" else "-"
+        print(f"{row.name:15s} {lam:>7s} {correlation[0]:>13s} {correlation[1]:>13s} {fmt(values['p30']):>13s} "
+              f"{plus:>13s} "
               f"{fmt(values['median_error_px'], percent=False):>13s} "
               f"{'-' if row.strategy == 'dummy' else fmt(values['led_auc']):>13s}")
         summary[row.name] = values
     p_values = {}
     for row in (r for r in rows if r.strategy == "ledp" and r.lam):
-        base = "BAS-" + row.name.rsplit("-", 1)[1]
+        base = row.base
         if base in p30:
             p_values[row.name] = mann_whitney_greater(np.array(p30[row.name]), np.array(p30[base]))
             print(f"\none-sided Mann-Whitney U, {row.name} > {base} in P30: p = {p_values[row.name]:.3f} (target < "

@@ -24,6 +24,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -68,6 +69,8 @@ class TrainConfig:
         precision: `bf16` (autocast) or `fp32`.
         variant: model variant (`reference` or `paper`).
         augment: augmentation settings.
+        compile: compile the training step with `torch.compile` (about 1.3x faster at 320x320 on the CPU after
+            a compilation of a few tens of seconds; needs a C++ compiler).
     """
 
     dataset: str
@@ -84,6 +87,7 @@ class TrainConfig:
     precision: str = "bf16"
     variant: str = "reference"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    compile: bool = False
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -287,6 +291,9 @@ def train(
     except ValueError as exc:
         raise InputError(dataset.path, str(exc)) from exc
     device = resolve_device(config.device)
+    if config.compile and device.type == "cpu" and not any(shutil.which(c) for c in ("c++", "g++", "clang++")):
+        raise ConfigError("--compile needs a C++ compiler (c++, g++ or clang++) on the PATH; install one or train "
+                          "without --compile")
     start_epoch = 0
     if resume:
         if not (out / CONFIG_FILE).is_file():
@@ -332,6 +339,8 @@ def train(
         _truncate_metrics(out / METRICS_FILE, start_epoch)
         log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, config.epochs)
     use_bf16 = config.precision == "bf16"
+    # The compiled module shares the parameters; checkpoints and weights are saved from `model` itself.
+    forward = torch.compile(model) if config.compile else model
     n = len(data.rows)
     per_epoch = math.ceil(n / config.batch)
     epoch = start_epoch
@@ -351,7 +360,7 @@ def train(
                 targets = target_maps(u, v, height, width)
                 images = images.to(device, non_blocking=True)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
-                    logits = model(images)
+                    logits = forward(images)
                 terms = losses(logits, targets.to(device), data.labelled[index].to(device), data.led[index].to(device),
                                config.lam)
                 optimizer.zero_grad(set_to_none=True)
