@@ -66,9 +66,7 @@ PROFILES = {
             Row("DUMMY", "dummy", 0.3, None, 1),
             Row("BAS-30", "bas", 0.3, None, 40),
             Row("LED-P-30", "ledp", 0.3, 0.001, 40),
-            Row("LED-P-30 .01", "ledp", 0.3, 0.01, 40),  # the paper's other pretext weights for LED-P-30
-            Row("LED-P-30 .005", "ledp", 0.3, 0.005, 40),
-            Row("LED-P-30 .0005", "ledp", 0.3, 0.0005, 40),
+            Row("LED-P-30 .0005", "ledp", 0.3, 0.0005, 40),  # the paper's second-best weight for LED-P-30
             Row("LEDP0-30", "ledp", 0.3, 0.0, 40),
             Row("UB", "ub", None, None, 40),
         ],

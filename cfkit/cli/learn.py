@@ -27,9 +27,6 @@ def train(
     device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
     precision: str = typer.Option("bf16", "--precision", help="bf16 (autocast) or fp32."),
     variant: str = typer.Option("reference", "--variant", help="Model variant: reference or paper."),
-    compile_step: bool = typer.Option(False, "--compile", help="torch.compile the training step: about 1.3x "
-                                                               "faster at 320x320 on a CPU, after tens of seconds "
-                                                               "of compilation (needs a C++ compiler)."),
     out: Path = typer.Option(None, "--out", help="Run directory to write (must not exist unless --resume)."),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its checkpoint."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the model's parameters and MACs per frame and "
@@ -49,7 +46,7 @@ def train(
         raise ConfigError("--out RUN is required")
     config = TrainConfig(dataset=str(dataset), out=str(out or "dry-run"), strategy=strategy, lam=lam, labeled=labeled,
                          labeled_fraction=labeled_fraction, epochs=epochs, batch=batch, seed=seed, device=device,
-                         precision=precision, variant=variant, compile=compile_step)
+                         precision=precision, variant=variant)
     if dry_run:
         info = describe(config)
         typer.echo(f"model {info['variant']}: {info['parameters']:,} parameters, "

@@ -3,11 +3,17 @@
 - Target map q: a disk of radius 4 px with a soft edge around the target point, at input resolution (whatever
   the image size: the output cells are 8 x 8 input pixels at any size), averaged down to the output grid (so
   an output cell holds the fraction of its pixels the disk covers, up to about 0.8).
-- `L_task` = mean over cells of (sigmoid(q_logits) - q)^2, over the position-labelled samples of the batch,
-  normalised by their count.
-- `L_pretext` = BCE(mean over cells of sigmoid(l_logits), l), over the samples whose LED state is known,
-  normalised by their count (the reference code applied cross-entropy to probabilities; this is the
-  binary cross-entropy of the mean probability the paper describes).
+- `L_task` = mean over cells of (sigmoid(q_logits) - q)^2, summed over the position-labelled samples of the
+  batch.
+- `L_pretext` = BCE(mean over cells of sigmoid(l_logits), l), summed over the samples whose LED state is
+  known (the reference code applied cross-entropy to probabilities; this is the binary cross-entropy of the
+  mean probability the paper describes).
+- Each term is normalised by its own count. The paper normalises by the size of the set the term operates on
+  (`|T_l|`, `|T_l u T_u|`); its mini-batch estimate divides each sum by the count a batch holds on average
+  (batch size times the set's share of the training frames), which `train` passes as `task_count` and
+  `pretext_count`. Dividing by the batch's actual count instead (the default, for a batch on its own) gives a
+  batch with two labelled frames the weight of one with twenty: a noisier task gradient for LED-P, whose
+  batches hold few labelled frames.
 - `L = (1 - lambda) L_task + lambda L_pretext`.
 """
 
@@ -82,6 +88,8 @@ def losses(
     labelled: torch.Tensor,
     led: torch.Tensor,
     lam: float,
+    task_count: float | None = None,
+    pretext_count: float | None = None,
 ) -> LossTerms:
     """The paper's loss on a batch.
 
@@ -91,20 +99,24 @@ def losses(
         labelled: `[B]` bool, the sample's position label may be used (T_l, or everything for UB).
         led: `[B]` LED labels (1 on, 0 off, -1 unknown).
         lam: the pretext weight lambda (0: the task loss alone).
+        task_count: divide the task sum by this (the labelled frames a batch holds on average); default: the
+            batch's own count.
+        pretext_count: the same for the pretext sum (frames with a known LED state).
     """
     logits = logits.float()
     position = torch.sigmoid(logits[:, 0])
     n_labelled = int(labelled.sum())
     if n_labelled:
         per_sample = ((position - targets) ** 2).mean(dim=(1, 2))
-        task = per_sample[labelled].sum() / n_labelled
+        task = per_sample[labelled].sum() / (task_count or n_labelled)
     else:
         task = logits.sum() * 0.0
     known = led >= 0
     n_known = int(known.sum()) if lam > 0 else 0
     if n_known:
         probability = torch.sigmoid(logits[:, 1]).mean(dim=(1, 2)).clamp(1e-6, 1 - 1e-6)
-        pretext = F.binary_cross_entropy(probability[known], led[known].float(), reduction="sum") / n_known
+        pretext = F.binary_cross_entropy(probability[known], led[known].float(), reduction="sum") / (
+            pretext_count or n_known)
     else:
         pretext = logits.sum() * 0.0
     total = (1.0 - lam) * task + lam * pretext

@@ -24,7 +24,6 @@ import json
 import logging
 import math
 import os
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -69,8 +68,6 @@ class TrainConfig:
         precision: `bf16` (autocast) or `fp32`.
         variant: model variant (`reference` or `paper`).
         augment: augmentation settings.
-        compile: compile the training step with `torch.compile` (about 1.3x faster at 320x320 on the CPU after
-            a compilation of a few tens of seconds; needs a C++ compiler).
     """
 
     dataset: str
@@ -87,7 +84,6 @@ class TrainConfig:
     precision: str = "bf16"
     variant: str = "reference"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    compile: bool = False
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -291,9 +287,6 @@ def train(
     except ValueError as exc:
         raise InputError(dataset.path, str(exc)) from exc
     device = resolve_device(config.device)
-    if config.compile and device.type == "cpu" and not any(shutil.which(c) for c in ("c++", "g++", "clang++")):
-        raise ConfigError("--compile needs a C++ compiler (c++, g++ or clang++) on the PATH; install one or train "
-                          "without --compile")
     start_epoch = 0
     if resume:
         if not (out / CONFIG_FILE).is_file():
@@ -339,10 +332,11 @@ def train(
         _truncate_metrics(out / METRICS_FILE, start_epoch)
         log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, config.epochs)
     use_bf16 = config.precision == "bf16"
-    # The compiled module shares the parameters; checkpoints and weights are saved from `model` itself.
-    forward = torch.compile(model) if config.compile else model
     n = len(data.rows)
     per_epoch = math.ceil(n / config.batch)
+    # The paper normalises each loss term by the size of its set; per batch, by the count a batch holds on average.
+    labelled_share = float(data.labelled.float().mean())
+    led_known_share = float((data.led >= 0).float().mean())
     epoch = start_epoch
     try:
         for epoch in range(start_epoch, config.epochs):
@@ -360,9 +354,10 @@ def train(
                 targets = target_maps(u, v, height, width)
                 images = images.to(device, non_blocking=True)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
-                    logits = forward(images)
+                    logits = model(images)
                 terms = losses(logits, targets.to(device), data.labelled[index].to(device), data.led[index].to(device),
-                               config.lam)
+                               config.lam, task_count=len(index) * labelled_share,
+                               pretext_count=len(index) * led_known_share)
                 optimizer.zero_grad(set_to_none=True)
                 terms.total.backward()
                 optimizer.step()

@@ -32,6 +32,9 @@ def test_loss_terms_on_a_crafted_batch():
     # pretext: sample 0 predicts p = 1e-6 for an "on" (clamped), sample 1 predicts 1 -> 0; sample 2 unknown
     assert terms.led_known == 2 and terms.pretext == pytest.approx(-math.log(1e-6) / 2, rel=1e-3)
     assert float(terms.total) == pytest.approx(0.75 * 0.125 + 0.25 * terms.pretext, rel=1e-5)
+    # the paper's normalisation: the sums over the batch divided by the counts a batch holds on average
+    paper = losses(logits, targets, labelled, led, lam=0.25, task_count=4.0, pretext_count=3.0)
+    assert paper.task == pytest.approx(0.25 / 4.0) and paper.pretext == pytest.approx(-math.log(1e-6) / 3, rel=1e-3)
     bas = losses(logits, targets, labelled, led, lam=0.0)
     assert bas.pretext == 0.0 and bas.led_known == 0 and float(bas.total) == pytest.approx(0.125)
 

@@ -153,19 +153,3 @@ def test_cli_train_dry_run_eval_and_errors(capsys, tiny_dataset, tmp_path, train
             continue
         code, _, err = run(capsys, *args)
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (args, err)
-
-
-def test_compiled_training_is_the_same_training(tiny_dataset, tmp_path, monkeypatch):
-    eager = train(config(tiny_dataset, tmp_path / "eager", strategy="ledp", epochs=2, precision="fp32"))
-    compiled = train(config(tiny_dataset, tmp_path / "compiled", strategy="ledp", epochs=2, precision="fp32",
-                            compile=True))
-    a = torch.load(eager / "model.pt", weights_only=True)
-    b = torch.load(compiled / "model.pt", weights_only=True)
-    assert set(a) == set(b)  # saved from the module itself: no `_orig_mod.` prefixes
-    losses_of = [[json.loads(x)["loss"] for x in (run / "metrics.jsonl").read_text().splitlines()]
-                 for run in (eager, compiled)]
-    assert losses_of[1] == pytest.approx(losses_of[0], rel=0.02)  # same batches and draws; fused kernels' rounding
-    assert json.loads((compiled / "config.json").read_text())["train"]["compile"] is True
-    monkeypatch.setattr(shutil, "which", lambda name: None)
-    with pytest.raises(ConfigError, match="needs a C"):
-        train(config(tiny_dataset, tmp_path / "no-compiler", compile=True))
