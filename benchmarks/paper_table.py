@@ -56,8 +56,8 @@ class Row:
 # more per epoch than BAS-30). `sim-mini` is the paper's protocol, every strategy the same number of epochs,
 # shortened from 200 to 40 to fit an hour on the CPU. `sim-mini-bas200` gives BAS-30 the paper's full 200
 # epochs (about the compute of 20 LED-P epochs): the comparison at equal compute rather than equal epochs.
-# Both have the control row LEDP0-30: LED-P-30's batches (T_l and T_u) and steps with the pretext weight at 0,
-# which tells the pretext's effect apart from that of LED-P's longer epochs.
+# Every profile has a control row (LEDP0-30, LEDP0-10): LED-P's batches (T_l and T_u) and steps with the pretext
+# weight at 0, which tells the pretext's effect apart from that of LED-P's longer epochs.
 SIM_MINI = ROOT / "datasets" / "sim-mini.yaml"
 PROFILES = {
     "sim-mini": {
