@@ -24,7 +24,7 @@ from cfkit.dataset.build import build_dataset
 from cfkit.dataset.recipe import load_recipe
 from cfkit.learn.evaluate import evaluate
 from cfkit.learn.metrics import confidence_interval_95, mann_whitney_greater, relative_improvement
-from cfkit.learn.train import TrainConfig, train
+from cfkit.learn.train import TrainConfig, stalled, train
 from cfkit.sim.generate import GenerateConfig, generate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -131,7 +131,12 @@ def run_row(row: Row, seed: int, dataset: Path, work: Path) -> dict:
         print(f"  trained {row.name} seed {seed} in {time.perf_counter() - started:.0f} s", flush=True)
     if not (out / "eval.json").is_file():
         evaluate(out, dataset)
-    return json.loads((out / "eval.json").read_text())
+    result = json.loads((out / "eval.json").read_text())
+    if (out / "metrics.jsonl").is_file():
+        lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+        run_config = TrainConfig.from_dict(json.loads((out / "config.json").read_text())["train"])
+        result["stalled"] = stalled(lines, run_config)
+    return result
 
 
 def fmt(values: list[float], percent: bool = True) -> str:
@@ -159,7 +164,7 @@ def main() -> None:
     p30 = {name: [r["p30"] for r in runs] for name, runs in results.items()}
     print(f"\nprofile {args.profile}, {args.seeds} replicas, dataset {dataset}")
     print(f"{'model':15s} {'lambda':>7s} {'rho_u [%]':>13s} {'rho_v [%]':>13s} {'P30 [%]':>13s} {'P+30 [%]':>13s} "
-          f"{'D [px]':>13s} {'AUC [%]':>13s}")
+          f"{'D [px]':>13s} {'AUC [%]':>13s} {'stalled':>8s}")
     summary = {}
     for row in rows:
         runs = results[row.name]
@@ -177,11 +182,13 @@ def main() -> None:
         values = {k: [r[k] for r in runs] for k in FIGURES}
         correlation = ("-", "-") if row.strategy == "dummy" else (fmt(values["rho_u"]), fmt(values["rho_v"]))
         lam = f"{row.lam:g}" if row.strategy == "ledp" else "-"
+        # Runs whose task loss had hardly fallen by the first learning-rate drop (cfkit.learn.train.stalled).
+        stalled_runs = "-" if row.strategy == "dummy" else f"{sum(bool(r.get('stalled')) for r in runs)}/{len(runs)}"
         print(f"{row.name:15s} {lam:>7s} {correlation[0]:>13s} {correlation[1]:>13s} {fmt(values['p30']):>13s} "
               f"{plus:>13s} "
               f"{fmt(values['median_error_px'], percent=False):>13s} "
-              f"{'-' if row.strategy == 'dummy' else fmt(values['led_auc']):>13s}")
-        summary[row.name] = values
+              f"{'-' if row.strategy == 'dummy' else fmt(values['led_auc']):>13s} {stalled_runs:>8s}")
+        summary[row.name] = {**values, "stalled": [r.get("stalled") for r in runs]}
     p_values = {}
     for row in (r for r in rows if r.strategy == "ledp" and r.lam):
         base = row.base

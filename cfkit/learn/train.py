@@ -41,6 +41,10 @@ from cfkit.learn.model import VARIANTS, LedPretextFCN, check_input_size, macs_pe
 from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE
 
 log = logging.getLogger(__name__)
+# On sim-mini (40 epochs, 80 runs of every strategy), at the first learning-rate drop the task loss of runs that go on
+# to learn is 10-70 % below that of epoch 1; in those within 5 % of it the drone is not yet found, and they end at
+# a median P30 about 20 points below the others.
+STUCK_FRACTION = 0.95
 
 STRATEGIES = ("ledp", "bas", "ub", "dummy")
 DEFAULT_LAMBDA = 0.001  # the paper's best for 100 and 300 labels (0.0005 for 1000)
@@ -124,6 +128,11 @@ def learning_rate(config: TrainConfig, epoch: int) -> float:
     """The paper's schedule: divide by 5 at 25, 50 and 75 % of the epochs (epoch counts from 0)."""
     quarter = min(3, math.floor(4 * epoch / config.epochs))
     return config.lr / 5**quarter
+
+
+def first_drop_epoch(config: TrainConfig) -> int | None:
+    """The number of epochs trained at the initial learning rate (None: it never drops)."""
+    return next((e for e in range(1, config.epochs) if learning_rate(config, e) < config.lr), None)
 
 
 def position_prior(height: int, width: int) -> float:
@@ -337,6 +346,7 @@ def train(
     # The paper normalises each loss term by the size of its set; per batch, by the count a batch holds on average.
     labelled_share = float(data.labelled.float().mean())
     led_known_share = float((data.led >= 0).float().mean())
+    first_drop = first_drop_epoch(config)
     epoch = start_epoch
     try:
         for epoch in range(start_epoch, config.epochs):
@@ -376,6 +386,8 @@ def train(
             with open(out / METRICS_FILE, "a") as f:
                 f.write(json.dumps(asdict(report)) + "\n")
             _save_checkpoint(out / CHECKPOINT_FILE, model, optimizer, epoch, generators)
+            if epoch + 1 == first_drop:
+                _warn_if_stalled(out / METRICS_FILE, config, labelled_share * config.batch)
             if on_epoch is not None:
                 on_epoch(report)
     except KeyboardInterrupt as exc:
@@ -386,6 +398,29 @@ def train(
     torch.save(state, tmp)
     os.replace(tmp, out / WEIGHTS_FILE)
     return out
+
+
+def stalled(metrics: list[dict], config: TrainConfig) -> bool | None:
+    """Whether a run had not begun to localise by its first learning-rate drop (None: not there yet).
+
+    `metrics` are the run's `metrics.jsonl` lines; stalled means the task loss at the drop is still within
+    5 % of epoch 1's.
+    """
+    drop = first_drop_epoch(config)
+    if drop is None or len(metrics) < drop:
+        return None
+    return metrics[drop - 1]["loss_task"] > STUCK_FRACTION * metrics[0]["loss_task"]
+
+
+def _warn_if_stalled(metrics_path: Path, config: TrainConfig, labelled_per_batch: float) -> None:
+    lines = [json.loads(line) for line in metrics_path.read_text().splitlines()]
+    if stalled(lines, config):
+        first, now = lines[0]["loss_task"], lines[-1]["loss_task"]
+        log.warning("epoch %d: the task loss (%.2e) is still within %.0f %% of epoch 1's (%.2e): this run has not "
+                    "begun to localise the drone. With few position labels per batch (%.1f of %d here) some seeds "
+                    "stay on this plateau until the learning rate drops and end well below the others; another "
+                    "--seed usually learns.", lines[-1]["epoch"], now, 100 * (1 - STUCK_FRACTION), first,
+                    labelled_per_batch, config.batch)
 
 
 def _truncate_metrics(path: Path, epochs_done: int) -> None:

@@ -153,3 +153,19 @@ def test_cli_train_dry_run_eval_and_errors(capsys, tiny_dataset, tmp_path, train
             continue
         code, _, err = run(capsys, *args)
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (args, err)
+
+
+def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, tmp_path, caplog):
+    from cfkit.learn.train import stalled
+
+    # With a vanishing learning rate the loss stays where it started: warned once, at the first drop (epoch 2 of 8).
+    frozen = config(tiny_dataset, tmp_path / "frozen", strategy="bas", epochs=8, lr=1e-9)
+    with caplog.at_level("WARNING", logger="cfkit.learn.train"):
+        train(frozen)
+    stuck = [r.getMessage() for r in caplog.records if "has not begun to localise" in r.getMessage()]
+    assert len(stuck) == 1 and stuck[0].startswith("epoch 2:")
+    lines = [json.loads(line) for line in (tmp_path / "frozen" / "metrics.jsonl").read_text().splitlines()]
+    assert stalled(lines, frozen) is True and stalled(lines[:1], frozen) is None
+    # The fixture's BAS run, which learns, had not stalled at its first drop (epoch 15 of 60).
+    lines = [json.loads(line) for line in (trained["bas"] / "metrics.jsonl").read_text().splitlines()]
+    assert stalled(lines, config(tiny_dataset, "unused", strategy="bas", epochs=60)) is False
