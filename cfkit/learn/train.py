@@ -41,9 +41,8 @@ from cfkit.learn.model import VARIANTS, LedPretextFCN, check_input_size, macs_pe
 from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE
 
 log = logging.getLogger(__name__)
-# On sim-mini (40 epochs, 80 runs of every strategy), at the first learning-rate drop the task loss of runs that go on
-# to learn is 10-70 % below that of epoch 1; in those within 5 % of it the drone is not yet found, and they end at
-# a median P30 about 20 points below the others.
+# On sim-mini (75 runs of 20-200 epochs), runs whose task loss at the first learning-rate drop was still within 5 %
+# of epoch 1's ended at a median P30 of 42 % (LED-P's batches) and 32 % (BAS), the others at 62 % and 64 %.
 STUCK_FRACTION = 0.95
 
 STRATEGIES = ("ledp", "bas", "ub", "dummy")
@@ -417,10 +416,10 @@ def _warn_if_stalled(metrics_path: Path, config: TrainConfig, labelled_per_batch
     if stalled(lines, config):
         first, now = lines[0]["loss_task"], lines[-1]["loss_task"]
         log.warning("epoch %d: the task loss (%.2e) is still within %.0f %% of epoch 1's (%.2e): this run has not "
-                    "begun to localise the drone. With few position labels per batch (%.1f of %d here) some seeds "
-                    "stay on this plateau until the learning rate drops and end well below the others; another "
-                    "--seed usually learns.", lines[-1]["epoch"], now, 100 * (1 - STUCK_FRACTION), first,
-                    labelled_per_batch, config.batch)
+                    "begun to localise the drone yet. With few position labels per batch (%.1f of %d here) some seeds "
+                    "stay on this plateau until the learning rate drops; on sim-mini such runs ended about 20 points "
+                    "of P30 below the others. Another --seed may do better.", lines[-1]["epoch"], now,
+                    100 * (1 - STUCK_FRACTION), first, labelled_per_batch, config.batch)
 
 
 def _truncate_metrics(path: Path, epochs_done: int) -> None:
