@@ -41,9 +41,9 @@ from cfkit.learn.model import VARIANTS, LedPretextFCN, check_input_size, macs_pe
 from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE
 
 log = logging.getLogger(__name__)
-# On sim-mini (75 runs of 20-200 epochs), runs whose task loss at the first learning-rate drop was still within 5 %
+# On sim-mini (63 runs of 20-200 epochs), runs whose task loss at the first learning-rate drop was still within 5 %
 # of epoch 1's ended at a median P30 of 42 % (LED-P's batches) and 32 % (BAS), the others at 62 % and 64 %.
-STUCK_FRACTION = 0.95
+STALL_FRACTION = 0.95
 
 STRATEGIES = ("ledp", "bas", "ub", "dummy")
 DEFAULT_LAMBDA = 0.001  # the paper's best for 100 and 300 labels (0.0005 for 1000)
@@ -408,7 +408,7 @@ def stalled(metrics: list[dict], config: TrainConfig) -> bool | None:
     drop = first_drop_epoch(config)
     if drop is None or len(metrics) < drop:
         return None
-    return metrics[drop - 1]["loss_task"] > STUCK_FRACTION * metrics[0]["loss_task"]
+    return metrics[drop - 1]["loss_task"] > STALL_FRACTION * metrics[0]["loss_task"]
 
 
 def _warn_if_stalled(metrics_path: Path, config: TrainConfig, labelled_per_batch: float) -> None:
@@ -419,7 +419,7 @@ def _warn_if_stalled(metrics_path: Path, config: TrainConfig, labelled_per_batch
                     "begun to localise the drone yet. With few position labels per batch (%.1f of %d here) some seeds "
                     "stay on this plateau until the learning rate drops; on sim-mini such runs ended about 20 points "
                     "of P30 below the others. Another --seed may do better.", lines[-1]["epoch"], now,
-                    100 * (1 - STUCK_FRACTION), first, labelled_per_batch, config.batch)
+                    100 * (1 - STALL_FRACTION), first, labelled_per_batch, config.batch)
 
 
 def _truncate_metrics(path: Path, epochs_done: int) -> None:
