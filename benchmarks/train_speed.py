@@ -7,7 +7,9 @@ default allocator halves both):
 - baseline: a plain eager fp32 loop that augments sample by sample on the CPU, as the public reference code
   does (a `torch.utils.data.Dataset` whose `__getitem__` reads one frame, casts it to float64, flips, rotates
   and shifts it with OpenCV and draws its target map at input resolution; a `DataLoader` batches 64);
-- cfkit: `cfkit train` itself (bf16 autocast, whole-batch augmentation, target maps from a table).
+- cfkit: `cfkit train` itself (bf16 autocast, whole-batch augmentation, target maps from a table), eager and
+  with `--compile` (`torch.compile` of the training step; the samples/s are the second epoch's, so the one-off
+  compilation in the first is left out and printed apart).
 
 It prints samples/s of each (median over repeats, alternating the two), their ratio (target: at least 4x),
 the fraction of this CPU's measured matmul peak that cfkit's training reaches, and inference frames/s at
@@ -94,11 +96,13 @@ def baseline_samples_per_s(dataset_dir: Path, seconds: float) -> float:
                 return done / (time.perf_counter() - started)
 
 
-def cfkit_samples_per_s(dataset_dir: Path, work: Path, repeat: int) -> float:
-    out = work / f"cfkit-{repeat}"
-    train(TrainConfig(dataset=str(dataset_dir), out=str(out), strategy="ub", epochs=2, seed=repeat))
+def cfkit_samples_per_s(dataset_dir: Path, work: Path, repeat: int, compile_step: bool) -> tuple[float, float]:
+    """Samples/s of `cfkit train`'s second epoch (allocations warm, compiled) and how much longer the first took."""
+    out = work / f"cfkit-{repeat}-{'compiled' if compile_step else 'eager'}"
+    train(TrainConfig(dataset=str(dataset_dir), out=str(out), strategy="ub", epochs=2, seed=repeat,
+                      compile=compile_step))
     epochs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    return float(epochs[-1]["samples_per_s"])  # the second epoch: allocations warm
+    return float(epochs[-1]["samples_per_s"]), float(epochs[0]["seconds"] - epochs[-1]["seconds"])
 
 
 def matmul_peak_gflops(dtype: torch.dtype) -> float:
@@ -138,16 +142,22 @@ def main() -> None:
         generate(GenerateConfig(out=work / "rec", sequences=sequences, fps=10.0,
                                 duration_s=math.ceil(args.frames * 2 / sequences / 10.0), workers=2))
         dataset = build_dataset([work / "rec"], SplitConfig(labeled=64, test_fraction=0.5), work / "ds").path
-        baseline, ours = [], []
+        baseline, ours, compiled, compile_s = [], [], [], []
         for repeat in range(args.repeats):  # alternate: the machine's load drifts
             baseline.append(baseline_samples_per_s(dataset, args.seconds))
-            ours.append(cfkit_samples_per_s(dataset, work, repeat))
-            print(f"repeat {repeat + 1}: baseline {baseline[-1]:.1f}, cfkit {ours[-1]:.1f} samples/s", flush=True)
-    b, c = float(np.median(baseline)), float(np.median(ours))
+            ours.append(cfkit_samples_per_s(dataset, work, repeat, compile_step=False)[0])
+            rate, extra = cfkit_samples_per_s(dataset, work, repeat, compile_step=True)
+            compiled.append(rate)
+            compile_s.append(extra)
+            print(f"repeat {repeat + 1}: baseline {baseline[-1]:.1f}, cfkit {ours[-1]:.1f}, cfkit --compile "
+                  f"{compiled[-1]:.1f} samples/s (its first epoch {extra:+.0f} s)", flush=True)
+    b, c, cc = float(np.median(baseline)), float(np.median(ours)), float(np.median(compiled))
     flops_per_sample = 3 * 2 * macs_per_frame("reference", 320, 320)  # forward + backward ~ 3x the forward
     peak_bf16, peak_fp32 = matmul_peak_gflops(torch.bfloat16), matmul_peak_gflops(torch.float32)
     print(f"training at 320x320, batch 64: baseline (eager fp32, per-sample augmentation) {b:.1f} samples/s, "
-          f"cfkit train {c:.1f} samples/s: {c / b:.2f}x (target 4x)")
+          f"cfkit train {c:.1f} samples/s: {c / b:.2f}x; cfkit train --compile {cc:.1f} samples/s: {cc / b:.2f}x "
+          f"(target 4x); the compiled runs' first epochs took up to {max(compile_s):.0f} s longer (compilation; "
+          f"a few s where inductor's on-disk cache already holds the graph)")
     print(f"matmul peak of this CPU: bf16 {peak_bf16:.0f} GFLOP/s, fp32 {peak_fp32:.0f} GFLOP/s; cfkit's training "
           f"reaches {c * flops_per_sample / 1e9:.1f} GFLOP/s = {c * flops_per_sample / 1e9 / peak_bf16:.1%} of the "
           f"bf16 peak")

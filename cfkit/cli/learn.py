@@ -27,6 +27,10 @@ def train(
     device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
     precision: str = typer.Option("bf16", "--precision", help="bf16 (autocast) or fp32."),
     variant: str = typer.Option("reference", "--variant", help="Model variant: reference or paper."),
+    compile_model: bool = typer.Option(
+        False, "--compile", help="torch.compile the training step: about 1.2x faster on a 2-core CPU, after a one-off "
+                                 "compilation of 20-40 s (a few s once cached); needs a C++ compiler (without one: a "
+                                 "warning, then eager)."),
     out: Path = typer.Option(None, "--out", help="Run directory to write (must not exist unless --resume)."),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its checkpoint."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the model's parameters and MACs per frame and "
@@ -46,7 +50,7 @@ def train(
         raise ConfigError("--out RUN is required")
     config = TrainConfig(dataset=str(dataset), out=str(out or "dry-run"), strategy=strategy, lam=lam, labeled=labeled,
                          labeled_fraction=labeled_fraction, epochs=epochs, batch=batch, seed=seed, device=device,
-                         precision=precision, variant=variant)
+                         precision=precision, variant=variant, compile=compile_model)
     if dry_run:
         info = describe(config)
         typer.echo(f"model {info['variant']}: {info['parameters']:,} parameters, "

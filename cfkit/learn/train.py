@@ -13,7 +13,7 @@ the same 30 %); the frames of `T_l` left out are not used at all, as in the pape
 Adam, learning rate 1e-2 divided by 5 at 25, 50 and 75 % of the epochs (the paper's 200 epochs: 1e-2 to 8e-5).
 An epoch is one pass over the strategy's training frames. On the CPU, bf16 autocast roughly doubles the
 speed (channels-last memory, measured, makes this small single-channel network slower, so it is not
-used); see `benchmarks/train_speed.py`.
+used), and `compile` (`CompiledForward`) adds about a fifth; see `benchmarks/train_speed.py`.
 """
 
 from __future__ import annotations
@@ -71,6 +71,8 @@ class TrainConfig:
         precision: `bf16` (autocast) or `fp32`.
         variant: model variant (`reference` or `paper`).
         augment: augmentation settings.
+        compile: run the full batches' forward and backward through `torch.compile` (falls back to eager, with a
+            warning, where that fails, e.g. without a C++ compiler); like `device`, it may change on `--resume`.
     """
 
     dataset: str
@@ -87,6 +89,7 @@ class TrainConfig:
     precision: str = "bf16"
     variant: str = "reference"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    compile: bool = False
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -300,7 +303,7 @@ def train(
         if not (out / CONFIG_FILE).is_file():
             raise InputError(out, "nothing to resume: not a run directory")
         saved = TrainConfig.from_dict(json.loads((out / CONFIG_FILE).read_text())["train"])
-        if replace(saved, device=config.device) != replace(config, device=config.device):
+        if replace(saved, device=config.device, compile=config.compile) != config:
             raise ConfigError(f"--resume with other options than {out}/{CONFIG_FILE}; drop the changed options")
     elif out.exists():
         raise OutputExists(out, "use another --out, or --resume to continue it")
@@ -327,6 +330,7 @@ def train(
     model.init_position_prior(position_prior(height, width))
     model = model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    forward = CompiledForward(model, config.batch) if config.compile else model
     augmenter = BatchAugmenter(height, width, config.augment, seed=config.seed)
     batches = torch.Generator().manual_seed(config.seed + 7)
     generators = {"augment": augmenter.generator, "batches": batches}
@@ -363,7 +367,7 @@ def train(
                 targets = target_maps(u, v, height, width)
                 images = images.to(device, non_blocking=True)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
-                    logits = model(images)
+                    logits = forward(images)
                 terms = losses(logits, targets.to(device), data.labelled[index].to(device), data.led[index].to(device),
                                config.lam, task_count=len(index) * labelled_share,
                                pretext_count=len(index) * led_known_share)
@@ -397,6 +401,35 @@ def train(
     torch.save(state, tmp)
     os.replace(tmp, out / WEIGHTS_FILE)
     return out
+
+
+class CompiledForward:
+    """The model's forward pass through `torch.compile` for full batches, eager for the rest.
+
+    One fixed shape keeps it to a single compilation (the epoch's last, smaller batch would trigger a second,
+    dynamic-shape one). The compiled module shares the model's parameters and buffers. If the first compiled
+    call fails (no working C++ compiler, an unsupported platform) the run goes on in eager mode.
+    """
+
+    def __init__(self, model: torch.nn.Module, batch: int):
+        self.model, self.batch = model, batch
+        self.compiled: Callable | None = torch.compile(model, dynamic=False)
+        self.proven = False
+
+    def __call__(self, images: torch.Tensor) -> torch.Tensor:
+        if self.compiled is None or len(images) != self.batch:
+            return self.model(images)
+        if self.proven:
+            return self.compiled(images)
+        try:
+            logits = self.compiled(images)
+        except Exception as exc:  # any compiler failure: the eager model computes the same
+            log.warning("torch.compile failed (%s: %s); training in eager mode", type(exc).__name__,
+                        str(exc).splitlines()[0] if str(exc) else "")
+            self.compiled = None
+            return self.model(images)
+        self.proven = True
+        return logits
 
 
 def stalled(metrics: list[dict], config: TrainConfig) -> bool | None:

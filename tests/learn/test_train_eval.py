@@ -169,3 +169,51 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
     # The fixture's BAS run, which learns, had not stalled at its first drop (epoch 15 of 60).
     lines = [json.loads(line) for line in (trained["bas"] / "metrics.jsonl").read_text().splitlines()]
     assert stalled(lines, config(tiny_dataset, "unused", strategy="bas", epochs=60)) is False
+
+
+def test_compiled_forward_matches_the_eager_model_on_full_batches_only():
+    from cfkit.learn.model import LedPretextFCN
+    from cfkit.learn.train import CompiledForward
+
+    torch.manual_seed(0)
+    model = LedPretextFCN().eval()  # eval: batch norm uses its running statistics, so both calls see the same ones
+    forward = CompiledForward(model, batch=4)
+    images = torch.rand(4, 1, 32, 32)
+    compiled = forward(images)
+    assert forward.proven and forward.compiled is not None
+    torch.testing.assert_close(compiled, model(images), rtol=1e-4, atol=1e-4)
+    model.train()
+    images.requires_grad_(True)
+    for call in (forward, model):
+        (call(images) ** 2).mean().backward()
+        if call is forward:
+            compiled_grads = [p.grad.clone() for p in model.parameters()]
+            model.zero_grad()
+    for a, p in zip(compiled_grads, model.parameters(), strict=True):
+        torch.testing.assert_close(a, p.grad, rtol=1e-3, atol=1e-5)
+    # A smaller batch (an epoch's last) runs eagerly instead of compiling a second, dynamic-shape graph.
+    calls = []
+    forward.compiled = lambda x: calls.append(x) or model(x)
+    forward(torch.rand(3, 1, 32, 32))
+    forward(torch.rand(4, 1, 32, 32))
+    assert [len(x) for x in calls] == [4]
+
+
+def test_a_failing_compiler_falls_back_to_eager_training(tiny_dataset, tmp_path, monkeypatch, caplog):
+    eager = train(config(tiny_dataset, tmp_path / "eager", strategy="bas", epochs=2))
+
+    def no_compiler(model, **_):
+        def call(images):
+            raise RuntimeError("InductorError: C++ compiler not found\nlong trace")
+        return call
+
+    monkeypatch.setattr(torch, "compile", no_compiler)
+    with caplog.at_level("WARNING", logger="cfkit.learn.train"):
+        fallback = train(config(tiny_dataset, tmp_path / "fallback", strategy="bas", epochs=2, compile=True))
+    warned = [r.getMessage() for r in caplog.records if "torch.compile failed" in r.getMessage()]
+    assert warned == ["torch.compile failed (RuntimeError: InductorError: C++ compiler not found); training in "
+                      "eager mode"]
+    a, b = (torch.load(run / "model.pt", weights_only=True) for run in (eager, fallback))
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    assert json.loads((fallback / "config.json").read_text())["train"]["compile"] is True
