@@ -98,6 +98,8 @@ class TrainConfig:
             raise ConfigError(f"unknown model variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
         if self.precision not in ("bf16", "fp32"):
             raise ConfigError(f"--precision must be fp32 or bf16, got {self.precision!r}")
+        if not isinstance(self.compile, bool):
+            raise ConfigError(f"compile must be true or false, got {self.compile!r}")
         if self.device not in ("cpu", "cuda", "auto"):
             raise ConfigError(f"--device must be cpu, cuda or auto, got {self.device!r}")
         if self.labeled is not None and self.labeled_fraction is not None:
