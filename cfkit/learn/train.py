@@ -453,7 +453,8 @@ def _warn_if_stalled(metrics_path: Path, config: TrainConfig, labelled_per_batch
         log.warning("epoch %d: the task loss (%.2e) is still within %.0f %% of epoch 1's (%.2e): this run has not "
                     "begun to localise the drone yet. With few position labels per batch (%.1f of %d here) some seeds "
                     "stay on this plateau until the learning rate drops; on sim-mini such runs ended about 20 points "
-                    "of P30 below the others. Another --seed may do better.", lines[-1]["epoch"], now,
+                    "of P30 below the others. More --epochs (at 96x96 none of 10 such runs stalled at 60; at 160x160 "
+                    "60 were not enough) or another --seed may do better.", lines[-1]["epoch"], now,
                     100 * (1 - STALL_FRACTION), first, labelled_per_batch, config.batch)
 
 
