@@ -7,7 +7,8 @@ error D and the LED AUC, each with its 95 % confidence interval over the replica
 Mann-Whitney U p-value of "LED-P-30 beats BAS-30" in P30. Finished runs are reused, so an interrupted
 benchmark continues.
 
-Run: `python benchmarks/paper_table.py --profile sim-mini --seeds 5 [--work runs/paper-table] [--with-100]`.
+Run: `python benchmarks/paper_table.py --profile sim-mini --seeds 5 [--work runs/paper-table] [--with-100]
+[--compile]` (`--compile` trains through `torch.compile`; runs already in the work directory are reused as they are).
 """
 
 from __future__ import annotations
@@ -117,7 +118,7 @@ def make_dataset(recipe_path: Path, work: Path) -> Path:
     return dataset
 
 
-def run_row(row: Row, seed: int, dataset: Path, work: Path) -> dict:
+def run_row(row: Row, seed: int, dataset: Path, work: Path, compile_step: bool = False) -> dict:
     out = work / "runs" / f"{row.slug}-s{seed}"
     if not ((out / "model.pt").is_file() or (out / "dummy.json").is_file()):
         if out.exists():
@@ -125,7 +126,8 @@ def run_row(row: Row, seed: int, dataset: Path, work: Path) -> dict:
 
             shutil.rmtree(out)
         config = TrainConfig(dataset=str(dataset), out=str(out), strategy=row.strategy, lam=row.lam,
-                             labeled_fraction=row.labeled_fraction, epochs=row.epochs, seed=seed)
+                             labeled_fraction=row.labeled_fraction, epochs=row.epochs, seed=seed,
+                             compile=compile_step)
         started = time.perf_counter()
         train(config)
         print(f"  trained {row.name} seed {seed} in {time.perf_counter() - started:.0f} s", flush=True)
@@ -151,6 +153,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--work", type=Path, default=ROOT / "runs" / "paper-table")
     parser.add_argument("--with-100", action="store_true", help="also BAS-100 and LED-P-100 (all of T_l)")
+    parser.add_argument("--compile", action="store_true", help="train with torch.compile (about 1.27x at 96x96; the "
+                                                               "documented figures were trained eagerly)")
     args = parser.parse_args()
     started = time.perf_counter()
     profile = PROFILES[args.profile]
@@ -160,7 +164,7 @@ def main() -> None:
     results: dict[str, list[dict]] = {row.name: [] for row in rows}
     for seed in range(args.seeds):
         for row in rows:
-            results[row.name].append(run_row(row, seed, dataset, work))
+            results[row.name].append(run_row(row, seed, dataset, work, compile_step=args.compile))
     p30 = {name: [r["p30"] for r in runs] for name, runs in results.items()}
     print(f"\nprofile {args.profile}, {args.seeds} replicas, dataset {dataset}")
     print(f"{'model':15s} {'lambda':>7s} {'rho_u [%]':>13s} {'rho_v [%]':>13s} {'P30 [%]':>13s} {'P+30 [%]':>13s} "
