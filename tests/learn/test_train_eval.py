@@ -217,3 +217,7 @@ def test_a_failing_compiler_falls_back_to_eager_training(tiny_dataset, tmp_path,
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
     assert json.loads((fallback / "config.json").read_text())["train"]["compile"] is True
+    # How a run executes is not what it computes: it may resume with or without --compile, not with other epochs.
+    train(config(tiny_dataset, tmp_path / "fallback", strategy="bas", epochs=2, compile=False), resume=True)
+    with pytest.raises(ConfigError, match="--resume with other options"):
+        train(config(tiny_dataset, tmp_path / "fallback", strategy="bas", epochs=3), resume=True)
