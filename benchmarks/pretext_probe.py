@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 from cfkit.dataset.format import open_dataset
+from cfkit.errors import CfkitError
 from cfkit.learn.augment import BatchAugmenter
 from cfkit.learn.evaluate import evaluate
 from cfkit.learn.losses import losses, target_maps
@@ -112,8 +113,11 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=20, help="epochs of pretext training of the backbone")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        probe(args.dataset, args.epochs, args.seed, Path(tmp))
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            probe(args.dataset, args.epochs, args.seed, Path(tmp))
+    except CfkitError as exc:
+        raise SystemExit(f"pretext_probe: {exc}") from None
 
 
 if __name__ == "__main__":
