@@ -20,7 +20,6 @@ If the pretext is learned and its features localise, (2) beats (3)'s untrained n
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,10 +28,10 @@ import torch
 from cfkit.dataset.format import open_dataset
 from cfkit.errors import CfkitError
 from cfkit.learn.augment import BatchAugmenter
-from cfkit.learn.evaluate import evaluate
+from cfkit.learn.evaluate import metrics_of, model_predictions, split_rows
 from cfkit.learn.losses import losses, target_maps
 from cfkit.learn.model import LedPretextFCN
-from cfkit.learn.train import TrainConfig, TrainingData, learning_rate, position_prior, train, training_data
+from cfkit.learn.train import TrainConfig, TrainingData, learning_rate, position_prior, training_data
 
 
 def fit(model: LedPretextFCN, data: TrainingData, params: list[torch.nn.Parameter], epochs: int, lam: float,
@@ -64,9 +63,10 @@ def fit(model: LedPretextFCN, data: TrainingData, params: list[torch.nn.Paramete
     return pretext
 
 
-def probe(dataset: Path, backbone_epochs: int, seed: int, work: Path) -> None:
+def probe(dataset: Path, backbone_epochs: int, seed: int) -> None:
     ds = open_dataset(dataset)
     size = ds.image_size
+    exposures = ds.manifest.get("exposures", [])
     data = training_data(ds, TrainConfig(dataset=str(dataset), out="-", strategy="ledp", labeled_fraction=0.3,
                                          seed=seed))
     every = torch.arange(len(data.images))
@@ -94,13 +94,8 @@ def probe(dataset: Path, backbone_epochs: int, seed: int, work: Path) -> None:
         for p in model.parameters():
             p.requires_grad_(p is head.weight or p is head.bias)
         fit(model, data, list(head.parameters()), 40, 0.0, labelled, size, seed)
-        # evaluate() reads a run directory: a one-epoch BAS run whose weights are replaced by the probe's.
-        run = work / name
-        train(TrainConfig(dataset=str(dataset), out=str(run), strategy="bas", labeled_fraction=0.3, epochs=1,
-                          seed=seed))
-        torch.save({k: v.detach().contiguous() for k, v in model.state_dict().items()}, run / "model.pt")
-        on_u = evaluate(run, ds, split="T_u")
-        on_q = evaluate(run, ds)
+        on_u, on_q = (metrics_of(model_predictions(model, ds, split_rows(ds, split)), size[1], exposures)
+                      for split in ("T_u", "test"))
         subsets = on_q["subsets"]
         print(f"{name:9s} backbone + linear probe: P30 on Q {on_q['p30']:.1%} (LED on {subsets['led_on']['p30']:.1%}, "
               f"off {subsets['led_off']['p30']:.1%}); LED AUC T_u {on_u['led_auc']:.1%}, Q {on_q['led_auc']:.1%} "
@@ -114,8 +109,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            probe(args.dataset, args.epochs, args.seed, Path(tmp))
+        probe(args.dataset, args.epochs, args.seed)
     except CfkitError as exc:
         raise SystemExit(f"pretext_probe: {exc}") from None
 

@@ -56,6 +56,53 @@ def metrics_of(predictions: dict[str, np.ndarray], width: int, exposures: list[s
     return result
 
 
+def split_name(split: str) -> str:
+    """The dataset's name of a split given as `test`, `Q`, `T_l` or `T_u`; ConfigError otherwise."""
+    if split not in SPLIT_ALIASES:
+        raise ConfigError(f"unknown split {split!r}; choose from test, Q, T_l, T_u")
+    return SPLIT_ALIASES[split]
+
+
+def _check_decoder(decode: str) -> None:
+    if decode not in DECODERS:
+        raise ConfigError(f"unknown decoder {decode!r}; choose from {', '.join(DECODERS)}")
+
+
+def split_rows(dataset: DatasetDir, split: str) -> np.ndarray:
+    """The dataset rows of a split (`test`/`Q`, `T_l`, `T_u`).
+
+    Raises:
+        ConfigError: unknown split.
+        InputError: the split is empty.
+    """
+    rows = dataset.indices(split_name(split))
+    if len(rows) == 0:
+        raise InputError(dataset.path, f"split {split} is empty")
+    return rows
+
+
+def prediction_table(dataset: DatasetDir, rows: np.ndarray, u_hat: np.ndarray, v_hat: np.ndarray,
+                     led_prob: np.ndarray) -> dict[str, np.ndarray]:
+    """predictions.npz's table: the labels of `rows` beside the predictions for them."""
+    labels = dataset.labels
+    return {
+        "u": labels["u"][rows].astype(np.float64), "v": labels["v"][rows].astype(np.float64),
+        "u_hat": np.asarray(u_hat, np.float64), "v_hat": np.asarray(v_hat, np.float64),
+        "led": labels["led"][rows], "led_prob": np.asarray(led_prob, np.float64),
+        "visible": labels["visible"][rows], "exposure": labels["exposure"][rows],
+        "sequence": labels["sequence"][rows], "index": rows,
+    }
+
+
+def model_predictions(model: torch.nn.Module, dataset: DatasetDir, rows: np.ndarray,
+                      decode: str = "argmax") -> dict[str, np.ndarray]:
+    """The prediction table of a network (in eval mode, on the CPU) for `rows` of a dataset."""
+    _check_decoder(decode)
+    position, led_logits = predict(model, dataset.images[rows])
+    u_hat, v_hat = decode_argmax(position) if decode == "argmax" else decode_barycenter(sigmoid(position))
+    return prediction_table(dataset, rows, u_hat, v_hat, led_probability(led_logits))
+
+
 def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str = "test",
              decode: str = "argmax") -> dict:
     """Evaluate a run on a split; writes eval.json and predictions.npz into the run directory.
@@ -65,10 +112,8 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
         ConfigError: unknown split or decoder.
     """
     run_dir = Path(run_dir)
-    if split not in SPLIT_ALIASES:
-        raise ConfigError(f"unknown split {split!r}; choose from test, Q, T_l, T_u")
-    if decode not in DECODERS:
-        raise ConfigError(f"unknown decoder {decode!r}; choose from {', '.join(DECODERS)}")
+    name = split_name(split)
+    _check_decoder(decode)
     if not (run_dir / CONFIG_FILE).is_file():
         raise InputError(run_dir, f"not a run directory: it has no {CONFIG_FILE}")
     config = json.loads((run_dir / CONFIG_FILE).read_text())
@@ -77,34 +122,17 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
     if list(config["image_size"]) != [height, width]:
         raise InputError(dataset.path, f"has {width}x{height} frames but the run was trained on "
                                        f"{config['image_size'][1]}x{config['image_size'][0]}")
-    rows = dataset.indices(SPLIT_ALIASES[split])
-    if len(rows) == 0:
-        raise InputError(dataset.path, f"split {split} is empty")
-    labels = dataset.labels
+    rows = split_rows(dataset, split)
     if config["strategy"] == "dummy":
         mean = json.loads((run_dir / "dummy.json").read_text())
-        u_hat, v_hat = np.full(len(rows), mean["u"]), np.full(len(rows), mean["v"])
-        led_prob = np.full(len(rows), 0.5)
+        predictions = prediction_table(dataset, rows, np.full(len(rows), mean["u"]), np.full(len(rows), mean["v"]),
+                                       np.full(len(rows), 0.5))
     else:
-        model = load_trained(run_dir).model
-        position, led_logits = predict(model, dataset.images[rows])
-        if decode == "argmax":
-            u_hat, v_hat = decode_argmax(position)
-        else:
-            u_hat, v_hat = decode_barycenter(sigmoid(position))
-        led_prob = led_probability(led_logits)
-    predictions = {
-        "u": labels["u"][rows].astype(np.float64), "v": labels["v"][rows].astype(np.float64),
-        "u_hat": np.asarray(u_hat, np.float64), "v_hat": np.asarray(v_hat, np.float64),
-        "led": labels["led"][rows], "led_prob": np.asarray(led_prob, np.float64),
-        "visible": labels["visible"][rows], "exposure": labels["exposure"][rows],
-        "sequence": labels["sequence"][rows], "index": rows,
-    }
+        predictions = model_predictions(load_trained(run_dir).model, dataset, rows, decode)
     result = metrics_of(predictions, width, dataset.manifest.get("exposures", []))
-    result.update({"split": SPLIT_ALIASES[split], "decode": decode, "strategy": config["strategy"],
+    result.update({"split": name, "decode": decode, "strategy": config["strategy"],
                    "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256})
-    name = "eval.json" if SPLIT_ALIASES[split] == "Q" else f"eval-{SPLIT_ALIASES[split]}.json"
-    (run_dir / name).write_text(json.dumps(result, indent=2))
-    np.savez(run_dir / ("predictions.npz" if name == "eval.json" else f"predictions-{SPLIT_ALIASES[split]}.npz"),
-             **predictions)
+    suffix = "" if name == "Q" else f"-{name}"
+    (run_dir / f"eval{suffix}.json").write_text(json.dumps(result, indent=2))
+    np.savez(run_dir / f"predictions{suffix}.npz", **predictions)
     return result
