@@ -15,6 +15,19 @@ class CfkitError(Exception):
 
     exit_code = 1
 
+    def __reduce__(self):
+        # Pickle by message and attributes, whatever the subclass's __init__ takes, so that an error raised in a
+        # worker process (multiprocessing) reaches the parent as itself; the default pickling calls
+        # __init__(message) and fails for InputError and the others.
+        return _restore_error, (type(self), str(self), self.__dict__)
+
+
+def _restore_error(cls: type[CfkitError], message: str, state: dict) -> CfkitError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(state)
+    return error
+
 
 class ConfigError(CfkitError):
     """An option, a recipe or a configuration value is invalid."""

@@ -1,0 +1,52 @@
+"""cfkit's errors survive pickling, as they must to cross from a worker process to its parent."""
+
+import pickle
+from concurrent.futures import ProcessPoolExecutor
+
+import pytest
+
+from cfkit.errors import (
+    CfkitError,
+    ConfigError,
+    DroneRefused,
+    FlightAborted,
+    InputError,
+    Interrupted,
+    LinkLost,
+    LinkTimeout,
+    OutputError,
+    OutputExists,
+)
+
+ERRORS = [
+    ConfigError("--epochs must be positive"),
+    InputError("data/x", "manifest.json is missing"),
+    OutputExists("runs/a"),
+    OutputError("runs/a", "No space left on device"),
+    Interrupted("stopped during epoch 3"),
+    LinkTimeout("the observer", "radio://0/80/2M", 2.0, "is it on?"),
+    LinkLost("the target", "udp://127.0.0.1:19850", "no answer"),
+    DroneRefused("the observer", "radio://0/80/2M", "take off", "locked"),
+    FlightAborted("link lost", "observer", "landed"),
+]
+
+
+@pytest.mark.parametrize("error", ERRORS, ids=lambda e: type(e).__name__)
+def test_an_error_pickles_as_itself(error: CfkitError) -> None:
+    copy = pickle.loads(pickle.dumps(error))
+    assert type(copy) is type(error)
+    assert str(copy) == str(error)
+    assert copy.__dict__ == error.__dict__
+    assert copy.exit_code == error.exit_code
+
+
+def _missing_manifest(path: str) -> None:
+    raise InputError(path, "manifest.json is missing")
+
+
+def test_an_error_in_a_worker_process_reaches_the_parent() -> None:
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        future = pool.submit(_missing_manifest, "data/x")
+        with pytest.raises(InputError, match=r"^data/x: manifest.json is missing$") as caught:
+            future.result(timeout=60)
+    assert caught.value.problem == "manifest.json is missing"
