@@ -90,7 +90,7 @@ def learn(out: Path, seed: int) -> Path:
     try:
         for strategy, labeled, epochs in DEMO_RUNS:
             train(dataset=data, strategy=strategy, lam=None, labeled=labeled, labeled_fraction=None, epochs=epochs,
-                  batch=64, seed=seed, device="cpu", precision="bf16", variant="reference", compile_model=False,
+                  batch=64, seed=seed, device="cpu", precision="auto", variant="reference", compile_model=False,
                   out=runs / strategy, resume=False, dry_run=False)
             evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
     finally:

@@ -25,12 +25,15 @@ def train(
     batch: int = typer.Option(64, "--batch", help="Mini-batch size."),
     seed: int = typer.Option(0, "--seed", help="Seed of subsample, initialisation, batches, augmentation."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
-    precision: str = typer.Option("bf16", "--precision", help="bf16 (autocast) or fp32."),
+    precision: str = typer.Option(
+        "auto", "--precision", help="auto (bf16 where the CPU or GPU computes it natively: AMX or AVX512-BF16, "
+                                    "about 2x faster; fp32 elsewhere, where bf16 is emulated and 5-7x slower), bf16 "
+                                    "or fp32."),
     variant: str = typer.Option("reference", "--variant", help="Model variant: reference or paper."),
     compile_model: bool = typer.Option(
-        False, "--compile", help="torch.compile the training step: about 1.2x faster on a 2-core CPU, after a one-off "
-                                 "compilation of 20-40 s (a few s once cached); needs a C++ compiler (without one: a "
-                                 "warning, then eager)."),
+        False, "--compile", help="torch.compile the training step: 1.2-1.5x faster at 320x320 on a 2-core CPU, after a "
+                                 "one-off compilation of 10-40 s (a few s once cached); needs a C++ compiler (without "
+                                 "one: a warning, then eager)."),
     out: Path = typer.Option(None, "--out", help="Run directory to write (must not exist unless --resume)."),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its checkpoint."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the model's parameters and MACs per frame and "
@@ -59,6 +62,8 @@ def train(
         typer.echo(f"{strategy}: {info['training_frames']} training frames ({info['labelled_frames']} position-"
                    f"labelled), {info['batches_per_epoch']} batches x {info['epochs']} epochs, "
                    f"lambda {info['lambda']}, learning rates {', '.join(f'{lr:g}' for lr in info['learning_rates'])}")
+        typer.echo(f"on {info['device']} in {info['precision']}"
+                   + (" (auto: bf16 where the hardware computes it natively)" if precision == "auto" else ""))
         return
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 

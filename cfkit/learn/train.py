@@ -11,9 +11,13 @@ Strategies (`STRATEGIES`):
 the same 30 %); the frames of `T_l` left out are not used at all, as in the paper's "30% T_l u T_u".
 
 Adam, learning rate 1e-2 divided by 5 at 25, 50 and 75 % of the epochs (the paper's 200 epochs: 1e-2 to 8e-5).
-An epoch is one pass over the strategy's training frames. On the CPU, bf16 autocast roughly doubles the
-speed (channels-last memory, measured, makes this small single-channel network slower, so it is not
-used), and `compile` (`CompiledForward`) adds about a fifth; see `benchmarks/train_speed.py`.
+An epoch is one pass over the strategy's training frames. On a CPU with native bf16 (AMX or AVX512-BF16),
+bf16 autocast roughly doubles the speed; on one without (AVX2 only) it is emulated and several times slower
+than fp32, so precision `auto` (`resolve_precision`) picks bf16 only where the hardware has it. Channels-last
+memory (`channels_last`) is used for fp32 on the CPU when training on one thread (as the demo and the tests
+do), where it measured 1.45x faster at 320x320 and 1.5x at 96x96 on an AVX2 CPU; on more threads PyTorch's
+channels-last batch norm stops scaling and the plain layout was 1.04-1.2x faster; bf16 keeps the plain layout,
+measured faster on AMX. `compile` (`CompiledForward`) adds about a fifth; see `benchmarks/train_speed.py`.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +50,7 @@ log = logging.getLogger(__name__)
 STALL_FRACTION = 0.95
 
 STRATEGIES = ("ledp", "bas", "ub", "dummy")
+PRECISIONS = ("auto", "bf16", "fp32")
 DEFAULT_LAMBDA = 0.001  # the paper's best for 100 and 300 labels (0.0005 for 1000)
 CHECKPOINT_FILE = "checkpoint.pt"
 DUMMY_FILE = "dummy.json"
@@ -68,7 +73,7 @@ class TrainConfig:
         lr: initial learning rate.
         seed: seeds the subsample, initialisation, batches and augmentation.
         device: `cpu`, `cuda` or `auto`.
-        precision: `bf16` (autocast) or `fp32`.
+        precision: `auto` (bf16 where the device computes it natively, else fp32), `bf16` (autocast) or `fp32`.
         variant: model variant (`reference` or `paper`).
         augment: augmentation settings.
         compile: run the full batches' forward and backward through `torch.compile` (falls back to eager, with a
@@ -86,7 +91,7 @@ class TrainConfig:
     lr: float = 1e-2
     seed: int = 0
     device: str = "auto"
-    precision: str = "bf16"
+    precision: str = "auto"
     variant: str = "reference"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     compile: bool = False
@@ -96,8 +101,8 @@ class TrainConfig:
             raise ConfigError(f"unknown strategy {self.strategy!r}; choose from {', '.join(STRATEGIES)}")
         if self.variant not in VARIANTS:
             raise ConfigError(f"unknown model variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
-        if self.precision not in ("bf16", "fp32"):
-            raise ConfigError(f"--precision must be fp32 or bf16, got {self.precision!r}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"--precision must be auto, bf16 or fp32, got {self.precision!r}")
         if not isinstance(self.compile, bool):
             raise ConfigError(f"compile must be true or false, got {self.compile!r}")
         if self.device not in ("cpu", "cuda", "auto"):
@@ -152,6 +157,39 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether `device` computes bf16 in hardware: AMX or AVX512-BF16 on a CPU, bf16 support on a GPU."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    checks = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in checks)
+
+
+def resolve_precision(name: str, device: torch.device) -> str:
+    """`auto` is bf16 where `device` computes it natively and fp32 elsewhere; `bf16` and `fp32` stay.
+
+    Without AMX or AVX512-BF16 (e.g. an AVX2-only CPU) bf16 autocast is emulated and measured 5-7x slower
+    than fp32 on this network, so an explicit `bf16` there is kept but warned about.
+    """
+    if name == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    if name == "bf16" and not native_bf16(device):
+        log.warning("--precision bf16 on a %s without native bf16: emulated, several times slower than fp32 "
+                    "(--precision auto picks fp32 here)", device.type.upper())
+    return name
+
+
+def channels_last(precision: str, device: torch.device) -> bool:
+    """Whether training keeps activations channels-last: fp32 on a CPU running one thread, else not.
+
+    Measured on an AVX2 CPU (Zen 3), 2 cores, batch 64: on one thread channels-last trains 1.45x faster at
+    320x320 (54.9 against 37.9 samples/s) and 1.5x at 96x96; on two its batch norm stops scaling with the
+    threads (the 8-channel layers' took 3x as long as on one), and the plain layout was faster (58.5 against
+    48.7-54.0 at 320x320, 647 against 621 at 96x96).
+    """
+    return precision == "fp32" and device.type == "cpu" and torch.get_num_threads() == 1
 
 
 def keep_large_allocations() -> None:
@@ -251,23 +289,31 @@ def describe(config: TrainConfig) -> dict:
         "epochs": config.epochs,
         "lambda": config.lam,
         "learning_rates": sorted({learning_rate(config, e) for e in range(config.epochs)}, reverse=True),
+        "device": str(device := resolve_device(config.device)),
+        "precision": resolve_precision(config.precision, device),
     }
 
 
-def _write_atomic(path: Path, data: bytes | str) -> None:
+def _replace_atomic(path: Path, write: Callable[[Path], object]) -> None:
+    """`write` a temporary file beside `path`, then rename it to `path`: a stop (Ctrl-C, a full disk) leaves the
+    previous file under the name, and takes the partial temporary file with it."""
     tmp = path.with_name(path.name + ".tmp")
-    if isinstance(data, str):
-        tmp.write_text(data)
-    else:
-        tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    _replace_atomic(path, lambda tmp: tmp.write_text(text))
 
 
 def _save_checkpoint(path: Path, model, optimizer, epoch: int, generators: dict[str, torch.Generator]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
-                "generators": {k: g.get_state() for k, g in generators.items()}}, tmp)
-    os.replace(tmp, path)
+    state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
+             "generators": {k: g.get_state() for k, g in generators.items()}}
+    _replace_atomic(path, lambda tmp: torch.save(state, tmp))
 
 
 def train(
@@ -300,22 +346,33 @@ def train(
     except ValueError as exc:
         raise InputError(dataset.path, str(exc)) from exc
     device = resolve_device(config.device)
+    precision = config.precision
     start_epoch = 0
     if resume:
         if not (out / CONFIG_FILE).is_file():
             raise InputError(out, "nothing to resume: not a run directory")
-        saved = TrainConfig.from_dict(json.loads((out / CONFIG_FILE).read_text())["train"])
-        if replace(saved, device=config.device, compile=config.compile) != config:
-            raise ConfigError(f"--resume with other options than {out}/{CONFIG_FILE}; drop the changed options")
+        saved_run = json.loads((out / CONFIG_FILE).read_text())
+        saved = TrainConfig.from_dict(saved_run["train"])
+        # How a run executes (device, compile) may change; what it computes may not.
+        changed = [f.name for f in fields(config) if f.name not in ("device", "compile")
+                   and getattr(saved, f.name) != getattr(config, f.name)]
+        if changed:
+            there_here = ", ".join(f"{name} {getattr(saved, name)!r} there, {getattr(config, name)!r} here"
+                                   for name in changed)
+            raise ConfigError(f"--resume with other options than {out}/{CONFIG_FILE} ({there_here}); "
+                              "give the run's own options")
+        # Continue in the precision the run began in, even where `auto` would choose another on this machine.
+        precision = saved_run.get("precision", saved.precision)
     elif out.exists():
         raise OutputExists(out, "use another --out, or --resume to continue it")
     else:
         out.mkdir(parents=True)
+    precision = resolve_precision(precision, device)
     run_config = {
         "train": config.to_dict(), "variant": config.variant, "image_size": [height, width],
         "strategy": config.strategy, "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256,
         "dataset_name": dataset.manifest.get("name"), "cfkit_version": __version__, "torch_version": torch.__version__,
-        "device": str(device),
+        "device": str(device), "precision": precision,
     }
     if not resume:
         _write_atomic(out / CONFIG_FILE, json.dumps(run_config, indent=2))
@@ -330,7 +387,8 @@ def train(
     keep_large_allocations()
     model = LedPretextFCN(config.variant)
     model.init_position_prior(position_prior(height, width))
-    model = model.to(device)
+    memory_format = torch.channels_last if channels_last(precision, device) else torch.contiguous_format
+    model = model.to(device, memory_format=memory_format)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     forward = CompiledForward(model, config.batch) if config.compile else model
     augmenter = BatchAugmenter(height, width, config.augment, seed=config.seed)
@@ -345,7 +403,7 @@ def train(
         start_epoch = state["epoch"] + 1
         _truncate_metrics(out / METRICS_FILE, start_epoch)
         log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, config.epochs)
-    use_bf16 = config.precision == "bf16"
+    use_bf16 = precision == "bf16"
     n = len(data.rows)
     per_epoch = math.ceil(n / config.batch)
     # The paper normalises each loss term by the size of its set; per batch, by the count a batch holds on average.
@@ -367,7 +425,7 @@ def train(
                 images = data.images[index].float().div_(255.0)[:, None]
                 images, u, v = augmenter(images, data.u[index], data.v[index])
                 targets = target_maps(u, v, height, width)
-                images = images.to(device, non_blocking=True)
+                images = images.to(device, non_blocking=True).contiguous(memory_format=memory_format)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
                     logits = forward(images)
                 terms = losses(logits, targets.to(device), data.labelled[index].to(device), data.led[index].to(device),
@@ -398,10 +456,8 @@ def train(
     except KeyboardInterrupt as exc:
         raise Interrupted(f"stopped during epoch {epoch + 1}; epochs 1-{epoch} are saved in {out}: continue with "
                           "the same command and --resume") from exc
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    tmp = out / (WEIGHTS_FILE + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, out / WEIGHTS_FILE)
+    weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    _replace_atomic(out / WEIGHTS_FILE, lambda tmp: torch.save(weights, tmp))
     return out
 
 
@@ -438,10 +494,10 @@ def stalled(metrics: list[dict], config: TrainConfig) -> bool | None:
     """Whether a run had not begun to localise by its first learning-rate drop (None: not there yet).
 
     `metrics` are the run's `metrics.jsonl` lines; stalled means the task loss at the drop is still within
-    5 % of epoch 1's.
+    5 % of epoch 1's. A run that drops after its first epoch has nothing to compare epoch 1 with (None).
     """
     drop = first_drop_epoch(config)
-    if drop is None or len(metrics) < drop:
+    if drop is None or drop < 2 or len(metrics) < drop:
         return None
     return metrics[drop - 1]["loss_task"] > STALL_FRACTION * metrics[0]["loss_task"]
 

@@ -1,14 +1,16 @@
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from cfkit.cli import main
-from cfkit.errors import ConfigError, InputError, OutputExists
+from cfkit.errors import ConfigError, InputError, Interrupted, OutputExists
+from cfkit.learn import train as train_module
 from cfkit.learn.evaluate import evaluate, metrics_of
-from cfkit.learn.train import TrainConfig, train
+from cfkit.learn.train import TrainConfig, native_bf16, resolve_precision, train
 
 
 def config(dataset, out, **kw):
@@ -35,12 +37,54 @@ def test_run_directory_contract(trained):
     config_json = json.loads((run / "config.json").read_text())
     assert config_json["variant"] == "reference" and config_json["image_size"] == [96, 96]
     assert len(config_json["dataset_manifest_sha256"]) == 64 and config_json["train"]["epochs"] == 60
+    # `auto` is recorded as what it resolved to on this machine
+    assert config_json["train"]["precision"] == "auto"
+    assert config_json["precision"] == ("bf16" if native_bf16(torch.device("cpu")) else "fp32")
     state = torch.load(run / "model.pt", weights_only=True)
     assert "layers.0.weight" in state
     lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [m["epoch"] for m in lines] == list(range(1, 61))
     assert {"loss", "loss_task", "loss_pretext", "lr", "samples_per_s"} <= set(lines[0])
     assert lines[-1]["loss_task"] < lines[0]["loss_task"]
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_precision_auto_is_bf16_only_where_the_hardware_computes_it(native, monkeypatch, caplog):
+    monkeypatch.setattr(train_module, "native_bf16", lambda device: native)
+    cpu = torch.device("cpu")
+    assert resolve_precision("auto", cpu) == ("bf16" if native else "fp32")
+    assert resolve_precision("fp32", cpu) == "fp32"
+    with caplog.at_level("WARNING", logger="cfkit.learn.train"):
+        assert resolve_precision("bf16", cpu) == "bf16"  # asked for explicitly: kept, but an emulated one is flagged
+    assert ("emulated" in caplog.text) is not native
+
+
+def test_fp32_channels_last_training_computes_what_the_plain_layout_does(tiny_dataset, tmp_path):
+    from cfkit.learn.model import LedPretextFCN
+
+    torch.manual_seed(0)
+    images, targets = torch.rand(8, 1, 64, 64), torch.rand(8, 2, 8, 8)
+    plain = LedPretextFCN().train()
+    packed = LedPretextFCN().train().to(memory_format=torch.channels_last)
+    packed.load_state_dict(plain.state_dict())
+    for model, x in ((plain, images), (packed, images.contiguous(memory_format=torch.channels_last))):
+        ((model(x).sigmoid() - targets) ** 2).mean().backward()
+    for (name, a), b in zip(plain.named_parameters(), packed.parameters(), strict=True):
+        torch.testing.assert_close(b.grad, a.grad, rtol=1e-4, atol=1e-7, msg=name)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert not train_module.channels_last("fp32", torch.device("cpu"))  # channels-last batch norm stops scaling
+        torch.set_num_threads(1)
+        assert train_module.channels_last("fp32", torch.device("cpu"))
+        assert not train_module.channels_last("bf16", torch.device("cpu"))
+        # A run trained channels-last saves plain tensors that load into a fresh model.
+        run = train(config(tiny_dataset, tmp_path / "fp32", strategy="bas", epochs=1, precision="fp32"))
+    finally:
+        torch.set_num_threads(threads)
+    state = torch.load(run / "model.pt", weights_only=True)
+    assert all(t.is_contiguous() for t in state.values())
+    LedPretextFCN().load_state_dict(state)
 
 
 def test_eval_figures_equal_those_recomputed_from_predictions(trained, tiny_dataset):
@@ -68,8 +112,6 @@ def test_resume_continues_from_the_checkpoint(tiny_dataset, tmp_path):
         if figures["epoch"] == 3:
             raise KeyboardInterrupt
 
-    from cfkit.errors import Interrupted
-
     with pytest.raises(Interrupted, match="--resume"):
         train(partial, on_batch=stop_in_epoch_three)
     assert len((tmp_path / "partial" / "metrics.jsonl").read_text().splitlines()) == 2
@@ -80,6 +122,50 @@ def test_resume_continues_from_the_checkpoint(tiny_dataset, tmp_path):
         torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)  # the same run as without the stop
     epochs = [json.loads(x)["epoch"] for x in (tmp_path / "partial" / "metrics.jsonl").read_text().splitlines()]
     assert epochs == [1, 2, 3, 4]
+
+
+def test_a_stop_while_the_checkpoint_is_written_keeps_the_previous_epoch(tiny_dataset, tmp_path, monkeypatch):
+    partial = config(tiny_dataset, tmp_path / "partial", strategy="bas", epochs=3)
+    real_save = torch.save
+    saves = []
+
+    def stop_in_the_second_save(obj, path):
+        saves.append(path)
+        if len(saves) == 2:
+            Path(path).write_bytes(b"half a checkpoint")
+            raise KeyboardInterrupt
+        real_save(obj, path)
+
+    monkeypatch.setattr(torch, "save", stop_in_the_second_save)
+    with pytest.raises(Interrupted, match="epochs 1-1 are saved"):
+        train(partial)
+    monkeypatch.setattr(torch, "save", real_save)
+    run = tmp_path / "partial"
+    assert sorted(p.name for p in run.glob("*.tmp")) == []
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["epoch"] == 0
+    train(partial, resume=True)
+    epochs = [json.loads(x)["epoch"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert epochs == [1, 2, 3]
+
+
+def test_resume_keeps_the_precision_the_run_began_in(tiny_dataset, tmp_path, monkeypatch, caplog):
+    # Begun where `auto` is bf16 (AMX), resumed where it would be fp32: the run goes on in bf16, flagged as emulated.
+    monkeypatch.setattr(train_module, "native_bf16", lambda device: True)
+    partial = config(tiny_dataset, tmp_path / "partial", strategy="bas", epochs=2, precision="auto")
+
+    def stop_in_epoch_two(batch, per_epoch, figures):
+        if figures["epoch"] == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(Interrupted):
+        train(partial, on_batch=stop_in_epoch_two)
+    assert json.loads((tmp_path / "partial" / "config.json").read_text())["precision"] == "bf16"
+    monkeypatch.setattr(train_module, "native_bf16", lambda device: False)
+    assert resolve_precision("auto", torch.device("cpu")) == "fp32"
+    with caplog.at_level("WARNING", logger="cfkit.learn.train"):
+        train(partial, resume=True)
+    assert "emulated" in caplog.text
+    assert len((tmp_path / "partial" / "metrics.jsonl").read_text().splitlines()) == 2
 
 
 def test_bad_inputs(tiny_dataset, tmp_path, trained):
@@ -139,6 +225,7 @@ def run(capsys, *args):
 def test_cli_train_dry_run_eval_and_errors(capsys, tiny_dataset, tmp_path, trained):
     code, out, _ = run(capsys, "train", tiny_dataset, "--strategy", "ledp", "--labeled-fraction", "0.3", "--dry-run")
     assert code == 0 and "21,802 parameters" in out and "M MACs" in out and "36 position-labelled" in out
+    assert f"on cpu in {resolve_precision('auto', torch.device('cpu'))} (auto" in out
     code, out, _ = run(capsys, "train", tiny_dataset, "--strategy", "bas", "--epochs", "1", "--out", tmp_path / "cli")
     assert code == 0 and (tmp_path / "cli" / "model.pt").is_file()
     code, out, _ = run(capsys, "eval", trained["bas"], tiny_dataset)
@@ -166,9 +253,13 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
     assert len(stuck) == 1 and stuck[0].startswith("epoch 2:")
     lines = [json.loads(line) for line in (tmp_path / "frozen" / "metrics.jsonl").read_text().splitlines()]
     assert stalled(lines, frozen) is True and stalled(lines[:1], frozen) is None
-    # The fixture's BAS run, which learns, had not stalled at its first drop (epoch 15 of 60).
-    lines = [json.loads(line) for line in (trained["bas"] / "metrics.jsonl").read_text().splitlines()]
-    assert stalled(lines, config(tiny_dataset, "unused", strategy="bas", epochs=60)) is False
+    # A task loss 10 % below epoch 1's at the first drop (epoch 15 of 60): the run has begun to localise; 4 %: not.
+    sixty = config(tiny_dataset, "unused", strategy="bas", epochs=60)
+    for fallen, flagged in ((0.10, False), (0.04, True)):
+        lines = [{"loss_task": 2e-3 * (1 - fallen * min(e, 14) / 14)} for e in range(60)]
+        assert stalled(lines, sixty) is flagged
+    # Two epochs drop after the first: nothing to compare epoch 1 with (a benchmark's short runs), not flagged.
+    assert stalled([{"loss_task": 2e-3}] * 2, config(tiny_dataset, "unused", strategy="bas", epochs=2)) is None
 
 
 def test_compiled_forward_matches_the_eager_model_on_full_batches_only():
@@ -219,5 +310,5 @@ def test_a_failing_compiler_falls_back_to_eager_training(tiny_dataset, tmp_path,
     assert json.loads((fallback / "config.json").read_text())["train"]["compile"] is True
     # How a run executes is not what it computes: it may resume with or without --compile, not with other epochs.
     train(config(tiny_dataset, tmp_path / "fallback", strategy="bas", epochs=2, compile=False), resume=True)
-    with pytest.raises(ConfigError, match="--resume with other options"):
+    with pytest.raises(ConfigError, match=r"--resume with other options .*\(epochs 2 there, 3 here\)"):
         train(config(tiny_dataset, tmp_path / "fallback", strategy="bas", epochs=3), resume=True)
