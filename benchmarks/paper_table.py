@@ -4,27 +4,39 @@ For each of `--seeds` replicas it trains every strategy on the profile's dataset
 if the work directory does not hold them yet), evaluates it on the test set Q, and prints the paper's
 layout: rho_u, rho_v, P30, P+30 (LED-P relative to BAS = 0 % and UB = 100 %, from the mean P30s), median
 error D and the LED AUC, each with its 95 % confidence interval over the replicas, and the one-sided
-Mann-Whitney U p-value of "LED-P-30 beats BAS-30" in P30. Finished runs are reused, so an interrupted
-benchmark continues.
+Mann-Whitney U p-value of "LED-P-30 beats BAS-30" in P30. Finished runs are reused and a run stopped part way
+continues from its last finished epoch, so an interrupted benchmark continues.
 
 Run: `python benchmarks/paper_table.py --profile sim-mini --seeds 5 [--work runs/paper-table] [--with-100]
-[--compile]` (`--compile` trains through `torch.compile`; runs already in the work directory are reused as they are).
+[--compile] [--jobs N]` (`--compile` trains through `torch.compile`; runs already in the work directory are reused
+as they are). `--jobs` trains that many runs at once, each on its share of the CPU's cores (by default one run per
+core on a CPU): at 96x96 this network trains 1.8x faster as two one-thread runs than as one two-thread run on a
+2-core machine, since one thread keeps the activations channels-last and PyTorch's small convolutions and batch
+norms scale poorly across threads. A run's figures depend on the thread count only through floating-point
+rounding, which can still tip a run onto or off the early loss plateau.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import os
+import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from cfkit.dataset.build import build_dataset
 from cfkit.dataset.recipe import load_recipe
+from cfkit.errors import CfkitError, ConfigError, Interrupted
 from cfkit.learn.evaluate import evaluate
 from cfkit.learn.metrics import confidence_interval_95, mann_whitney_greater, relative_improvement
+from cfkit.learn.run import CONFIG_FILE
 from cfkit.learn.train import TrainConfig, stalled, train
 from cfkit.sim.generate import GenerateConfig, generate
 
@@ -121,15 +133,21 @@ def make_dataset(recipe_path: Path, work: Path) -> Path:
 def run_row(row: Row, seed: int, dataset: Path, work: Path, compile_step: bool = False) -> dict:
     out = work / "runs" / f"{row.slug}-s{seed}"
     if not ((out / "model.pt").is_file() or (out / "dummy.json").is_file()):
-        if out.exists():
-            import shutil
-
-            shutil.rmtree(out)
         config = TrainConfig(dataset=str(dataset), out=str(out), strategy=row.strategy, lam=row.lam,
                              labeled_fraction=row.labeled_fraction, epochs=row.epochs, seed=seed,
                              compile=compile_step)
+        # A run stopped part way (Ctrl-C) continues from its last finished epoch, as `cfkit train --resume` would;
+        # a directory made but not begun holds nothing to keep.
+        resume = (out / CONFIG_FILE).is_file()
+        if resume:
+            print(f"  continuing {row.name} seed {seed} from its checkpoint in {out}", flush=True)
+        elif out.exists():
+            shutil.rmtree(out)
         started = time.perf_counter()
-        train(config)
+        try:
+            train(config, resume=resume)
+        except ConfigError as exc:  # the run was begun with other settings, e.g. by an older version of the profile
+            raise ConfigError(f"{exc}, or delete {out} to train it afresh") from exc
         print(f"  trained {row.name} seed {seed} in {time.perf_counter() - started:.0f} s", flush=True)
     if not (out / "eval.json").is_file():
         evaluate(out, dataset)
@@ -139,6 +157,32 @@ def run_row(row: Row, seed: int, dataset: Path, work: Path, compile_step: bool =
         run_config = TrainConfig.from_dict(json.loads((out / "config.json").read_text())["train"])
         result["stalled"] = stalled(lines, run_config)
     return result
+
+
+def _use_threads(threads: int) -> None:
+    torch.set_num_threads(threads)
+
+
+def default_jobs() -> int:
+    """One run per core on a CPU; one at a time on a GPU, which a single run of this network already fills."""
+    return 1 if torch.cuda.is_available() else len(os.sched_getaffinity(0))
+
+
+def run_all(rows: list[Row], seeds: int, dataset: Path, work: Path, jobs: int, compile_step: bool) -> dict:
+    """Every row of every seed, `jobs` runs at a time; returns {row name: [result per seed]}."""
+    tasks = [(row, seed) for seed in range(seeds) for row in rows]
+    if jobs == 1:
+        results = {(row.name, seed): run_row(row, seed, dataset, work, compile_step) for row, seed in tasks}
+    else:
+        threads = max(1, torch.get_num_threads() // jobs)
+        print(f"training {jobs} runs at a time, {threads} thread(s) each", flush=True)
+        # spawn: a fresh interpreter per worker, as torch's thread pools do not survive fork. Leaving the block
+        # (Ctrl-C, a failed run) terminates the workers, so none goes on to the next queued run.
+        with multiprocessing.get_context("spawn").Pool(jobs, initializer=_use_threads, initargs=(threads,)) as pool:
+            pending = {(row.name, seed): pool.apply_async(run_row, (row, seed, dataset, work, compile_step))
+                       for row, seed in tasks}
+            results = {key: result.get() for key, result in pending.items()}
+    return {row.name: [results[(row.name, seed)] for seed in range(seeds)] for row in rows}
 
 
 def fmt(values: list[float], percent: bool = True) -> str:
@@ -155,18 +199,24 @@ def main() -> None:
     parser.add_argument("--with-100", action="store_true", help="also BAS-100 and LED-P-100 (all of T_l)")
     parser.add_argument("--compile", action="store_true", help="train with torch.compile (about 1.27x at 96x96; the "
                                                                "documented figures were trained eagerly)")
+    parser.add_argument("--jobs", type=int, default=default_jobs(),
+                        help="runs trained at once, each on its share of the cores (default: one per core on a CPU)")
     args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error("--jobs must be at least 1")
     started = time.perf_counter()
     profile = PROFILES[args.profile]
     work = args.work / args.profile
     dataset = make_dataset(profile["recipe"], work)
     rows = profile["rows"] + (profile["rows_100"] if args.with_100 else [])
-    results: dict[str, list[dict]] = {row.name: [] for row in rows}
-    for seed in range(args.seeds):
-        for row in rows:
-            results[row.name].append(run_row(row, seed, dataset, work, compile_step=args.compile))
+    try:
+        results = run_all(rows, args.seeds, dataset, work, args.jobs, args.compile)
+    except (KeyboardInterrupt, Interrupted):  # Ctrl-C reaches the workers too, whose train() raises Interrupted
+        sys.exit(f"interrupted: the finished runs are kept in {work / 'runs'}; run the same command to continue")
+    except CfkitError as exc:
+        sys.exit(f"paper_table: error: {exc}")
     p30 = {name: [r["p30"] for r in runs] for name, runs in results.items()}
-    print(f"\nprofile {args.profile}, {args.seeds} replicas, dataset {dataset}")
+    print(f"\nprofile {args.profile}, {args.seeds} replicas, {args.jobs} run(s) at a time, dataset {dataset}")
     print(f"{'model':15s} {'lambda':>7s} {'rho_u [%]':>13s} {'rho_v [%]':>13s} {'P30 [%]':>13s} {'P+30 [%]':>13s} "
           f"{'D [px]':>13s} {'AUC [%]':>13s} {'stalled':>8s}")
     summary = {}
@@ -204,7 +254,8 @@ def main() -> None:
     elapsed = time.perf_counter() - started
     print(f"whole benchmark: {elapsed / 60:.1f} min (target < 60 min on this machine)")
     (work / "results.json").write_text(json.dumps({"profile": args.profile, "seeds": args.seeds, "rows": summary,
-                                                   "mann_whitney_p": p_values, "minutes": elapsed / 60}, indent=2))
+                                                   "mann_whitney_p": p_values, "minutes": elapsed / 60,
+                                                   "jobs": args.jobs}, indent=2))
 
 
 if __name__ == "__main__":

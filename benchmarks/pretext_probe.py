@@ -31,7 +31,14 @@ from cfkit.learn.augment import BatchAugmenter
 from cfkit.learn.evaluate import metrics_of, model_predictions, split_rows
 from cfkit.learn.losses import losses, target_maps
 from cfkit.learn.model import LedPretextFCN
-from cfkit.learn.train import TrainConfig, TrainingData, learning_rate, position_prior, training_data
+from cfkit.learn.train import (
+    TrainConfig,
+    TrainingData,
+    learning_rate,
+    position_prior,
+    resolve_precision,
+    training_data,
+)
 
 
 def fit(model: LedPretextFCN, data: TrainingData, params: list[torch.nn.Parameter], epochs: int, lam: float,
@@ -44,6 +51,7 @@ def fit(model: LedPretextFCN, data: TrainingData, params: list[torch.nn.Paramete
     order_source = torch.Generator().manual_seed(seed + 7)
     labelled_share = float(data.labelled[rows].float().mean())
     known_share = float((data.led[rows] >= 0).float().mean())
+    bf16 = resolve_precision("auto", torch.device("cpu")) == "bf16"
     pretext = []
     for epoch in range(epochs):
         for group in optimizer.param_groups:
@@ -51,7 +59,7 @@ def fit(model: LedPretextFCN, data: TrainingData, params: list[torch.nn.Paramete
         total = 0.0
         for index in rows[torch.randperm(len(rows), generator=order_source)].split(schedule.batch):
             images, u, v = augmenter(data.images[index].float().div_(255.0)[:, None], data.u[index], data.v[index])
-            with torch.autocast("cpu", dtype=torch.bfloat16):
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                 logits = model(images)
             terms = losses(logits, target_maps(u, v, height, width), data.labelled[index], data.led[index], lam,
                            task_count=len(index) * labelled_share, pretext_count=len(index) * known_share)

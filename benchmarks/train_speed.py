@@ -7,13 +7,14 @@ default allocator halves both):
 - baseline: a plain eager fp32 loop that augments sample by sample on the CPU, as the public reference code
   does (a `torch.utils.data.Dataset` whose `__getitem__` reads one frame, casts it to float64, flips, rotates
   and shifts it with OpenCV and draws its target map at input resolution; a `DataLoader` batches 64);
-- cfkit: `cfkit train` itself (bf16 autocast, whole-batch augmentation, target maps from a table), eager and
+- cfkit: `cfkit train` itself (`--precision auto`: bf16 autocast where the CPU has AMX or AVX512-BF16, fp32
+  where it would be emulated; whole-batch augmentation, target maps from a table), eager and
   with `--compile` (`torch.compile` of the training step; the samples/s are the second epoch's, so the one-off
   compilation in the first is left out and printed apart).
 
 It prints samples/s of each (median over repeats, alternating the two), their ratio (target: at least 4x),
-the fraction of this CPU's measured matmul peak that cfkit's training reaches, and inference frames/s at
-batch 1 and 64. Run: `python benchmarks/train_speed.py [--frames 512] [--repeats 3]`.
+the fraction of this CPU's measured matmul peak (in the precision `auto` picks) that cfkit's training
+reaches, and inference frames/s at batch 1 and 64. Run: `python benchmarks/train_speed.py [--frames 512] [--repeats 3]`.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from cfkit.dataset.build import build_dataset
 from cfkit.dataset.format import open_dataset
 from cfkit.dataset.recipe import SplitConfig
 from cfkit.learn.model import LedPretextFCN, macs_per_frame
-from cfkit.learn.train import TrainConfig, keep_large_allocations, train
+from cfkit.learn.train import TrainConfig, keep_large_allocations, resolve_precision, train
 from cfkit.sim.generate import GenerateConfig, generate
 
 
@@ -153,14 +154,16 @@ def main() -> None:
                   f"{compiled[-1]:.1f} samples/s (its first epoch {extra:+.0f} s)", flush=True)
     b, c, cc = float(np.median(baseline)), float(np.median(ours)), float(np.median(compiled))
     flops_per_sample = 3 * 2 * macs_per_frame("reference", 320, 320)  # forward + backward ~ 3x the forward
-    peak_bf16, peak_fp32 = matmul_peak_gflops(torch.bfloat16), matmul_peak_gflops(torch.float32)
+    precision = resolve_precision("auto", torch.device("cpu"))
+    peak = matmul_peak_gflops(torch.bfloat16 if precision == "bf16" else torch.float32)
     print(f"training at 320x320, batch 64: baseline (eager fp32, per-sample augmentation) {b:.1f} samples/s, "
           f"cfkit train {c:.1f} samples/s: {c / b:.2f}x; cfkit train --compile {cc:.1f} samples/s: {cc / b:.2f}x "
           f"(target 4x); the compiled runs' first epochs took up to {max(compile_s):.0f} s longer (compilation; "
           f"a few s where inductor's on-disk cache already holds the graph)")
-    print(f"matmul peak of this CPU: bf16 {peak_bf16:.0f} GFLOP/s, fp32 {peak_fp32:.0f} GFLOP/s; cfkit's training "
-          f"reaches {c * flops_per_sample / 1e9:.1f} GFLOP/s = {c * flops_per_sample / 1e9 / peak_bf16:.1%} of the "
-          f"bf16 peak")
+    # Emulated bf16 (no AMX or AVX512-BF16) is not a peak anyone trains at, and its 2048^3 matmuls take minutes.
+    print(f"{precision} matmul peak of this CPU ({torch.backends.cpu.get_cpu_capability()}): {peak:.0f} GFLOP/s; "
+          f"cfkit's training ({precision}) reaches {c * flops_per_sample / 1e9:.1f} GFLOP/s = "
+          f"{c * flops_per_sample / 1e9 / peak:.1%} of it, {cc * flops_per_sample / 1e9 / peak:.1%} with --compile")
     print(f"inference at 320x320 (fp32, eval): batch 1 {inference_fps(1):.0f} frames/s, batch 64 "
           f"{inference_fps(64):.0f} frames/s")
 
