@@ -29,6 +29,7 @@ from cfkit.deploy.memplan import check_band_rows, memory_plan
 from cfkit.deploy.onnx_export import OPSET, check_onnx, export_onnx
 from cfkit.deploy.quantize import DEFAULT_PERCENTILE, calibrate, fine_tune, images_to_tensor, to_integer
 from cfkit.errors import ConfigError, InputError
+from cfkit.files import replace_atomic, write_bytes_atomic
 from cfkit.learn.decode import decode_argmax, led_probability
 from cfkit.learn.metrics import localization_metrics, roc_auc
 from cfkit.learn.model import VARIANTS, LedPretextFCN, macs_per_frame, parameter_count
@@ -221,13 +222,6 @@ def open_inputs(cfg: ExportConfig) -> ExportInputs:
     return ExportInputs(trained, _dataset_for(cfg, trained))
 
 
-def _write(path: Path, data: bytes) -> None:
-    """Write-then-rename, so a crash never leaves a truncated file under the final name."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
-
-
 def export_run(cfg: ExportConfig, inputs: ExportInputs | None = None) -> ExportResult:
     """Export a trained run (see the module docstring) into the existing directory `cfg.out_dir`.
 
@@ -266,9 +260,10 @@ def export_run(cfg: ExportConfig, inputs: ExportInputs | None = None) -> ExportR
              "report": out / REPORT_FILE}
     blob = blob_format.write_blob(integer_model)
     plan = memory_plan(integer_model, cfg.band_rows, len(blob))
-    _write(files["blob"], blob)
-    _write(files["header"], blob_format.c_header(blob, integer_model, cfg.band_rows, plan.arena_bytes).encode())
-    export_onnx(model, size, files["onnx"])
+    write_bytes_atomic(files["blob"], blob)
+    header = blob_format.c_header(blob, integer_model, cfg.band_rows, plan.arena_bytes)
+    write_bytes_atomic(files["header"], header.encode())
+    replace_atomic(files["onnx"], lambda tmp: export_onnx(model, size, tmp))
     onnx_diff = check_onnx(files["onnx"], model, calib_images[:4])
 
     test = dataset.indices(SPLIT_TEST)
@@ -302,5 +297,5 @@ def export_run(cfg: ExportConfig, inputs: ExportInputs | None = None) -> ExportR
                           "portable_core_fps": portable["fps"], "paper_measured_fps": PAPER_FPS},
     }
     report = _clean(report)
-    _write(files["report"], (json.dumps(report, indent=2) + "\n").encode())
+    write_bytes_atomic(files["report"], (json.dumps(report, indent=2) + "\n").encode())
     return ExportResult(files, report, integer_model)

@@ -10,6 +10,7 @@ the LED AUC those with the target in view and a known LED state.
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -18,6 +19,7 @@ import torch
 
 from cfkit.dataset.format import DatasetDir, open_dataset
 from cfkit.errors import ConfigError, InputError
+from cfkit.files import write_bytes_atomic, write_text_atomic
 from cfkit.learn.decode import decode_argmax, decode_barycenter, led_probability, sigmoid
 from cfkit.learn.metrics import localization_metrics, roc_auc
 from cfkit.learn.run import CONFIG_FILE, load_trained
@@ -133,6 +135,8 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
     result.update({"split": name, "decode": decode, "strategy": config["strategy"],
                    "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256})
     suffix = "" if name == "Q" else f"-{name}"
-    (run_dir / f"eval{suffix}.json").write_text(json.dumps(result, indent=2))
-    np.savez(run_dir / f"predictions{suffix}.npz", **predictions)
+    buffer = io.BytesIO()  # np.savez given the temporary path would append .npz to it
+    np.savez(buffer, **predictions)
+    write_bytes_atomic(run_dir / f"predictions{suffix}.npz", buffer.getvalue())
+    write_text_atomic(run_dir / f"eval{suffix}.json", json.dumps(result, indent=2))
     return result

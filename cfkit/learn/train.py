@@ -27,7 +27,6 @@ import ctypes
 import json
 import logging
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
@@ -39,6 +38,7 @@ import torch
 from cfkit import __version__
 from cfkit.dataset.format import DatasetDir, open_dataset
 from cfkit.errors import ConfigError, InputError, Interrupted, OutputExists
+from cfkit.files import replace_atomic, write_text_atomic
 from cfkit.learn.augment import AugmentConfig, BatchAugmenter
 from cfkit.learn.losses import losses, target_maps
 from cfkit.learn.model import VARIANTS, LedPretextFCN, check_input_size, macs_per_frame, parameter_count
@@ -294,26 +294,10 @@ def describe(config: TrainConfig) -> dict:
     }
 
 
-def _replace_atomic(path: Path, write: Callable[[Path], object]) -> None:
-    """`write` a temporary file beside `path`, then rename it to `path`: a stop (Ctrl-C, a full disk) leaves the
-    previous file under the name, and takes the partial temporary file with it."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    _replace_atomic(path, lambda tmp: tmp.write_text(text))
-
-
 def _save_checkpoint(path: Path, model, optimizer, epoch: int, generators: dict[str, torch.Generator]) -> None:
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
              "generators": {k: g.get_state() for k, g in generators.items()}}
-    _replace_atomic(path, lambda tmp: torch.save(state, tmp))
+    replace_atomic(path, lambda tmp: torch.save(state, tmp))
 
 
 def train(
@@ -375,14 +359,14 @@ def train(
         "device": str(device), "precision": precision,
     }
     if not resume:
-        _write_atomic(out / CONFIG_FILE, json.dumps(run_config, indent=2))
+        write_text_atomic(out / CONFIG_FILE, json.dumps(run_config, indent=2))
     torch.manual_seed(config.seed)
     data = training_data(dataset, config)
     np.save(out / LABELED_FILE, data.labeled_rows)
     if config.strategy == "dummy":
         mean = {"u": float(np.nanmean(dataset.labels["u"][data.labeled_rows])),
                 "v": float(np.nanmean(dataset.labels["v"][data.labeled_rows]))}
-        _write_atomic(out / DUMMY_FILE, json.dumps(mean))
+        write_text_atomic(out / DUMMY_FILE, json.dumps(mean))
         return out
     keep_large_allocations()
     model = LedPretextFCN(config.variant)
@@ -457,7 +441,7 @@ def train(
         raise Interrupted(f"stopped during epoch {epoch + 1}; epochs 1-{epoch} are saved in {out}: continue with "
                           "the same command and --resume") from exc
     weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    _replace_atomic(out / WEIGHTS_FILE, lambda tmp: torch.save(weights, tmp))
+    replace_atomic(out / WEIGHTS_FILE, lambda tmp: torch.save(weights, tmp))
     return out
 
 
@@ -519,4 +503,4 @@ def _truncate_metrics(path: Path, epochs_done: int) -> None:
         return
     lines = [line for line in path.read_text().splitlines() if line.strip()]
     kept = [line for line in lines if json.loads(line)["epoch"] <= epochs_done]
-    _write_atomic(path, "".join(line + "\n" for line in kept))
+    write_text_atomic(path, "".join(line + "\n" for line in kept))
