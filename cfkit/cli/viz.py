@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import typer
@@ -36,9 +37,10 @@ def _show(save: Path | None, serve: bool, port: int, grpc_port: int, blueprint, 
         if save is not None:
             typer.echo(f"wrote {save} (open it with: rerun {save})")
         if serve:
-            typer.echo(f"serving the Rerun web viewer at {output.url}")
-            typer.echo(f"  (gRPC on 127.0.0.1:{output.server.grpc_port}; press Ctrl-C to stop)")
-            output.wait()
+            with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how serving ends, even as the URL is printed
+                typer.echo(f"serving the Rerun web viewer at {output.url}")
+                typer.echo(f"  (gRPC on 127.0.0.1:{output.server.grpc_port}; press Ctrl-C to stop)")
+                output.wait()
             typer.echo("stopped the viewer")
 
 

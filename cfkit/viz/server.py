@@ -69,6 +69,14 @@ def _accepts(port: int) -> bool:
         return s.connect_ex((BIND, port)) == 0
 
 
+def _alive(pid: int) -> bool:
+    """Whether the child `pid` has not exited yet; it is left for Popen to reap."""
+    try:
+        return os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is None
+    except ChildProcessError:  # reaped already
+        return False
+
+
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
     # Linux: the server goes when cfkit goes, even after kill -9, instead of listening on forever.
     with contextlib.suppress(Exception):
@@ -159,10 +167,12 @@ class ViewerServer:
 
     def wait(self) -> None:
         """Block until Ctrl-C (or until the server exits by itself)."""
+        # Sleep and look at the child without reaping it, rather than Popen.wait or poll: a Ctrl-C that lands
+        # between their taking and their releasing of Popen's internal lock leaves it taken, and stop() can then
+        # never reap the server (a traceback after Ctrl-C, seen on a loaded 2-core machine).
         try:
-            while self.running:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    self.process.wait(timeout=0.5)
+            while self.process is not None and self.process.returncode is None and _alive(self.process.pid):
+                time.sleep(0.2)
         except KeyboardInterrupt:
             pass
 

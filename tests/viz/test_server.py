@@ -49,10 +49,14 @@ _CLI = ("import sys; import tests.viz.conftest; from cfkit.cli import main; "  #
         "sys.exit(main(sys.argv[1:]))")
 
 
+def _serve_replay(recording: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", _CLI, "replay", str(recording), "--serve", "--port", "0",
+                             "--grpc-port", "0"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "CI": "1"})
+
+
 def test_replay_serve_prints_the_url_binds_loopback_and_stops_on_ctrl_c(recording):
-    process = subprocess.Popen([sys.executable, "-c", _CLI, "replay", str(recording), "--serve", "--port", "0",
-                                "--grpc-port", "0"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True, env={**os.environ, "CI": "1"})
+    process = _serve_replay(recording)
     url = None
     lines: list[str] = []
     found = threading.Event()
@@ -77,11 +81,28 @@ def test_replay_serve_prints_the_url_binds_loopback_and_stops_on_ctrl_c(recordin
         with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=10) as page:
             assert page.status == 200
         process.send_signal(signal.SIGINT)
-        assert process.wait(30) == 0
+        assert process.wait(30) == 0, process.stderr.read()
         reader.join(10)
         assert any("stopped the viewer" in line for line in lines)
         for child in servers:
             assert not child.is_running() or child.status() == psutil.STATUS_ZOMBIE
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def test_ctrl_c_the_moment_the_url_is_printed_still_stops_the_viewer_cleanly(recording):
+    # The interrupt lands while the URL lines are printed or as the wait begins: before the fix, a loaded machine
+    # saw "interrupted" (130), or a traceback from a server Popen could no longer reap (1).
+    process = _serve_replay(recording)
+    try:
+        for line in process.stdout:
+            if "serving the Rerun web viewer at" in line:
+                process.send_signal(signal.SIGINT)
+                break
+        assert process.wait(30) == 0, process.stderr.read()
+        assert "stopped the viewer" in process.stdout.read()
     finally:
         if process.poll() is None:
             process.kill()
