@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from cfkit.cli.common import prepare_output_dir
-from cfkit.errors import ConfigError
+from cfkit.errors import ConfigError, Interrupted
 
 
 def register(app: typer.Typer) -> None:
@@ -66,18 +66,23 @@ def demo(
 TRACK_ROOM = "mocap-lab"
 # (strategy, labelled frames or None for all, epochs): demo-sized, about two minutes of training in all.
 DEMO_RUNS = (("dummy", 60, 1), ("bas", 60, 150), ("ledp", 60, 40), ("ub", None, 60))
+BACKGROUND_RUN = "ub"  # the longest training, in a second process while the others train here
 
 
 def learn(out: Path, seed: int) -> Path:
     """Split everything recorded, train and evaluate each strategy briefly, export UB, replay the flight with it;
     returns the UB run (the network the tracking flight uses)."""
+    import multiprocessing
+
     import torch
 
     from cfkit.cli import export as export_cli
-    from cfkit.cli.learn import evaluate, train
+    from cfkit.cli.learn import evaluate, train, trained_line
     from cfkit.dataset.build import build_dataset
     from cfkit.dataset.format import open_dataset, summary_lines
     from cfkit.dataset.recipe import SplitConfig
+    from cfkit.learn.train import TrainConfig
+    from cfkit.learn.train import train as run_training
 
     inputs = [out / "recordings"] + ([out / "flight.mcap"] if (out / "flight.mcap").exists() else [])
     data = out / "data"
@@ -87,19 +92,46 @@ def learn(out: Path, seed: int) -> Path:
     runs = out / "runs"
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a 96-px network on small batches: more threads only contend
-    try:
-        for strategy, labeled, epochs in DEMO_RUNS:
-            train(dataset=data, strategy=strategy, lam=None, labeled=labeled, labeled_fraction=None, epochs=epochs,
-                  batch=64, seed=seed, device="cpu", precision="auto", variant="reference", compile_model=False,
-                  out=runs / strategy, resume=False, dry_run=False)
-            evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
-    finally:
-        torch.set_num_threads(threads)
+    # spawn: torch's thread pools do not survive fork. Leaving the block (Ctrl-C, an error) terminates the worker.
+    with multiprocessing.get_context("spawn").Pool(1, initializer=_one_thread_ignoring_ctrl_c) as pool:
+        try:
+            background = {}
+            for strategy, labeled, epochs in DEMO_RUNS:
+                if strategy == BACKGROUND_RUN:
+                    typer.echo(f"training {strategy} ({labeled or 'all'} labels, {epochs} epochs) in a second "
+                               "process meanwhile")
+                    config = TrainConfig(dataset=str(data), out=str(runs / strategy), strategy=strategy,
+                                         labeled=labeled, epochs=epochs, seed=seed, device="cpu")
+                    background[strategy] = pool.apply_async(run_training, (config,))
+            for strategy, labeled, epochs in DEMO_RUNS:
+                if strategy not in background:
+                    train(dataset=data, strategy=strategy, lam=None, labeled=labeled, labeled_fraction=None,
+                          epochs=epochs, batch=64, seed=seed, device="cpu", precision="auto", variant="reference",
+                          compile_model=False, out=runs / strategy, resume=False, dry_run=False)
+                    evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
+            for strategy, result in background.items():
+                typer.echo(trained_line(result.get()))
+                evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
+        except (Interrupted, KeyboardInterrupt) as exc:  # the trainer's own advice, --resume, is not the demo's
+            raise Interrupted(f"stopped while training; the runs finished so far are in {runs}; `cfkit demo --out "
+                              f"{out} --force` starts again") from exc
+        finally:
+            torch.set_num_threads(threads)
     summarize(runs)
     export_cli.export(run=runs / "ub", out=out / "deploy", calib=data, qat_epochs=0, calib_frames=64, band_rows=1,
                       seed=seed, force=False)
     replay_flight(out, runs / "ub")
     return runs / "ub"
+
+
+def _one_thread_ignoring_ctrl_c() -> None:
+    """Worker set-up: one thread; Ctrl-C goes to the demo, which stops the worker."""
+    import signal
+
+    import torch
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    torch.set_num_threads(1)
 
 
 def summarize(runs: Path) -> None:

@@ -79,11 +79,16 @@ def train(
                                f"{figures['samples_per_s']:.0f} samples/s")
 
         path = run_training(config, resume=resume, on_batch=on_batch)
-    lines = (path / "metrics.jsonl").read_text().splitlines() if (path / "metrics.jsonl").exists() else []
+    typer.echo(trained_line(path))
+
+
+def trained_line(run: Path) -> str:
+    """`wrote RUN; last epoch: ...`: the line `cfkit train` ends with."""
+    lines = (run / "metrics.jsonl").read_text().splitlines() if (run / "metrics.jsonl").exists() else []
     last = json.loads(lines[-1]) if lines else None
     summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {last['loss_pretext']:.3f}, " \
               f"{last['samples_per_s']:.0f} samples/s" if last else ""
-    typer.echo(f"wrote {path}{summary}")
+    return f"wrote {run}{summary}"
 
 
 def evaluate(

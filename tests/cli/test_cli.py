@@ -103,3 +103,21 @@ def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path)
     assert code == 2 and "already exists" in err
     code, _, err = run(capsys, "demo", "--out", str(out_dir), "--force", "--track", "-1")
     assert code == 2 and "--track" in err and (out_dir / "flight.mcap").exists()  # checked before replacing
+
+
+def test_ctrl_c_while_the_demo_trains_stops_both_trainings_with_one_line(tmp_path):
+    import time
+
+    from tests.record.helpers import interrupt_cli
+
+    out_dir = tmp_path / "demo"
+    background, foreground = out_dir / "runs" / "ub" / "metrics.jsonl", out_dir / "runs" / "bas" / "metrics.jsonl"
+    code, _out, err = interrupt_cli(["demo", "--out", str(out_dir), "--flight", "0", "--track", "0"],
+                                    lambda: background.is_file() and foreground.is_file(), timeout_s=120)
+    assert code == 130, err
+    assert err.strip().splitlines()[-1] == (f"cfkit: error: stopped while training; the runs finished so far are in "
+                                            f"{out_dir / 'runs'}; `cfkit demo --out {out_dir} --force` starts again")
+    assert "Traceback" not in err
+    epochs = background.read_text().count("\n")
+    time.sleep(3)  # the second process's UB training ends with the demo: its log grows no more
+    assert background.read_text().count("\n") == epochs
