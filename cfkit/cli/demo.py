@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing
+from collections.abc import Callable, Iterator
+from multiprocessing.connection import Connection
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from cfkit.cli.common import prepare_output_dir
-from cfkit.errors import ConfigError, Interrupted
+from cfkit.errors import CfkitError, ConfigError, Interrupted
+
+if TYPE_CHECKING:
+    from cfkit.learn.train import TrainConfig  # imports torch: not at CLI start-up
 
 
 def register(app: typer.Typer) -> None:
@@ -72,8 +80,6 @@ BACKGROUND_RUN = "ub"  # the longest training, in a second process while the oth
 def learn(out: Path, seed: int) -> Path:
     """Split everything recorded, train and evaluate each strategy briefly, export UB, replay the flight with it;
     returns the UB run (the network the tracking flight uses)."""
-    import multiprocessing
-
     import torch
 
     from cfkit.cli import export as export_cli
@@ -82,7 +88,6 @@ def learn(out: Path, seed: int) -> Path:
     from cfkit.dataset.format import open_dataset, summary_lines
     from cfkit.dataset.recipe import SplitConfig
     from cfkit.learn.train import TrainConfig
-    from cfkit.learn.train import train as run_training
 
     inputs = [out / "recordings"] + ([out / "flight.mcap"] if (out / "flight.mcap").exists() else [])
     data = out / "data"
@@ -92,31 +97,25 @@ def learn(out: Path, seed: int) -> Path:
     runs = out / "runs"
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a 96-px network on small batches: more threads only contend
-    # spawn: torch's thread pools do not survive fork. Leaving the block (Ctrl-C, an error) terminates the worker.
-    with multiprocessing.get_context("spawn").Pool(1, initializer=_one_thread_ignoring_ctrl_c) as pool:
-        try:
-            background = {}
+    strategy, labeled, epochs = next(run for run in DEMO_RUNS if run[0] == BACKGROUND_RUN)
+    typer.echo(f"training {strategy} ({labeled or 'all'} labels, {epochs} epochs) in a second process meanwhile")
+    background = TrainConfig(dataset=str(data), out=str(runs / strategy), strategy=strategy, labeled=labeled,
+                             epochs=epochs, seed=seed, device="cpu")
+    try:
+        with training_in_background(background) as trained:
             for strategy, labeled, epochs in DEMO_RUNS:
-                if strategy == BACKGROUND_RUN:
-                    typer.echo(f"training {strategy} ({labeled or 'all'} labels, {epochs} epochs) in a second "
-                               "process meanwhile")
-                    config = TrainConfig(dataset=str(data), out=str(runs / strategy), strategy=strategy,
-                                         labeled=labeled, epochs=epochs, seed=seed, device="cpu")
-                    background[strategy] = pool.apply_async(run_training, (config,))
-            for strategy, labeled, epochs in DEMO_RUNS:
-                if strategy not in background:
+                if strategy != BACKGROUND_RUN:
                     train(dataset=data, strategy=strategy, lam=None, labeled=labeled, labeled_fraction=None,
                           epochs=epochs, batch=64, seed=seed, device="cpu", precision="auto", variant="reference",
                           compile_model=False, out=runs / strategy, resume=False, dry_run=False)
                     evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
-            for strategy, result in background.items():
-                typer.echo(trained_line(result.get()))
-                evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
-        except (Interrupted, KeyboardInterrupt) as exc:  # the trainer's own advice, --resume, is not the demo's
-            raise Interrupted(f"stopped while training; the runs finished so far are in {runs}; `cfkit demo --out "
-                              f"{out} --force` starts again") from exc
-        finally:
-            torch.set_num_threads(threads)
+            typer.echo(trained_line(trained()))
+        evaluate(run=runs / BACKGROUND_RUN, dataset=data, split="test", decode="argmax")
+    except (Interrupted, KeyboardInterrupt) as exc:  # the trainer's own advice, --resume, is not the demo's
+        raise Interrupted(f"stopped while training; the runs finished so far are in {runs}; `cfkit demo --out "
+                          f"{out} --force` starts again") from exc
+    finally:
+        torch.set_num_threads(threads)
     summarize(runs)
     export_cli.export(run=runs / "ub", out=out / "deploy", calib=data, qat_epochs=0, calib_frames=64, band_rows=1,
                       seed=seed, force=False)
@@ -124,14 +123,52 @@ def learn(out: Path, seed: int) -> Path:
     return runs / "ub"
 
 
-def _one_thread_ignoring_ctrl_c() -> None:
-    """Worker set-up: one thread; Ctrl-C goes to the demo, which stops the worker."""
+@contextlib.contextmanager
+def training_in_background(config: TrainConfig) -> Iterator[Callable[[], Path]]:
+    """Train `config` on one thread in a second (spawned: torch's thread pools do not survive fork) process.
+
+    Yields a function that waits for the run and returns its directory, raising the training's own error.
+    Leaving the block, however (Ctrl-C, an error), stops the process; it ignores Ctrl-C itself for that reason.
+    """
+    context = multiprocessing.get_context("spawn")
+    receive, send = context.Pipe(duplex=False)
+    worker = context.Process(target=_train_one_thread, args=(config, send), daemon=True)
+    worker.start()
+    send.close()  # the worker holds the only sending end: its exit without a result reads as EOF
+
+    def result() -> Path:
+        try:
+            outcome = receive.recv()
+        except EOFError:
+            worker.join()
+            raise CfkitError(f"the training of {config.out} in a second process ended without a result (exit code "
+                             f"{worker.exitcode})") from None
+        if isinstance(outcome, CfkitError):
+            raise outcome
+        return outcome
+
+    try:
+        yield result
+    finally:
+        if worker.is_alive():
+            worker.terminate()
+        worker.join()
+        receive.close()
+
+
+def _train_one_thread(config: TrainConfig, send: Connection) -> None:
     import signal
 
     import torch
 
+    from cfkit.learn.train import train as run_training
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
+    try:
+        send.send(run_training(config))
+    except CfkitError as exc:  # pickles as itself (cfkit.errors)
+        send.send(exc)
 
 
 def summarize(runs: Path) -> None:

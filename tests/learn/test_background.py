@@ -1,0 +1,49 @@
+"""The demo's second training process (`cfkit.cli.demo.training_in_background`)."""
+
+import multiprocessing
+import os
+import signal
+
+import pytest
+
+from cfkit.cli.demo import training_in_background
+from cfkit.errors import CfkitError, InputError
+from cfkit.learn.train import TrainConfig
+from tests.sim.helpers import wait_until
+
+
+def new_children(before: set) -> set:
+    """Child processes started since `before` (session fixtures keep pools of their own)."""
+    return set(multiprocessing.active_children()) - before
+
+
+def test_the_second_process_trains_the_run_and_returns_its_directory(tiny_dataset, tmp_path):
+    config = TrainConfig(dataset=str(tiny_dataset), out=str(tmp_path / "run"), strategy="ub", epochs=2, seed=0,
+                         device="cpu")
+    before = set(multiprocessing.active_children())
+    with training_in_background(config) as trained:
+        run = trained()
+    assert run == tmp_path / "run" and (run / "model.pt").is_file()
+    assert (run / "metrics.jsonl").read_text().count("\n") == 2
+    assert not new_children(before)
+
+
+def test_the_trainings_own_error_reaches_the_caller_as_itself(tmp_path):
+    config = TrainConfig(dataset=str(tmp_path / "missing"), out=str(tmp_path / "run"), strategy="ub", epochs=2)
+    with training_in_background(config) as trained, pytest.raises(InputError, match="missing"):
+        trained()
+
+
+def test_a_killed_worker_is_an_error_and_leaving_the_block_stops_a_running_one(tiny_dataset, tmp_path):
+    config = TrainConfig(dataset=str(tiny_dataset), out=str(tmp_path / "a"), strategy="ub", epochs=200, device="cpu")
+    before = set(multiprocessing.active_children())
+    with training_in_background(config) as trained:
+        (worker,) = new_children(before)
+        os.kill(worker.pid, signal.SIGKILL)
+        with pytest.raises(CfkitError, match=r"ended without a result \(exit code -9\)"):
+            trained()
+    config = TrainConfig(dataset=str(tiny_dataset), out=str(tmp_path / "b"), strategy="ub", epochs=200, device="cpu")
+    with training_in_background(config):
+        (worker,) = new_children(before)
+        assert wait_until(lambda: (tmp_path / "b" / "config.json").is_file(), 60, 0.05)  # under way
+    assert not worker.is_alive() and not new_children(before)
