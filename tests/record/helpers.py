@@ -6,17 +6,15 @@ import itertools
 import os
 import signal
 import subprocess
-import sys
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
 from cfkit.record.config import RecordConfig
 from cfkit.sim.serve import ServeConfig, SimEndpoints, serve
-from tests.sim.helpers import wait_until
+from tests.sim.helpers import CFKIT, wait_until
 
 _names = itertools.count()
-CFKIT = [sys.executable, "-c", "from cfkit.cli import main; main()"]
 
 
 @contextmanager

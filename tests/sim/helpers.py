@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -24,6 +25,10 @@ CFLIB_THREADS = {
     "cfkit-cflib-close",
 }
 _names = itertools.count()
+# A subprocess that Ctrl-C reaches as at a terminal: a child of a background job (`pytest &` in a script) starts
+# with SIGINT ignored, and Python keeps it so, which would turn the Ctrl-C tests into 30 s timeouts.
+CTRL_C_AS_AT_A_TERMINAL = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+CFKIT = [sys.executable, "-c", CTRL_C_AS_AT_A_TERMINAL + "from cfkit.cli import main; main()"]
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,6 @@ import os
 import queue
 import signal
 import subprocess
-import sys
 import threading
 from contextlib import contextmanager
 
@@ -20,9 +19,7 @@ from cfkit.io.camera import CpxCamera
 from cfkit.io.mocap_stream import SimMocap
 from cfkit.io.recording_reader import open_recording
 from cfkit.sim.serve import ServeConfig, serve
-from tests.sim.helpers import run_with_deadline, stock_cflib_flight, wait_until
-
-CFKIT = [sys.executable, "-c", "from cfkit.cli import main; main()"]
+from tests.sim.helpers import CFKIT, run_with_deadline, stock_cflib_flight, wait_until
 
 
 @contextmanager
