@@ -82,8 +82,8 @@ def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path)
 
     out_dir = tmp_path / "demo"
     # Short flights: the test's bound.
-    code, out, _ = run(capsys, "demo", "--out", str(out_dir), "--flight", "2", "--track", "6")
-    assert code == 0
+    code, out, err = run(capsys, "demo", "--out", str(out_dir), "--flight", "2", "--track", "6")
+    assert code == 0, (err, out[-3000:])  # what stopped it, in the failure report
     assert sorted(p.name for p in out_dir.iterdir()) == [
         "data", "deploy", "flight.coverage.png", "flight.mcap", "flight.rrd", "preview-mocap-lab.png",
         "preview-office.png", "preview-warehouse.png", "recordings", "runs", "track"]
