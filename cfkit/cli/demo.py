@@ -83,7 +83,7 @@ def learn(out: Path, seed: int) -> Path:
     import torch
 
     from cfkit.cli import export as export_cli
-    from cfkit.cli.learn import evaluate, train, trained_line
+    from cfkit.cli.learn import evaluate, train_with_progress, trained_line
     from cfkit.dataset.build import build_dataset
     from cfkit.dataset.format import open_dataset, summary_lines
     from cfkit.dataset.recipe import SplitConfig
@@ -97,20 +97,18 @@ def learn(out: Path, seed: int) -> Path:
     runs = out / "runs"
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a 96-px network on small batches: more threads only contend
-    strategy, labeled, epochs = next(run for run in DEMO_RUNS if run[0] == BACKGROUND_RUN)
-    typer.echo(f"training {strategy} ({labeled or 'all'} labels, {epochs} epochs) in a second process meanwhile")
-    background = TrainConfig(dataset=str(data), out=str(runs / strategy), strategy=strategy, labeled=labeled,
-                             epochs=epochs, seed=seed, device="cpu")
+    configs = {strategy: TrainConfig(dataset=str(data), out=str(runs / strategy), strategy=strategy, labeled=labeled,
+                                     epochs=epochs, seed=seed, device="cpu") for strategy, labeled, epochs in DEMO_RUNS}
+    background = configs.pop(BACKGROUND_RUN)
+    typer.echo(f"training {background.strategy} ({background.labeled or 'all'} labels, {background.epochs} epochs) "
+               "in a second process meanwhile")
     try:
         with training_in_background(background) as trained:
-            for strategy, labeled, epochs in DEMO_RUNS:
-                if strategy != BACKGROUND_RUN:
-                    train(dataset=data, strategy=strategy, lam=None, labeled=labeled, labeled_fraction=None,
-                          epochs=epochs, batch=64, seed=seed, device="cpu", precision="auto", variant="reference",
-                          compile_model=False, out=runs / strategy, resume=False, dry_run=False)
-                    evaluate(run=runs / strategy, dataset=data, split="test", decode="argmax")
+            for config in configs.values():
+                train_with_progress(config)
+                evaluate(run=Path(config.out), dataset=data, split="test", decode="argmax")
             typer.echo(trained_line(trained()))
-        evaluate(run=runs / BACKGROUND_RUN, dataset=data, split="test", decode="argmax")
+        evaluate(run=Path(background.out), dataset=data, split="test", decode="argmax")
     except (Interrupted, KeyboardInterrupt) as exc:  # the trainer's own advice, --resume, is not the demo's
         raise Interrupted(f"stopped while training; the runs finished so far are in {runs}; `cfkit demo --out "
                           f"{out} --force` starts again") from exc

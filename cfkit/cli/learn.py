@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
+
+if TYPE_CHECKING:
+    from cfkit.learn.train import TrainConfig  # imports torch: not at CLI start-up
 
 
 def register(app: typer.Typer) -> None:
@@ -43,11 +47,8 @@ def train(
 
     Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
     model.pt); Ctrl-C leaves a checkpoint that --resume continues."""
-    from rich.console import Console
-
     from cfkit.errors import ConfigError
     from cfkit.learn.train import TrainConfig, describe
-    from cfkit.learn.train import train as run_training
 
     if out is None and not dry_run:
         raise ConfigError("--out RUN is required")
@@ -65,8 +66,17 @@ def train(
         typer.echo(f"on {info['device']} in {info['precision']}"
                    + (" (auto: bf16 where the hardware computes it natively)" if precision == "auto" else ""))
         return
+    train_with_progress(config, resume)
+
+
+def train_with_progress(config: TrainConfig, resume: bool = False) -> Path:
+    """`cfkit train` once its options are a config: the run with a progress bar, then its closing line."""
+    from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+    from cfkit.learn.train import train as run_training
+
+    strategy, epochs = config.strategy, config.epochs
     console = Console(stderr=True)
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[figures]}"),
                   TimeRemainingColumn(), console=console, transient=True) as bar:
@@ -80,6 +90,7 @@ def train(
 
         path = run_training(config, resume=resume, on_batch=on_batch)
     typer.echo(trained_line(path))
+    return path
 
 
 def trained_line(run: Path) -> str:
