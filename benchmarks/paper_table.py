@@ -37,7 +37,7 @@ from cfkit.errors import CfkitError, ConfigError, Interrupted
 from cfkit.learn.evaluate import evaluate
 from cfkit.learn.metrics import confidence_interval_95, mann_whitney_greater, relative_improvement
 from cfkit.learn.run import CONFIG_FILE
-from cfkit.learn.train import TrainConfig, stalled, train
+from cfkit.learn.train import TrainConfig, run_stalled, train
 from cfkit.sim.generate import GenerateConfig, generate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -152,10 +152,7 @@ def run_row(row: Row, seed: int, dataset: Path, work: Path, compile_step: bool =
     if not (out / "eval.json").is_file():
         evaluate(out, dataset)
     result = json.loads((out / "eval.json").read_text())
-    if (out / "metrics.jsonl").is_file():
-        lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-        run_config = TrainConfig.from_dict(json.loads((out / "config.json").read_text())["train"])
-        result["stalled"] = stalled(lines, run_config)
+    result["stalled"] = run_stalled(out)
     return result
 
 

@@ -170,15 +170,20 @@ def _train_one_thread(config: TrainConfig, send: Connection) -> None:
 
 
 def summarize(runs: Path) -> None:
-    """One line per run: P30 and the median error on the test split."""
+    """One line per run: P30 and the median error on the test split, and which runs stalled."""
     import json
+
+    from cfkit.learn.train import run_stalled
 
     typer.echo("demo runs on the test split (P30, median error; 60 labelled frames but UB, which has them all):")
     for strategy, labeled, epochs in DEMO_RUNS:
         figures = json.loads((runs / strategy / "eval.json").read_text())
         every = figures.get("all", figures)
+        # A stalled run's low figure is its plateau (see the warning above), not the strategy's reach.
+        mark = " (stalled)" if run_stalled(runs / strategy) else ""
         typer.echo(f"  {strategy:<6} {labeled or 'all'!s:>4} labels, {epochs:>3} epochs: P30 {every['p30']:.1%}, "
-                   f"median error {every['median_error_px']:.1f} px")
+                   f"median error {every['median_error_px']:.1f} px{mark}")
+    typer.echo("  (one seed on a few hundred frames; the paper's comparison is benchmarks/paper_table.py)")
 
 
 def fly_tracking(out: Path, run: Path, seed: int, duration_s: float) -> None:

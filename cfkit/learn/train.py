@@ -486,6 +486,15 @@ def stalled(metrics: list[dict], config: TrainConfig) -> bool | None:
     return metrics[drop - 1]["loss_task"] > STALL_FRACTION * metrics[0]["loss_task"]
 
 
+def run_stalled(run: Path) -> bool | None:
+    """`stalled` for a run directory, from its `metrics.jsonl` and `config.json` (None: no metrics or too short)."""
+    metrics_path = run / METRICS_FILE
+    if not metrics_path.is_file():
+        return None
+    lines = [json.loads(line) for line in metrics_path.read_text().splitlines()]
+    return stalled(lines, TrainConfig.from_dict(json.loads((run / CONFIG_FILE).read_text())["train"]))
+
+
 def _warn_if_stalled(metrics_path: Path, config: TrainConfig, labelled_per_batch: float) -> None:
     lines = [json.loads(line) for line in metrics_path.read_text().splitlines()]
     if stalled(lines, config):

@@ -242,8 +242,9 @@ def test_cli_train_dry_run_eval_and_errors(capsys, tiny_dataset, tmp_path, train
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (args, err)
 
 
-def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, tmp_path, caplog):
-    from cfkit.learn.train import stalled
+def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, tmp_path, caplog, capsys):
+    from cfkit.cli.demo import DEMO_RUNS, summarize
+    from cfkit.learn.train import run_stalled, stalled
 
     # With a vanishing learning rate the loss stays where it started: warned once, at the first drop (epoch 2 of 8).
     frozen = config(tiny_dataset, tmp_path / "frozen", strategy="bas", epochs=8, lr=1e-9)
@@ -253,6 +254,18 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
     assert len(stuck) == 1 and stuck[0].startswith("epoch 2:")
     lines = [json.loads(line) for line in (tmp_path / "frozen" / "metrics.jsonl").read_text().splitlines()]
     assert stalled(lines, frozen) is True and stalled(lines[:1], frozen) is None
+    assert run_stalled(tmp_path / "frozen") is True and run_stalled(trained["bas"]) is False
+    assert run_stalled(tmp_path / "missing") is None
+    # The demo's summary marks the stalled run, and only it.
+    runs = tmp_path / "runs"
+    for strategy, _, _ in DEMO_RUNS:
+        source = tmp_path / "frozen" if strategy == "ledp" else trained["bas"]
+        evaluate(source, tiny_dataset)
+        shutil.copytree(source, runs / strategy)
+    capsys.readouterr()
+    summarize(runs)
+    marked = [line.split()[0] for line in capsys.readouterr().out.splitlines() if line.endswith("(stalled)")]
+    assert marked == ["ledp"]
     # A task loss 10 % below epoch 1's at the first drop (epoch 15 of 60): the run has begun to localise; 4 %: not.
     sixty = config(tiny_dataset, "unused", strategy="bas", epochs=60)
     for fallen, flagged in ((0.10, False), (0.04, True)):
