@@ -254,14 +254,17 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
     assert len(stuck) == 1 and stuck[0].startswith("epoch 2:")
     lines = [json.loads(line) for line in (tmp_path / "frozen" / "metrics.jsonl").read_text().splitlines()]
     assert stalled(lines, frozen) is True and stalled(lines[:1], frozen) is None
-    assert run_stalled(tmp_path / "frozen") is True and run_stalled(trained["bas"]) is False
+    # The same read from run directories: the frozen run, a copy whose loss fell 10 % by the drop, none.
+    evaluate(tmp_path / "frozen", tiny_dataset)
+    moving = shutil.copytree(tmp_path / "frozen", tmp_path / "moving")
+    (moving / "metrics.jsonl").write_text("".join(json.dumps({**line, "loss_task": line["loss_task"] * 0.9 ** e}) + "\n"
+                                                  for e, line in enumerate(lines)))
+    assert run_stalled(tmp_path / "frozen") is True and run_stalled(moving) is False
     assert run_stalled(tmp_path / "missing") is None
     # The demo's summary marks the stalled run, and only it.
     runs = tmp_path / "runs"
     for strategy, _, _ in DEMO_RUNS:
-        source = tmp_path / "frozen" if strategy == "ledp" else trained["bas"]
-        evaluate(source, tiny_dataset)
-        shutil.copytree(source, runs / strategy)
+        shutil.copytree(tmp_path / "frozen" if strategy == "ledp" else moving, runs / strategy)
     capsys.readouterr()
     summarize(runs)
     marked = [line.split()[0] for line in capsys.readouterr().out.splitlines() if line.endswith("(stalled)")]
