@@ -179,8 +179,8 @@ def summarize(runs: Path) -> None:
     for strategy, labeled, epochs in DEMO_RUNS:
         figures = json.loads((runs / strategy / "eval.json").read_text())
         every = figures.get("all", figures)
-        # A stalled run's low figure is its plateau (see the warning above), not the strategy's reach.
-        mark = " (stalled)" if run_stalled(runs / strategy) else ""
+        # Such a run (see its warning above) trained for less than its epochs: its figure is not the strategy's reach.
+        mark = " (plateau: see its warning above)" if run_stalled(runs / strategy) else ""
         typer.echo(f"  {strategy:<6} {labeled or 'all'!s:>4} labels, {epochs:>3} epochs: P30 {every['p30']:.1%}, "
                    f"median error {every['median_error_px']:.1f} px{mark}")
     typer.echo("  (one seed on a few hundred frames; the paper's comparison is benchmarks/paper_table.py)")

@@ -267,7 +267,8 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
         shutil.copytree(tmp_path / "frozen" if strategy == "ledp" else moving, runs / strategy)
     capsys.readouterr()
     summarize(runs)
-    marked = [line.split()[0] for line in capsys.readouterr().out.splitlines() if line.endswith("(stalled)")]
+    mark = "(plateau: see its warning above)"
+    marked = [line.split()[0] for line in capsys.readouterr().out.splitlines() if line.endswith(mark)]
     assert marked == ["ledp"]
     # A task loss 10 % below epoch 1's at the first drop (epoch 15 of 60): the run has begun to localise; 4 %: not.
     sixty = config(tiny_dataset, "unused", strategy="bas", epochs=60)
