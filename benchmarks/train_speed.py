@@ -20,7 +20,6 @@ reaches, and inference frames/s at batch 1 and 64. Run: `python benchmarks/train
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import tempfile
 import time
@@ -35,6 +34,7 @@ from cfkit.dataset.build import build_dataset
 from cfkit.dataset.format import open_dataset
 from cfkit.dataset.recipe import SplitConfig
 from cfkit.learn.model import LedPretextFCN, macs_per_frame
+from cfkit.learn.run import read_metrics
 from cfkit.learn.train import TrainConfig, keep_large_allocations, resolve_precision, train
 from cfkit.sim.generate import GenerateConfig, generate
 
@@ -102,7 +102,7 @@ def cfkit_samples_per_s(dataset_dir: Path, work: Path, repeat: int, compile_step
     out = work / f"cfkit-{repeat}-{'compiled' if compile_step else 'eager'}"
     train(TrainConfig(dataset=str(dataset_dir), out=str(out), strategy="ub", epochs=2, seed=repeat,
                       compile=compile_step))
-    epochs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    epochs = read_metrics(out)
     return float(epochs[-1]["samples_per_s"]), float(epochs[0]["seconds"] - epochs[-1]["seconds"])
 
 

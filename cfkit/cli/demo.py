@@ -179,7 +179,7 @@ def summarize(runs: Path) -> None:
     for strategy, labeled, epochs in DEMO_RUNS:
         figures = json.loads((runs / strategy / "eval.json").read_text())
         every = figures.get("all", figures)
-        # Such a run (see its warning above) trained for less than its epochs: its figure is not the strategy's reach.
+        # Such a run spent part of its epochs on the plateau (its warning says so): not the strategy's reach.
         mark = " (plateau: see its warning above)" if run_stalled(runs / strategy) else ""
         typer.echo(f"  {strategy:<6} {labeled or 'all'!s:>4} labels, {epochs:>3} epochs: P30 {every['p30']:.1%}, "
                    f"median error {every['median_error_px']:.1f} px{mark}")

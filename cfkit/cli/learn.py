@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -95,8 +94,10 @@ def train_with_progress(config: TrainConfig, resume: bool = False) -> Path:
 
 def trained_line(run: Path) -> str:
     """`wrote RUN; last epoch: ...`: the line `cfkit train` ends with."""
-    lines = (run / "metrics.jsonl").read_text().splitlines() if (run / "metrics.jsonl").exists() else []
-    last = json.loads(lines[-1]) if lines else None
+    from cfkit.learn.run import read_metrics
+
+    metrics = read_metrics(run)
+    last = metrics[-1] if metrics else None
     summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {last['loss_pretext']:.3f}, " \
               f"{last['samples_per_s']:.0f} samples/s" if last else ""
     return f"wrote {run}{summary}"

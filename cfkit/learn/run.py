@@ -75,3 +75,25 @@ def load_trained(run_dir: str | Path) -> TrainedModel:
         raise InputError(weights_path, f"corrupt or incompatible weights ({exc.__class__.__name__})") from exc
     model.eval()
     return TrainedModel(model, variant, (image_size[0], image_size[1]), config, run_dir)
+
+
+def read_metrics(run_dir: Path) -> list[dict]:
+    """The rows of a run's `metrics.jsonl`, one per epoch ([] without the file).
+
+    Raises:
+        InputError: a line is not JSON.
+    """
+    path = run_dir / METRICS_FILE
+    if not path.is_file():
+        return []
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise InputError(path, f"line {number} is not JSON ({exc.msg})") from exc
+        if isinstance(row, dict):
+            rows.append(row)
+    return rows

@@ -42,7 +42,7 @@ from cfkit.files import replace_atomic, write_text_atomic
 from cfkit.learn.augment import AugmentConfig, BatchAugmenter
 from cfkit.learn.losses import losses, target_maps
 from cfkit.learn.model import VARIANTS, LedPretextFCN, check_input_size, macs_per_frame, parameter_count
-from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE
+from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE, read_metrics
 
 log = logging.getLogger(__name__)
 # On sim-mini (63 runs of 20-200 epochs), runs whose task loss at the first learning-rate drop was still within 5 %
@@ -434,7 +434,7 @@ def train(
                 f.write(json.dumps(asdict(report)) + "\n")
             _save_checkpoint(out / CHECKPOINT_FILE, model, optimizer, epoch, generators)
             if epoch + 1 == first_drop:
-                _warn_if_stalled(out / METRICS_FILE, config, labelled_share * config.batch)
+                _warn_if_stalled(out, config, labelled_share * config.batch)
             if on_epoch is not None:
                 on_epoch(report)
     except KeyboardInterrupt as exc:
@@ -488,15 +488,14 @@ def stalled(metrics: list[dict], config: TrainConfig) -> bool | None:
 
 def run_stalled(run: Path) -> bool | None:
     """`stalled` for a run directory, from its `metrics.jsonl` and `config.json` (None: no metrics or too short)."""
-    metrics_path = run / METRICS_FILE
-    if not metrics_path.is_file():
+    lines = read_metrics(run)
+    if not lines:
         return None
-    lines = [json.loads(line) for line in metrics_path.read_text().splitlines()]
     return stalled(lines, TrainConfig.from_dict(json.loads((run / CONFIG_FILE).read_text())["train"]))
 
 
-def _warn_if_stalled(metrics_path: Path, config: TrainConfig, labelled_per_batch: float) -> None:
-    lines = [json.loads(line) for line in metrics_path.read_text().splitlines()]
+def _warn_if_stalled(run: Path, config: TrainConfig, labelled_per_batch: float) -> None:
+    lines = read_metrics(run)
     if stalled(lines, config):
         first, now = lines[0]["loss_task"], lines[-1]["loss_task"]
         log.warning("epoch %d: the task loss (%.2e) is still within %.0f %% of epoch 1's (%.2e): this run has not "

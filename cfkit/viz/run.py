@@ -31,7 +31,7 @@ import numpy as np
 
 from cfkit.dataset.format import DatasetDir, open_dataset
 from cfkit.errors import ConfigError, InputError
-from cfkit.learn.run import METRICS_FILE, TrainedModel, load_trained
+from cfkit.learn.run import TrainedModel, load_trained, read_metrics
 from cfkit.viz import entities as E
 from cfkit.viz import import_rerun
 from cfkit.viz.predict import Predictor
@@ -120,23 +120,6 @@ def _predict_test_set(predictor: Predictor, dataset: DatasetDir, batch_frames: i
             "sequence": labels["sequence"][index], "index": index}
 
 
-def _read_metrics(run_dir: Path) -> list[dict]:
-    path = run_dir / METRICS_FILE
-    if not path.is_file():
-        return []
-    rows = []
-    for number, line in enumerate(path.read_text().splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise InputError(path, f"line {number} is not JSON ({exc.msg})") from exc
-        if isinstance(row, dict):
-            rows.append(row)
-    return rows
-
-
 def log_run(run_dir: str | Path, dataset_dir: str | Path, rec, count: int = 16, batch_frames: int = 32) -> RunStats:
     """Log a run's worst and best test frames, its error distribution and its metrics per epoch.
 
@@ -176,7 +159,7 @@ def log_run(run_dir: str | Path, dataset_dir: str | Path, rec, count: int = 16, 
             [rr.AnnotationInfo(i, f"p={i / 255:.2f}", tuple(int(c) for c in color))
              for i, color in enumerate(E.heatmap_colors())]), static=True)
         _log_side(rec, side, note, picks, predictions, error, dataset, predictor, batch_frames)
-    metrics = _read_metrics(run_dir)
+    metrics = read_metrics(run_dir)
     _log_metrics(rec, metrics)
     _log_summary(rec, trained, run_dir, dataset, error[known], from_file)
     return RunStats(run_dir, len(known), shown, len(metrics), float(np.median(error[known])), from_file,
