@@ -7,7 +7,9 @@ fix (`CfkitError`) end as one line on stderr and a non-zero exit code; Ctrl-C en
 from __future__ import annotations
 
 import logging
+import signal
 import sys
+import threading
 
 import typer
 
@@ -71,8 +73,20 @@ def _register() -> None:
 _register()
 
 
+def _let_ctrl_c_through() -> None:
+    """Make Ctrl-C (SIGINT) stop every command, even one that starts with SIGINT ignored.
+
+    A shell script's background job (`cfkit train ... &`) starts so, and Python leaves it so: `kill -INT` would
+    then do nothing where a user expects the trainer's resumable stop. Commands that fly or serve put their own
+    handlers on top of this one while they run.
+    """
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns (and exits with) the command's exit code."""
+    _let_ctrl_c_through()
     try:
         code = app(args=argv, prog_name="cfkit", standalone_mode=False)
     except typer.TyperException as exc:  # usage errors: unknown option, bad value, missing argument

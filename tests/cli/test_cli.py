@@ -18,6 +18,18 @@ def test_version(capsys):
     assert code == 0 and out.strip() == f"cfkit {__version__}"
 
 
+def test_a_command_started_with_sigint_ignored_still_stops_on_ctrl_c(capsys):
+    import signal
+
+    # As a background job of a shell script starts; the Ctrl-C tests run their cfkit processes so too.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        code, _, _ = run(capsys, "--version")
+        assert code == 0 and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def all_commands():
     """Every command path of the CLI, found by walking Typer's command tree (new commands are covered too)."""
     import typer

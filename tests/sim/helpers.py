@@ -25,10 +25,10 @@ CFLIB_THREADS = {
     "cfkit-cflib-close",
 }
 _names = itertools.count()
-# A subprocess that Ctrl-C reaches as at a terminal: a child of a background job (`pytest &` in a script) starts
-# with SIGINT ignored, and Python keeps it so, which would turn the Ctrl-C tests into 30 s timeouts.
-CTRL_C_AS_AT_A_TERMINAL = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
-CFKIT = [sys.executable, "-c", CTRL_C_AS_AT_A_TERMINAL + "from cfkit.cli import main; main()"]
+# The cfkit process of the Ctrl-C tests starts with SIGINT ignored, as a background job of a shell script does
+# (`cfkit train ... &`, or these tests under `pytest &`): cfkit.cli.main must let Ctrl-C through all the same.
+AS_A_BACKGROUND_JOB = "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+CFKIT = [sys.executable, "-c", AS_A_BACKGROUND_JOB + "from cfkit.cli import main; main()"]
 
 
 @dataclass(frozen=True)

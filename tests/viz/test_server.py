@@ -14,7 +14,7 @@ import pytest
 
 from cfkit.errors import ConfigError
 from cfkit.viz.server import ViewerServer, free_port
-from tests.sim.helpers import CTRL_C_AS_AT_A_TERMINAL
+from tests.sim.helpers import AS_A_BACKGROUND_JOB
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -46,7 +46,7 @@ def test_a_port_in_use_is_a_one_line_error():
             ViewerServer(web_port=port, grpc_port=0).start()
 
 
-_CLI = (CTRL_C_AS_AT_A_TERMINAL + "import sys; import tests.viz.conftest; "  # the conftest registers replay
+_CLI = (AS_A_BACKGROUND_JOB + "import sys; import tests.viz.conftest; "  # the conftest registers replay
         "from cfkit.cli import main; sys.exit(main(sys.argv[1:]))")
 
 
