@@ -16,4 +16,4 @@ generate:
   seed: 0
   led_mode: toggle
   led_interval_s: [0.5, 2.0]
-  distance_range_m: [0.3, 1.1]
+  distance_range_m: [0.15, 0.6]

@@ -45,8 +45,9 @@ from cfkit.learn.model import VARIANTS, LedPretextFCN, check_input_size, macs_pe
 from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE, read_metrics
 
 log = logging.getLogger(__name__)
-# On sim-mini (63 runs of 20-200 epochs), runs whose task loss at the first learning-rate drop was still within 5 %
-# of epoch 1's ended at a median P30 of 42 % (LED-P's batches) and 32 % (BAS), the others at 62 % and 64 %.
+# On sim-mini's earlier data (the target 0.3-1.1 m away; 63 runs of 20-200 epochs), runs whose task loss at the
+# first learning-rate drop was still within 5 % of epoch 1's ended at a median P30 of 42 % (LED-P's batches) and
+# 32 % (BAS), the others at 62 % and 64 %.
 STALL_FRACTION = 0.95
 
 STRATEGIES = ("ledp", "bas", "ub", "dummy")
@@ -500,9 +501,9 @@ def _warn_if_stalled(run: Path, config: TrainConfig, labelled_per_batch: float) 
         first, now = lines[0]["loss_task"], lines[-1]["loss_task"]
         log.warning("epoch %d: the task loss (%.2e) is still within %.0f %% of epoch 1's (%.2e): this run has not "
                     "begun to localise the drone yet. With few position labels per batch (%.1f of %d here) some seeds "
-                    "stay on this plateau until the learning rate drops; on sim-mini such runs ended about 20 points "
-                    "of P30 below the others. More --epochs (at 96x96 none of 10 such runs stalled at 60; at 160x160 "
-                    "60 were not enough) or another --seed may do better.", lines[-1]["epoch"], now,
+                    "stay on this plateau until the learning rate drops; on sim-mini's earlier data such runs ended "
+                    "about 20 points of P30 below the others. More --epochs (at 96x96 none of 10 such runs stalled at "
+                    "60; at 160x160 60 were not enough) or another --seed may do better.", lines[-1]["epoch"], now,
                     100 * (1 - STALL_FRACTION), first, labelled_per_batch, config.batch)
 
 
