@@ -34,7 +34,7 @@ def demo(
     In order: a contact sheet of simulated AI-deck frames per room (preview-*.png); six short simulated
     recordings in the mocap lab with their coverage reports (recordings/); a recording flight with `cfkit record`
     against `cfkit sim serve` running in the background (flight.mcap); the dataset split, 96 x 96 (data/);
-    DUMMY, BAS and LED-P on 60 labelled frames and UB on all of them, trained briefly and evaluated (runs/); the
+    DUMMY, BAS and LED-P on 120 labelled frames and UB on all of them, trained briefly and evaluated (runs/); the
     int8 export of the UB network (deploy/); the flight replayed in Rerun with its predictions (flight.rrd, with
     the viz extra); a tracking flight with `cfkit fly-track` and its `cfkit track-report` (track/). About three
     minutes on a laptop; the paper's comparison is benchmarks/paper_table.py.
@@ -72,8 +72,10 @@ def demo(
 
 
 TRACK_ROOM = "mocap-lab"
-# (strategy, labelled frames or None for all, epochs): demo-sized, about two minutes of training in all.
-DEMO_RUNS = (("dummy", 60, 1), ("bas", 60, 150), ("ledp", 60, 40), ("ub", None, 60))
+# (strategy, labelled frames or None for all, epochs): demo-sized, about two minutes of training in all. With 60
+# labels (about 6 in each of LED-P's batches) LED-P stayed on the early loss plateau in most demos.
+DEMO_LABELS = 120
+DEMO_RUNS = (("dummy", DEMO_LABELS, 1), ("bas", DEMO_LABELS, 150), ("ledp", DEMO_LABELS, 40), ("ub", None, 60))
 BACKGROUND_RUN = "ub"  # the longest training, in a second process while the others train here
 
 
@@ -89,9 +91,14 @@ def learn(out: Path, seed: int) -> Path:
     from cfkit.dataset.recipe import SplitConfig
     from cfkit.learn.train import TrainConfig
 
-    inputs = [out / "recordings"] + ([out / "flight.mcap"] if (out / "flight.mcap").exists() else [])
+    flown = (out / "flight.mcap").exists()
+    inputs = [out / "recordings"] + ([out / "flight.mcap"] if flown else [])
     data = out / "data"
-    build_dataset(inputs, SplitConfig(name="demo", labeled=300, size=96, test_fraction=0.25, seed=seed), data)
+    # The flight holds about as many frames as the six sequences together: in the test split it would leave the
+    # networks a third of the frames to learn from (seeds 2, 3 and 9 drew it there, and UB's tracking flight flew
+    # off into the geofence).
+    build_dataset(inputs, SplitConfig(name="demo", labeled=300, size=96, test_fraction=0.25, seed=seed,
+                                      train_sequences=("flight",) if flown else ()), data)
     for line in summary_lines(open_dataset(data)):
         typer.echo(line)
     runs = out / "runs"
@@ -175,7 +182,8 @@ def summarize(runs: Path) -> None:
 
     from cfkit.learn.train import run_stalled
 
-    typer.echo("demo runs on the test split (P30, median error; 60 labelled frames but UB, which has them all):")
+    typer.echo(f"demo runs on the test split (P30, median error; {DEMO_LABELS} labelled frames but UB, which has them "
+               "all):")
     for strategy, labeled, epochs in DEMO_RUNS:
         figures = json.loads((runs / strategy / "eval.json").read_text())
         every = figures.get("all", figures)

@@ -179,7 +179,7 @@ def _build(files: list[Path], config: SplitConfig, out: Path, on_progress) -> di
     arrays["v"] = arrays["v"].astype(np.float32)
     arrays["distance"] = arrays["distance"].astype(np.float32)
     arrays["pose"] = arrays["pose"].astype(np.float32)
-    arrays["split"] = _partition(arrays, len(files), config)
+    arrays["split"] = _partition(arrays, [source["sequence_id"] for source in sources], config)
     np.savez(out / LABELS_FILE, **arrays)
     manifest = _manifest(config, sources, exclusions, checks, arrays, calibration, exposures)
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2))
@@ -199,11 +199,23 @@ def _prefetch(function, items: list, ahead: int = 2):
             yield result
 
 
-def _partition(arrays: dict[str, np.ndarray], sequences: int, config: SplitConfig) -> np.ndarray:
+def _partition(arrays: dict[str, np.ndarray], sequence_ids: list[str], config: SplitConfig) -> np.ndarray:
+    """Split codes per frame: `test_fraction` of the sequences, drawn by the seed from those not named in
+    `train_sequences`, form Q; `labeled` frames with the target in view, drawn from the rest, form T_l."""
+    unknown = sorted(set(config.train_sequences) - set(sequence_ids))
+    if unknown:
+        known = ", ".join(sequence_ids[:4]) + (f" and {len(sequence_ids) - 4} more" if len(sequence_ids) > 4 else "")
+        raise ConfigError(f"train_sequences names {', '.join(unknown)}, which no recording is (their sequence ids: "
+                          f"{known})")
+    sequences = len(sequence_ids)
     rng = np.random.default_rng(config.seed)
-    order = rng.permutation(sequences)
-    test_count = max(1, min(sequences - 1, round(sequences * config.test_fraction)))
-    test = set(order[:test_count].tolist())
+    # The same draw with or without pinned sequences, which are skipped in it: a recipe without them splits
+    # as before they existed.
+    order = [s for s in rng.permutation(sequences).tolist() if sequence_ids[s] not in config.train_sequences]
+    if not order:
+        raise ConfigError("train_sequences names every recording: none is left for the test set")
+    test_count = max(1, min(len(order), sequences - 1, round(sequences * config.test_fraction)))
+    test = set(order[:test_count])
     is_test = np.isin(arrays["sequence"], list(test))
     split = np.where(is_test, SPLIT_CODES["Q"], SPLIT_CODES["T_u"]).astype(np.uint8)
     candidates = np.flatnonzero(~is_test & arrays["visible"])

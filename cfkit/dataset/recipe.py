@@ -12,6 +12,7 @@ seed: 0                      # seed of the partition
 max_mocap_gap_s: 0.05        # a frame needs motion-capture samples of both drones within this of it
 led_guard_s: 0.15            # frames this close to an LED switch get LED label -1 (unknown)
 visible_range_m: [0.1, 3.0]  # distances at which the target counts as visible
+train_sequences: [flight]    # sequence ids (a recording's sequence_id, else its file name) kept out of Q
 generate: {...}              # for simulated data sets: the `cfkit sim generate` options that make them
 ```
 """
@@ -40,10 +41,14 @@ class SplitConfig:
     max_mocap_gap_s: float = 0.05
     led_guard_s: float = 0.15
     visible_range_m: tuple[float, float] = (0.1, 3.0)
+    train_sequences: tuple[str, ...] = ()
     generate: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "visible_range_m", tuple(float(v) for v in self.visible_range_m))
+        if isinstance(self.train_sequences, str):
+            raise ConfigError(f"train_sequences is a list of sequence ids, got {self.train_sequences!r}")
+        object.__setattr__(self, "train_sequences", tuple(str(v) for v in self.train_sequences))
         if not 0.0 < self.test_fraction < 1.0:
             raise ConfigError(f"test_fraction must be between 0 and 1 (exclusive), got {self.test_fraction}")
         if self.labeled < 1:
@@ -63,6 +68,7 @@ class SplitConfig:
     def to_dict(self) -> dict:
         data = asdict(self)
         data["visible_range_m"] = list(self.visible_range_m)
+        data["train_sequences"] = list(self.train_sequences)
         return data
 
 

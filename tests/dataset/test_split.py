@@ -52,6 +52,26 @@ def test_partition_is_by_sequence_with_the_requested_counts(dataset):
         assert len(source["sha256"]) == 64
 
 
+def test_sequences_named_in_train_sequences_stay_out_of_the_test_set(recordings, dataset, tmp_path):
+    sources = dataset.manifest["sources"]
+    ids = [source["sequence_id"] for source in sources]
+    held_out = dataset.manifest["counts"]["Q"]["sequences"]
+    # Without pins, Q is the seed's draw of the sequences, as before train_sequences existed.
+    assert held_out == sorted(np.random.default_rng(1).permutation(len(sources))[:2].tolist())
+    pinned = ids[held_out[0]]
+    config = SplitConfig(name="sim", labeled=60, seed=1, train_sequences=[pinned])
+    result = open_dataset(build_dataset([recordings], config, tmp_path / "pinned").path)
+    test = result.manifest["counts"]["Q"]["sequences"]
+    assert len(test) == 2 and held_out[0] not in test and held_out[1] in test  # the next in the same draw instead
+    assert held_out[0] in result.manifest["counts"]["T_u"]["sequences"]
+    assert result.manifest["recipe"]["train_sequences"] == [pinned]
+    with pytest.raises(ConfigError, match="train_sequences names nowhere, which no recording is"):
+        build_dataset([recordings], SplitConfig(labeled=60, train_sequences=["nowhere"]), tmp_path / "unknown")
+    with pytest.raises(ConfigError, match="none is left for the test set"):
+        build_dataset([recordings], SplitConfig(labeled=60, train_sequences=ids), tmp_path / "all")
+    assert not (tmp_path / "unknown").exists() and not (tmp_path / "all").exists()
+
+
 def test_same_inputs_and_seed_same_dataset(recordings, dataset, tmp_path):
     again = build_dataset([recordings], SplitConfig(name="sim", labeled=60, seed=1), tmp_path / "again")
     other = build_dataset([recordings], SplitConfig(name="sim", labeled=60, seed=2), tmp_path / "other")
@@ -194,6 +214,8 @@ def test_split_config_validation():
         SplitConfig(test_fraction=1.0)
     with pytest.raises(ConfigError):
         SplitConfig(size=100)
+    with pytest.raises(ConfigError, match="list of sequence ids"):
+        SplitConfig(train_sequences="flight")
     with pytest.raises(OutputExists):
         build_dataset(["."], SplitConfig(), __import__("pathlib").Path("."))
     assert json.dumps(SplitConfig().to_dict())
