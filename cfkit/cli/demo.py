@@ -65,13 +65,14 @@ def demo(
         typer.echo(f"wrote {report.path} ({report.frames} frames, {report.environment}, exposure {report.exposure}; "
                    f"target in view in {report.coverage['visible']}) and {report.coverage_png.name}")
     if flight > 0:
-        fly(out / "flight.mcap", seed, flight)
+        fly(out / FLIGHT_FILE, seed, flight)
     tracker = learn(out, seed)
     if track > 0:
         fly_tracking(out / "track", tracker, seed, track)
 
 
 TRACK_ROOM = "mocap-lab"
+FLIGHT_FILE = "flight.mcap"  # the recording flight; `cfkit record` makes its stem the sequence id
 # (strategy, labelled frames or None for all, epochs): demo-sized, about two minutes of training in all. With 60
 # labels (about 6 in each of LED-P's batches) LED-P stayed on the early loss plateau in most demos.
 DEMO_LABELS = 120
@@ -91,14 +92,15 @@ def learn(out: Path, seed: int) -> Path:
     from cfkit.dataset.recipe import SplitConfig
     from cfkit.learn.train import TrainConfig
 
-    flown = (out / "flight.mcap").exists()
-    inputs = [out / "recordings"] + ([out / "flight.mcap"] if flown else [])
+    flight = out / FLIGHT_FILE
+    flown = flight.exists()
+    inputs = [out / "recordings"] + ([flight] if flown else [])
     data = out / "data"
     # The flight holds about as many frames as the six sequences together: in the test split it would leave the
     # networks a third of the frames to learn from (seeds 2, 3 and 9 drew it there, and UB's tracking flight flew
     # off into the geofence).
     build_dataset(inputs, SplitConfig(name="demo", labeled=300, size=96, test_fraction=0.25, seed=seed,
-                                      train_sequences=("flight",) if flown else ()), data)
+                                      train_sequences=(flight.stem,) if flown else ()), data)
     for line in summary_lines(open_dataset(data)):
         typer.echo(line)
     runs = out / "runs"
@@ -227,14 +229,14 @@ def replay_flight(out: Path, model: Path) -> None:
     """The flight in Rerun with the model's predictions, if rerun-sdk is installed (the viz extra)."""
     import importlib.util
 
-    if not (out / "flight.mcap").exists():
+    if not (out / FLIGHT_FILE).exists():
         return
     if importlib.util.find_spec("rerun") is None:
         typer.echo("skipped the Rerun replay: install the viz extra (pip install 'cfkit[viz]')")
         return
     from cfkit.cli.viz import replay
 
-    replay(recording=out / "flight.mcap", model=model, save=out / "flight.rrd", serve=False, port=9090,
+    replay(recording=out / FLIGHT_FILE, model=model, save=out / "flight.rrd", serve=False, port=9090,
            grpc_port=9876, batch=32)
 
 
