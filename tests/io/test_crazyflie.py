@@ -211,8 +211,9 @@ def test_stale_state_is_a_timeout_and_a_dead_link_is_lost(tmp_path):
             sim.runtime.start()
             assert wait_until(lambda: not _raises(link.state, LinkTimeout), 1.5)
             sim.service.servers["target"].stop()  # the drone is gone
-            # cflib notices at its next send (the ICMP refusal); on a loaded 2-core machine that took over 3 s once.
-            assert wait_until(lambda: _raises(link.state, LinkLost), 10.0)
+            # cflib notices at its next send (the ICMP refusal); on a loaded 2-core machine that took over 3 s once,
+            # and until it does the state only goes stale (LinkTimeout), which CI hit once.
+            assert wait_until(lambda: _raises(link.state, LinkLost, meanwhile=LinkTimeout), 10.0)
             with pytest.raises(LinkLost, match="lost the link to Crazyflie at udp://"):
                 link.set_led_bitmask(0x80)
             with pytest.raises(LinkLost):
@@ -223,11 +224,14 @@ def test_stale_state_is_a_timeout_and_a_dead_link_is_lost(tmp_path):
             link.close()
 
 
-def _raises(fn, error) -> bool:
+def _raises(fn, error, meanwhile=()) -> bool:
+    """Whether `fn` raises `error`; an exception in `meanwhile` counts as not yet."""
     try:
         fn()
     except error:
         return True
+    except meanwhile:
+        return False
     return False
 
 
