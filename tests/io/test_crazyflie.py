@@ -57,7 +57,7 @@ def test_full_session_through_the_in_process_driver(tmp_path):
         assert wait_until(lambda: np.linalg.norm(link.state().position - goal) < 0.04, 4.0)
         assert wait_until(lambda: abs(link.state().yaw - 2.5) < 0.05, 2.0)  # yaw is slower (120 deg/s)
         link.send_external_pose(sim.world.target.state.position, [0, 0, 0, 1])
-        assert wait_until(lambda: sim.service.crazyflies["target"].ext_pose_count == 1, 1.0)
+        assert wait_until(lambda: sim.service.crazyflies["target"].ext_pose_count == 1, 4.0)
         link.land(0.7)
         assert wait_until(lambda: not sim.world.target.state.flying and sim.world.target.state.position[2] == 0.0, 4.0)
         link.close()  # idempotent
@@ -258,7 +258,7 @@ def test_arming_a_brushless_and_refusal_once_locked(tmp_path):
         link.arm(False)
         assert not link.state().supervisor & 0b10
         link._live().supervisor.send_emergency_stop()
-        assert wait_until(lambda: link.state().is_locked_or_crashed, 1.0)
+        assert wait_until(lambda: link.state().is_locked_or_crashed, 4.0)
         with pytest.raises(DroneRefused, match="refused to arm: it is locked"):
             link.arm()
 

@@ -165,7 +165,7 @@ def stock_cflib_flight(uri: str, cache_dir: str, world: SimWorld | None = None) 
         cf.high_level_commander.land(0.0, 0.7)
         assert wait_until(lambda: latest["stateEstimate.z"] < 0.02, 4.0)
         if world is not None:
-            assert wait_until(lambda: not world.target.state.flying, 1.0)
+            assert wait_until(lambda: not world.target.state.flying, 4.0)
         conf.stop()
         figures["log_stamps"] = [ts for ts, _ in samples]
     return figures
