@@ -36,6 +36,8 @@ from cfkit.dataset.format import (
 from cfkit.dataset.labels import EXCLUDED_BAD_IMAGE, label_frames, read_sequence
 from cfkit.dataset.recipe import SplitConfig
 from cfkit.errors import ConfigError, InputError, OutputError, OutputExists
+from cfkit.io.recording import METADATA_NAME
+from cfkit.io.recording_reader import open_recording
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +101,9 @@ def build_dataset(
     files = find_recordings(inputs)
     if len(files) < 2:
         raise ConfigError(f"need at least 2 recordings to hold sequences out for testing, got {len(files)}")
+    if config.train_sequences:
+        _check_train_sequences([_sequence_id(path, open_recording(path).metadata().get(METADATA_NAME, {}))
+                                for path in files], config.train_sequences)
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -166,7 +171,7 @@ def _build(files: list[Path], config: SplitConfig, out: Path, on_progress) -> di
             checks.append(_check_against_ground_truth(seq, labels, config))
         sources.append({
             "path": str(path), "sha256": seq.sha256, "sequence": index, "frames": len(seq.images),
-            "kept": n, "truncated": seq.truncated, "sequence_id": seq.metadata.get("sequence_id", path.stem),
+            "kept": n, "truncated": seq.truncated, "sequence_id": _sequence_id(path, seq.metadata),
             "exposure": exposure, "led_mode": seq.metadata.get("led_mode", ""),
             "environment": seq.metadata.get("environment", ""), "simulated": seq.metadata.get("simulated") == "true",
         })
@@ -199,21 +204,31 @@ def _prefetch(function, items: list, ahead: int = 2):
             yield result
 
 
-def _partition(arrays: dict[str, np.ndarray], sequence_ids: list[str], config: SplitConfig) -> np.ndarray:
-    """Split codes per frame: `test_fraction` of the sequences, drawn by the seed from those not named in
-    `train_sequences`, form Q; `labeled` frames with the target in view, drawn from the rest, form T_l."""
-    unknown = sorted(set(config.train_sequences) - set(sequence_ids))
+def _sequence_id(path: Path, metadata: dict[str, str]) -> str:
+    """A recording's sequence id: its `cfkit.sequence` metadata's, else its file name."""
+    return metadata.get("sequence_id", path.stem)
+
+
+def _check_train_sequences(sequence_ids: list[str], train_sequences: tuple[str, ...]) -> None:
+    """Reject pins that no recording has, or that leave no sequence for Q, before any recording is labelled."""
+    unknown = sorted(set(train_sequences) - set(sequence_ids))
     if unknown:
         known = ", ".join(sequence_ids[:4]) + (f" and {len(sequence_ids) - 4} more" if len(sequence_ids) > 4 else "")
         raise ConfigError(f"train_sequences names {', '.join(unknown)}, which no recording is (their sequence ids: "
                           f"{known})")
+    if set(sequence_ids) <= set(train_sequences):
+        raise ConfigError("train_sequences names every recording: none is left for the test set")
+
+
+def _partition(arrays: dict[str, np.ndarray], sequence_ids: list[str], config: SplitConfig) -> np.ndarray:
+    """Split codes per frame: `test_fraction` of the sequences, drawn by the seed from those not named in
+    `train_sequences` (checked by `_check_train_sequences`), form Q; `labeled` frames with the target in view,
+    drawn from the rest, form T_l."""
     sequences = len(sequence_ids)
     rng = np.random.default_rng(config.seed)
     # The same draw with or without pinned sequences, which are skipped in it: a recipe without them splits
     # as before they existed.
     order = [s for s in rng.permutation(sequences).tolist() if sequence_ids[s] not in config.train_sequences]
-    if not order:
-        raise ConfigError("train_sequences names every recording: none is left for the test set")
     test_count = max(1, min(len(order), sequences - 1, round(sequences * config.test_fraction)))
     test = set(order[:test_count])
     is_test = np.isin(arrays["sequence"], list(test))

@@ -65,10 +65,14 @@ def test_sequences_named_in_train_sequences_stay_out_of_the_test_set(recordings,
     assert len(test) == 2 and held_out[0] not in test and held_out[1] in test  # the next in the same draw instead
     assert held_out[0] in result.manifest["counts"]["T_u"]["sequences"]
     assert result.manifest["recipe"]["train_sequences"] == [pinned]
+    labelled = []  # both errors come before any recording is labelled
     with pytest.raises(ConfigError, match="train_sequences names nowhere, which no recording is"):
-        build_dataset([recordings], SplitConfig(labeled=60, train_sequences=["nowhere"]), tmp_path / "unknown")
+        build_dataset([recordings], SplitConfig(labeled=60, train_sequences=["nowhere"]), tmp_path / "unknown",
+                      on_progress=lambda done, total: labelled.append(done))
     with pytest.raises(ConfigError, match="none is left for the test set"):
-        build_dataset([recordings], SplitConfig(labeled=60, train_sequences=ids), tmp_path / "all")
+        build_dataset([recordings], SplitConfig(labeled=60, train_sequences=ids), tmp_path / "all",
+                      on_progress=lambda done, total: labelled.append(done))
+    assert labelled == []
     assert not (tmp_path / "unknown").exists() and not (tmp_path / "all").exists()
 
 
