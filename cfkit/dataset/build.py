@@ -33,10 +33,9 @@ from cfkit.dataset.format import (
     NpyFrameWriter,
     coverage_png,
 )
-from cfkit.dataset.labels import EXCLUDED_BAD_IMAGE, label_frames, read_sequence
+from cfkit.dataset.labels import EXCLUDED_BAD_IMAGE, label_frames, read_sequence, sequence_metadata
 from cfkit.dataset.recipe import SplitConfig
 from cfkit.errors import ConfigError, InputError, OutputError, OutputExists
-from cfkit.io.recording import METADATA_NAME
 from cfkit.io.recording_reader import open_recording
 
 log = logging.getLogger(__name__)
@@ -102,8 +101,8 @@ def build_dataset(
     if len(files) < 2:
         raise ConfigError(f"need at least 2 recordings to hold sequences out for testing, got {len(files)}")
     if config.train_sequences:
-        _check_train_sequences([_sequence_id(path, open_recording(path).metadata().get(METADATA_NAME, {}))
-                                for path in files], config.train_sequences)
+        _check_train_sequences([_sequence_id(path, sequence_metadata(open_recording(path))) for path in files],
+                               config.train_sequences)
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)

@@ -32,7 +32,7 @@ from cfkit.geometry.transforms import Transform, matrix_to_quat, quat_to_matrix,
 from cfkit.io import recording as rec
 from cfkit.io.proto.cfkit.ground_truth_pb2 import GroundTruth
 from cfkit.io.proto.cfkit.led_state_pb2 import LedState
-from cfkit.io.recording_reader import RecordedMessage, open_recording
+from cfkit.io.recording_reader import RecordedMessage, Recording, open_recording
 
 EXCLUDED_MOCAP_GAP = "mocap gap"
 EXCLUDED_BAD_IMAGE = "image not mono8 or of another size"
@@ -176,7 +176,7 @@ def read_sequence(
         if size is not None and size != (calibration.height, calibration.width):
             raise InputError(path, f"images are {size[1]}x{size[0]} but the calibration is for "
                                    f"{calibration.width}x{calibration.height}")
-    metadata = recording.metadata().get(rec.METADATA_NAME, {})
+    metadata = sequence_metadata(recording)
     if tf_msg is not None:
         t, r = tf_msg.translation, tf_msg.rotation
         T_body_camera = Transform.from_pose([t.x, t.y, t.z], [r.x, r.y, r.z, r.w])
@@ -198,6 +198,11 @@ def read_sequence(
         led_times_ns=led_array[:, 0], led_bitmasks=led_array[:, 1], led_shared=led_array[:, 2],
         ground_truth=truth, bad_images=bad,
     )
+
+
+def sequence_metadata(recording: Recording) -> dict[str, str]:
+    """A recording's `cfkit.sequence` metadata record (empty when it has none)."""
+    return recording.metadata().get(rec.METADATA_NAME, {})
 
 
 def _metadata_extrinsics(metadata: dict[str, str]) -> Transform:
