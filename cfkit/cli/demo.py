@@ -74,9 +74,10 @@ def demo(
 TRACK_ROOM = "mocap-lab"
 FLIGHT_FILE = "flight.mcap"  # the recording flight; `cfkit record` makes its stem the sequence id
 # (strategy, labelled frames or None for all, epochs): demo-sized, about two minutes of training in all. With 60
-# labels (about 6 in each of LED-P's batches) LED-P stayed on the early loss plateau in most demos.
+# labels (about 6 in each of LED-P's batches) LED-P stayed on the early loss plateau in most demos. BAS is the
+# paper's: LED-P's batches and epochs with lambda = 0, so the two differ only in the pretext.
 DEMO_LABELS = 120
-DEMO_RUNS = (("dummy", DEMO_LABELS, 1), ("bas", DEMO_LABELS, 150), ("ledp", DEMO_LABELS, 40), ("ub", None, 60))
+DEMO_RUNS = (("dummy", DEMO_LABELS, 1), ("bas", DEMO_LABELS, 40), ("ledp", DEMO_LABELS, 40), ("ub", None, 60))
 BACKGROUND_RUN = "ub"  # the longest training, in a second process while the others train here
 
 
@@ -193,7 +194,8 @@ def summarize(runs: Path) -> None:
         mark = " (plateau: see its warning above)" if run_stalled(runs / strategy) else ""
         typer.echo(f"  {strategy:<6} {labeled or 'all'!s:>4} labels, {epochs:>3} epochs: P30 {every['p30']:.1%}, "
                    f"median error {every['median_error_px']:.1f} px{mark}")
-    typer.echo("  (one seed on a few hundred frames; the paper's comparison is benchmarks/paper_table.py)")
+    typer.echo("  (bas is the paper's BAS: LED-P's batches with lambda = 0; one seed on a few hundred frames is a "
+               "smoke run, the paper's comparison is benchmarks/paper_table.py)")
 
 
 def fly_tracking(out: Path, run: Path, seed: int, duration_s: float) -> None:

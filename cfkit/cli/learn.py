@@ -19,11 +19,17 @@ def register(app: typer.Typer) -> None:
 
 def train(
     dataset: Path = typer.Argument(..., help="Dataset directory (from cfkit split)."),
-    strategy: str = typer.Option("ledp", "--strategy", help="ledp, bas, ub or dummy."),
+    strategy: str = typer.Option(
+        "ledp", "--strategy", help="ledp (LED-P); bas (the paper's BAS: LED-P's batches with lambda 0); bas-tl (T_l "
+                                   "alone); bas-tl-steps (T_l alone, LED-P's batches an epoch); ub; dummy."),
     lam: float = typer.Option(None, "--lambda", help="Pretext weight lambda (ledp; default 0.001)."),
     labeled: int = typer.Option(None, "--labeled", help="Use N frames of T_l (seeded subsample)."),
     labeled_fraction: float = typer.Option(None, "--labeled-fraction", help="Use this fraction of T_l (0.3: BAS-30, "
                                                                             "LED-P-30)."),
+    subset_seed: int = typer.Option(None, "--subset-seed", help="Seed of the T_l subsample (default: --seed); fix "
+                                                                "it to vary only the training across replicas."),
+    mode: str = typer.Option("cfkit", "--mode", help="Training mode: cfkit, or reference (the reference code's "
+                                                     "pretext loss, target map, initialisation and padding)."),
     epochs: int = typer.Option(200, "--epochs", help="Passes over the training frames (the paper: 200)."),
     batch: int = typer.Option(64, "--batch", help="Mini-batch size."),
     seed: int = typer.Option(0, "--seed", help="Seed of subsample, initialisation, batches, augmentation."),
@@ -42,7 +48,7 @@ def train(
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the model's parameters and MACs per frame and "
                                                           "the training set, then stop."),
 ) -> None:
-    """Train the FCN with one strategy (ledp, bas, ub, dummy) into a run directory.
+    """Train the FCN with one strategy (ledp, bas, bas-tl, bas-tl-steps, ub, dummy) into a run directory.
 
     Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
     model.pt); Ctrl-C leaves a checkpoint that --resume continues."""
@@ -52,8 +58,9 @@ def train(
     if out is None and not dry_run:
         raise ConfigError("--out RUN is required")
     config = TrainConfig(dataset=str(dataset), out=str(out or "dry-run"), strategy=strategy, lam=lam, labeled=labeled,
-                         labeled_fraction=labeled_fraction, epochs=epochs, batch=batch, seed=seed, device=device,
-                         precision=precision, variant=variant, compile=compile_model)
+                         labeled_fraction=labeled_fraction, subset_seed=subset_seed, mode=mode, epochs=epochs,
+                         batch=batch, seed=seed, device=device, precision=precision, variant=variant,
+                         compile=compile_model)
     if dry_run:
         info = describe(config)
         typer.echo(f"model {info['variant']}: {info['parameters']:,} parameters, "
@@ -61,7 +68,8 @@ def train(
                    f"frame, output {info['output_size'][1]}x{info['output_size'][0]}")
         typer.echo(f"{strategy}: {info['training_frames']} training frames ({info['labelled_frames']} position-"
                    f"labelled), {info['batches_per_epoch']} batches x {info['epochs']} epochs, "
-                   f"lambda {info['lambda']}, learning rates {', '.join(f'{lr:g}' for lr in info['learning_rates'])}")
+                   f"lambda {info['lambda']}, {info['mode']} mode, "
+                   f"learning rates {', '.join(f'{lr:g}' for lr in info['learning_rates'])}")
         typer.echo(f"on {info['device']} in {info['precision']}"
                    + (" (auto: bf16 where the hardware computes it natively)" if precision == "auto" else ""))
         return
@@ -116,10 +124,12 @@ def evaluate(
     from cfkit.learn.evaluate import evaluate as run_eval
 
     result = run_eval(run, dataset, split, decode)
-    table = Table("frames", "rho_u", "rho_v", "P30", "median error", "LED AUC", title=f"{run} on {split} ({decode})")
+    table = Table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median error", "LED AUC",
+                  title=f"{run} on {split} ({decode})")
 
     def row(name: str, r: dict) -> None:
-        table.add_row(f"{name} ({r['count']})", f"{r['rho_u']:.3f}", f"{r['rho_v']:.3f}", f"{r['p30']:.1%}",
+        table.add_row(f"{name} ({r['count']})", f"{r['rho_u']:.3f}", f"{r['rho_v']:.3f}", f"{r['p10']:.1%}",
+                      f"{r['p20']:.1%}", f"{r['p30']:.1%}", f"{r['gross_error_rate']:.1%}",
                       f"{r['median_error_px']:.1f} px", f"{r['led_auc']:.3f}")
 
     row("all", result)

@@ -2,7 +2,8 @@
 
 - horizontal flip with probability 0.5;
 - rotation uniform in +-9 degrees and translation uniform in +-32 px (at 320 px; scaled with the image),
-  both about the image centre, in one affine warp per image;
+  both about the image centre, in one affine warp per image, the uncovered border filled by replicating the
+  edge (cfkit's default) or with zeros (the reference code's; `BatchAugmenter(padding=...)`);
 - multi-frequency simplex noise: octaves of 2D simplex noise added with random amplitudes. The public
   reference code's simplex transform returns its input unchanged; this one changes the image (a test
   proves it). Noise fields are precomputed once into a bank and read at random offsets per sample.
@@ -19,6 +20,7 @@ import torch
 
 _F2 = 0.5 * (math.sqrt(3.0) - 1.0)
 _G2 = (3.0 - math.sqrt(3.0)) / 6.0
+PADDINGS = {"replicate": cv2.BORDER_REPLICATE, "zeros": cv2.BORDER_CONSTANT}
 _GRADIENTS = np.array([[1, 1], [-1, 1], [1, -1], [-1, -1], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
 
 
@@ -105,9 +107,14 @@ class BatchAugmenter:
         width: image width, px.
         config: settings.
         seed: seeds the noise bank and the per-batch draws.
+        padding: `replicate` or `zeros` (`PADDINGS`): what fills the border a rotation or shift uncovers.
     """
 
-    def __init__(self, height: int, width: int, config: AugmentConfig | None = None, seed: int = 0):
+    def __init__(self, height: int, width: int, config: AugmentConfig | None = None, seed: int = 0,
+                 padding: str = "replicate"):
+        if padding not in PADDINGS:
+            raise ValueError(f"unknown padding {padding!r}; choose from {', '.join(PADDINGS)}")
+        self.border = PADDINGS[padding]
         self.config = config or AugmentConfig()
         self.height, self.width = height, width
         self.generator = torch.Generator().manual_seed(seed)
@@ -145,7 +152,7 @@ class BatchAugmenter:
         out = np.empty_like(source)
         for i in range(b):
             cv2.warpAffine(source[i, 0], matrices[i], (w, h), dst=out[i, 0], flags=cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
+                           borderMode=self.border, borderValue=0.0)
         return torch.from_numpy(out), u_out, v_out
 
     def __call__(self, images: torch.Tensor, u: torch.Tensor, v: torch.Tensor

@@ -22,7 +22,7 @@ from cfkit.errors import ConfigError, InputError
 from cfkit.files import write_bytes_atomic, write_text_atomic
 from cfkit.learn.decode import decode_argmax, decode_barycenter, led_probability, sigmoid
 from cfkit.learn.metrics import localization_metrics, roc_auc
-from cfkit.learn.run import CONFIG_FILE, load_trained
+from cfkit.learn.run import CONFIG_FILE, load_trained, upgrade_run_config
 
 SPLIT_ALIASES = {"test": "Q", "Q": "Q", "T_l": "T_l", "T_u": "T_u"}
 DECODERS = ("argmax", "barycenter")
@@ -118,7 +118,7 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
     _check_decoder(decode)
     if not (run_dir / CONFIG_FILE).is_file():
         raise InputError(run_dir, f"not a run directory: it has no {CONFIG_FILE}")
-    config = json.loads((run_dir / CONFIG_FILE).read_text())
+    config = upgrade_run_config(json.loads((run_dir / CONFIG_FILE).read_text()))
     dataset = dataset if isinstance(dataset, DatasetDir) else open_dataset(dataset)
     height, width = dataset.image_size
     if list(config["image_size"]) != [height, width]:

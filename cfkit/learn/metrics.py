@@ -1,11 +1,18 @@
 """The paper's metrics (section IV-H): Pearson correlations, P_k, P+_k, median error, LED AUC, and the
-statistics of its table (95 % confidence intervals over replicas, one-sided Mann-Whitney U)."""
+statistics of its table (95 % confidence intervals over replicas, one-sided Mann-Whitney U), plus the paired
+comparison of two strategies trained on the same replicas (`paired_comparison`)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 P_THRESHOLD_PX_AT_320 = 30.0
+# P_k thresholds reported besides P30 (px at 320 px, scaled with the width), and the gross-error threshold: a
+# prediction farther than this from the target is a missed detection rather than an imprecise one.
+P_THRESHOLDS_PX_AT_320 = (10.0, 20.0, 30.0)
+GROSS_ERROR_PX_AT_320 = 30.0
 
 
 def pearson(a: np.ndarray, b: np.ndarray) -> float:
@@ -31,9 +38,9 @@ def precision_at(errors_px: np.ndarray, threshold_px: float) -> float:
     return float(np.mean(errors_px < threshold_px)) if errors_px.size else float("nan")
 
 
-def p_threshold_px(image_width: int) -> float:
-    """The P30 threshold for an image width: 30 px at 320 px, scaled with the width."""
-    return P_THRESHOLD_PX_AT_320 * image_width / 320.0
+def p_threshold_px(image_width: int, at_320: float = P_THRESHOLD_PX_AT_320) -> float:
+    """A threshold of `at_320` px at 320 px (default: P30's), scaled with the image width."""
+    return at_320 * image_width / 320.0
 
 
 def relative_improvement(p_model: float, p_baseline: float, p_upper_bound: float) -> float:
@@ -65,15 +72,17 @@ def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
 def localization_metrics(
     u: np.ndarray, v: np.ndarray, u_hat: np.ndarray, v_hat: np.ndarray, image_width: int
 ) -> dict[str, float]:
-    """`rho_u`, `rho_v`, `p30` (threshold scaled with the width), `median_error_px`, `count`."""
+    """`rho_u`, `rho_v`, `p10`, `p20`, `p30` (thresholds scaled with the width), `gross_error_rate` (the
+    fraction of errors at or beyond 30 px scaled), `median_error_px`, `count`."""
     errors = position_errors(u, v, u_hat, v_hat)
-    return {
-        "rho_u": pearson(u, u_hat),
-        "rho_v": pearson(v, v_hat),
-        "p30": precision_at(errors, p_threshold_px(image_width)),
-        "median_error_px": float(np.median(errors)) if errors.size else float("nan"),
-        "count": int(errors.size),
-    }
+    figures = {"rho_u": pearson(u, u_hat), "rho_v": pearson(v, v_hat)}
+    for at_320 in P_THRESHOLDS_PX_AT_320:
+        figures[f"p{at_320:.0f}"] = precision_at(errors, p_threshold_px(image_width, at_320))
+    gross = p_threshold_px(image_width, GROSS_ERROR_PX_AT_320)
+    figures["gross_error_rate"] = float(np.mean(errors >= gross)) if errors.size else float("nan")
+    figures["median_error_px"] = float(np.median(errors)) if errors.size else float("nan")
+    figures["count"] = int(errors.size)
+    return figures
 
 
 def confidence_interval_95(values: np.ndarray) -> tuple[float, float]:
@@ -92,3 +101,61 @@ def mann_whitney_greater(a: np.ndarray, b: np.ndarray) -> float:
     from scipy import stats
 
     return float(stats.mannwhitneyu(a, b, alternative="greater").pvalue)
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """`a - b` over replicas in which `a` and `b` were trained on the same data and seeds.
+
+    Attributes:
+        count: replicas (pairs).
+        mean: mean difference.
+        half_width: half-width of its 95 % confidence interval (Student t on the differences).
+        sd: standard deviation of the differences.
+        wilcoxon_p: one-sided Wilcoxon signed-rank p-value of "a is greater than b".
+        power: for each effect size asked for, the power of a one-sided paired t-test at 5 % with `count`
+            pairs, if the differences' SD is `sd`.
+        pairs_for_80: for each effect size, the pairs that test needs for 80 % power at that SD.
+    """
+
+    count: int
+    mean: float
+    half_width: float
+    sd: float
+    wilcoxon_p: float
+    power: dict[float, float]
+    pairs_for_80: dict[float, int]
+
+
+def paired_t_power(effect: float, sd: float, pairs: int, alpha: float = 0.05) -> float:
+    """Power of the one-sided paired t-test at level `alpha` to detect a true mean difference `effect`."""
+    from scipy import stats
+
+    if pairs < 2 or not sd > 0:
+        return float("nan")
+    df = pairs - 1
+    critical = stats.t.ppf(1 - alpha, df)
+    return float(stats.nct.sf(critical, df, effect / (sd / np.sqrt(pairs))))
+
+
+def paired_comparison(a: np.ndarray, b: np.ndarray, effects: tuple[float, ...] = (0.05, 0.08)) -> PairedComparison:
+    """The paired statistics of `a - b` (e.g. LED-P-30's P30 minus BAS-30's, replica by replica).
+
+    Raises:
+        ValueError: `a` and `b` differ in length or hold fewer than two pairs.
+    """
+    from scipy import stats
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape or a.size < 2:
+        raise ValueError(f"a paired comparison needs two equally long series of at least 2, got {a.size} and {b.size}")
+    differences = a - b
+    mean, half = confidence_interval_95(differences)
+    sd = float(differences.std(ddof=1))
+    # All-zero differences: no evidence either way (scipy's test is undefined there).
+    any_nonzero = bool(np.any(differences != 0))
+    wilcoxon = float(stats.wilcoxon(differences, alternative="greater").pvalue) if any_nonzero else 1.0
+    power = {e: paired_t_power(e, sd, a.size) for e in effects}
+    needed = {e: next((n for n in range(2, 1001) if paired_t_power(e, sd, n) >= 0.8), 1000) if sd > 0 else 2
+              for e in effects}
+    return PairedComparison(int(a.size), mean, half, sd, wilcoxon, power, needed)

@@ -6,6 +6,9 @@ A run directory holds:
   `cfkit.learn.model.VARIANTS`) and `image_size` (`[height, width]` in pixels the model was trained on).
 - `model.pt`: the model's state dict, loadable with `torch.load(..., weights_only=True)`.
 - `metrics.jsonl`: one JSON object per epoch.
+
+`config.json`'s `strategies_version` says what its strategy names mean: runs written before it (version 1)
+called `bas-tl` what is now `bas`; `upgrade_run_config` reads them under today's names.
 """
 
 from __future__ import annotations
@@ -23,6 +26,21 @@ from cfkit.learn.model import VARIANTS, LedPretextFCN
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.pt"
 METRICS_FILE = "metrics.jsonl"
+STRATEGIES_VERSION = 2  # 2: `bas` is LED-P's batches with lambda = 0; 1: `bas` was `T_l` alone (now `bas-tl`)
+_RENAMED_IN_2 = {"bas": "bas-tl"}
+
+
+def upgrade_run_config(config: dict) -> dict:
+    """A copy of a run's `config.json` with the strategy named as `STRATEGIES_VERSION` names it."""
+    if config.get("strategies_version", 1) >= STRATEGIES_VERSION:
+        return config
+    upgraded = dict(config, strategies_version=STRATEGIES_VERSION)
+    strategy = config.get("strategy")
+    if strategy in _RENAMED_IN_2:
+        upgraded["strategy"] = _RENAMED_IN_2[strategy]
+        if isinstance(config.get("train"), dict):
+            upgraded["train"] = dict(config["train"], strategy=_RENAMED_IN_2[strategy])
+    return upgraded
 
 
 @dataclass(frozen=True)

@@ -1,23 +1,28 @@
 """`cfkit train`: the paper's training (section IV-D) for the strategies of its main table.
 
-Strategies (`STRATEGIES`):
-- `ledp`: LED-P, `L = (1 - lambda) L_task + lambda L_pretext`; mini-batches from `T_l` (or its subsample) and
-  `T_u`; `L_task` on the `T_l` samples of each batch, `L_pretext` on every sample with a known LED state.
-- `bas`: the baseline, `L_task` alone on `T_l` (or its subsample).
-- `ub`: the upper bound, `L_task` alone on `T_l` and `T_u` with all their position labels.
+Strategies (`STRATEGIES`), as the paper and its reference code train them:
+- `ledp`: LED-P, `L = (1 - lambda) L_task + lambda L_pretext`; mini-batches from `T_l` (or its subsample) joined
+  with `T_u`; `L_task` on the `T_l` samples of each batch, `L_pretext` on every sample with a known LED state.
+- `bas`: the paper's baseline: LED-P's loader, batches and steps with lambda = 0 (the reference code's
+  `--weight-pos 1.0`), so for one seed BAS and LED-P see the same batches and differ only in the pretext.
+- `bas-tl`: `L_task` on `T_l` (or its subsample) alone, one pass over it an epoch (cfkit's `bas` before
+  2026-12-24: with 300 labels, 5 batches an epoch against LED-P's 35).
+- `bas-tl-steps`: `bas-tl` with as many batches an epoch as LED-P (passes over `T_l` repeated).
+- `ub`: the upper bound, `L_task` on the joined loader (`T_l` and `T_u`) with every frame's position label.
 - `dummy`: no network, always the mean `T_l` position.
 
-`--labeled N` / `--labeled-fraction F` subsample `T_l` with the run's seed (BAS-30 and LED-P-30 of one seed use
-the same 30 %); the frames of `T_l` left out are not used at all, as in the paper's "30% T_l u T_u".
+`--labeled N` / `--labeled-fraction F` subsample `T_l` with `--subset-seed` (default: the run's `--seed`); the
+frames of `T_l` left out are not used at all, as in the paper's "30% T_l u T_u". The reference code fixes one
+labelled subset for every replica and varies only the training seed: give one `--subset-seed` for that.
+
+Training modes (`TRAINING_MODES`): `cfkit` (BCE pretext loss, a 4 px target disk, the position head started at
+the target maps' mean, augmentation borders replicated) and `reference` (the reference code's cross-entropy on
+`[1 - p, p]`, its tanh target with 15 px tails, PyTorch's default initialisation, zero-filled borders).
 
 Adam, learning rate 1e-2 divided by 5 at 25, 50 and 75 % of the epochs (the paper's 200 epochs: 1e-2 to 8e-5).
-An epoch is one pass over the strategy's training frames. On a CPU with native bf16 (AMX or AVX512-BF16),
-bf16 autocast roughly doubles the speed; on one without (AVX2 only) it is emulated and several times slower
-than fp32, so precision `auto` (`resolve_precision`) picks bf16 only where the hardware has it. Channels-last
-memory (`channels_last`) is used for fp32 on the CPU when training on one thread (as the demo and the tests
-do), where it measured 1.45x faster at 320x320 and 1.5x at 96x96 on an AVX2 CPU; on more threads PyTorch's
-channels-last batch norm stops scaling and the plain layout was 1.04-1.2x faster; bf16 keeps the plain layout,
-measured faster on AMX. `compile` (`CompiledForward`) adds about a fifth; see `benchmarks/train_speed.py`.
+An epoch is one pass over the strategy's training frames. Precision `auto` (`resolve_precision`) picks bf16
+only where the hardware computes it natively; channels-last memory (`channels_last`) is used for fp32 on a CPU
+running one thread; `compile` (`CompiledForward`) adds about a fifth. Measurements: `benchmarks/train_speed.py`.
 """
 
 from __future__ import annotations
@@ -42,7 +47,14 @@ from cfkit.files import replace_atomic, write_text_atomic
 from cfkit.learn.augment import AugmentConfig, BatchAugmenter
 from cfkit.learn.losses import losses, target_maps
 from cfkit.learn.model import VARIANTS, LedPretextFCN, check_input_size, macs_per_frame, parameter_count
-from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE, read_metrics
+from cfkit.learn.run import (
+    CONFIG_FILE,
+    METRICS_FILE,
+    STRATEGIES_VERSION,
+    WEIGHTS_FILE,
+    read_metrics,
+    upgrade_run_config,
+)
 
 log = logging.getLogger(__name__)
 # On sim-mini's earlier data (the target 0.3-1.1 m away; 63 runs of 20-200 epochs), runs whose task loss at the
@@ -50,12 +62,45 @@ log = logging.getLogger(__name__)
 # 32 % (BAS), the others at 62 % and 64 %.
 STALL_FRACTION = 0.95
 
-STRATEGIES = ("ledp", "bas", "ub", "dummy")
+STRATEGIES = ("ledp", "bas", "bas-tl", "bas-tl-steps", "ub", "dummy")
+# What each strategy trains on, in words (config.json's `strategy_meaning`).
+STRATEGY_MEANING = {
+    "ledp": "LED-P: T_l (subsample) joined with T_u, task loss on T_l, pretext loss on every known LED state",
+    "bas": "BAS (the paper's): LED-P's batches and steps with lambda = 0",
+    "bas-tl": "BAS on T_l (subsample) alone, one pass over it an epoch",
+    "bas-tl-steps": "BAS on T_l (subsample) alone, as many batches an epoch as LED-P",
+    "ub": "UB: T_l joined with T_u, every frame position-labelled",
+    "dummy": "DUMMY: the mean T_l position, no network",
+}
+JOINED = ("ledp", "bas")  # strategies on LED-P's loader: T_l (subsample) and T_u, position labels on T_l only
 PRECISIONS = ("auto", "bf16", "fp32")
 DEFAULT_LAMBDA = 0.001  # the paper's best for 100 and 300 labels (0.0005 for 1000)
 CHECKPOINT_FILE = "checkpoint.pt"
 DUMMY_FILE = "dummy.json"
 LABELED_FILE = "labeled_indices.npy"
+
+
+@dataclass(frozen=True)
+class TrainingMode:
+    """The choices on which cfkit's training and the reference code's differ.
+
+    Attributes:
+        target: target map profile (a key of `cfkit.learn.losses.TARGET_PROFILES`).
+        pretext_loss: a member of `cfkit.learn.losses.PRETEXT_LOSSES`.
+        prior_init: start the position head at the target maps' mean instead of PyTorch's default (maps at 0.5).
+        padding: augmentation border fill (a key of `cfkit.learn.augment.PADDINGS`).
+    """
+
+    target: str
+    pretext_loss: str
+    prior_init: bool
+    padding: str
+
+
+TRAINING_MODES = {
+    "cfkit": TrainingMode(target="disk", pretext_loss="bce", prior_init=True, padding="replicate"),
+    "reference": TrainingMode(target="reference", pretext_loss="ce-prob", prior_init=False, padding="zeros"),
+}
 
 
 @dataclass(frozen=True)
@@ -65,10 +110,12 @@ class TrainConfig:
     Attributes:
         dataset: dataset directory.
         out: run directory.
-        strategy: `ledp`, `bas`, `ub` or `dummy`.
+        strategy: a member of `STRATEGIES`.
         lam: pretext weight lambda (default 0.001 for `ledp`; always 0 for the others).
         labeled: use this many `T_l` frames (None: all).
         labeled_fraction: or this fraction of `T_l`.
+        subset_seed: seeds the `T_l` subsample (None: `seed`); fixed across replicas, as the reference code does.
+        mode: `cfkit` or `reference` (`TRAINING_MODES`).
         epochs: passes over the training frames.
         batch: mini-batch size.
         lr: initial learning rate.
@@ -87,6 +134,8 @@ class TrainConfig:
     lam: float | None = None
     labeled: int | None = None
     labeled_fraction: float | None = None
+    subset_seed: int | None = None
+    mode: str = "cfkit"
     epochs: int = 200
     batch: int = 64
     lr: float = 1e-2
@@ -100,6 +149,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
             raise ConfigError(f"unknown strategy {self.strategy!r}; choose from {', '.join(STRATEGIES)}")
+        if self.mode not in TRAINING_MODES:
+            raise ConfigError(f"unknown training mode {self.mode!r}; choose from {', '.join(TRAINING_MODES)}")
         if self.variant not in VARIANTS:
             raise ConfigError(f"unknown model variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
         if self.precision not in PRECISIONS:
@@ -125,6 +176,11 @@ class TrainConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_run_config(cls, run_config: dict) -> TrainConfig:
+        """The training config of a run directory's `config.json` (older runs' strategy names upgraded)."""
+        return cls.from_dict(upgrade_run_config(run_config)["train"])
 
     @classmethod
     def from_dict(cls, data: dict) -> TrainConfig:
@@ -217,6 +273,13 @@ class TrainingData:
     led: torch.Tensor  # int: 1, 0, -1
     labeled_rows: np.ndarray  # dataset rows of the labelled frames used
     rows: np.ndarray  # dataset rows of all frames used
+    samples_per_epoch: int  # len(rows), or LED-P's for the step-matched baseline (passes over rows repeated)
+
+    def epoch_order(self, generator: torch.Generator) -> torch.Tensor:
+        """One epoch's sample order: a permutation of the rows, repeated as often as `samples_per_epoch` needs."""
+        n = len(self.rows)
+        passes = -(-self.samples_per_epoch // n)
+        return torch.cat([torch.randperm(n, generator=generator) for _ in range(passes)])[:self.samples_per_epoch]
 
 
 def select_labeled(dataset: DatasetDir, config: TrainConfig) -> np.ndarray:
@@ -231,7 +294,7 @@ def select_labeled(dataset: DatasetDir, config: TrainConfig) -> np.ndarray:
         count = max(1, round(config.labeled_fraction * len(rows)))
     if count > len(rows):
         raise ConfigError(f"--labeled {count} but T_l holds only {len(rows)} frames")
-    rng = np.random.default_rng([config.seed, 1])
+    rng = np.random.default_rng([config.seed if config.subset_seed is None else config.subset_seed, 1])
     return np.sort(rng.choice(rows, count, replace=False)) if count < len(rows) else rows
 
 
@@ -239,22 +302,25 @@ def training_data(dataset: DatasetDir, config: TrainConfig) -> TrainingData:
     """Gather a strategy's training frames into memory."""
     labels = dataset.labels
     labeled_rows = select_labeled(dataset, config)
-    if config.strategy == "bas" or config.strategy == "dummy":
-        rows = labeled_rows
-        labelled_rows = set(labeled_rows.tolist())
-    elif config.strategy == "ledp":
-        rows = np.sort(np.concatenate([labeled_rows, dataset.indices("T_u")]))
-        labelled_rows = set(labeled_rows.tolist())
-    else:  # ub: every training frame with its position label
+    joined = np.sort(np.concatenate([labeled_rows, dataset.indices("T_u")]))
+    samples_per_epoch = None
+    if config.strategy in JOINED:
+        rows, labelled_rows = joined, labeled_rows
+    elif config.strategy == "ub":  # every training frame with its position label
         rows = np.sort(np.concatenate([dataset.indices("T_l"), dataset.indices("T_u")]))
-        labelled_rows = set(rows.tolist())
-    labelled = np.array([r in labelled_rows for r in rows])
+        labelled_rows = rows
+    else:  # bas-tl, bas-tl-steps, dummy
+        rows, labelled_rows = labeled_rows, labeled_rows
+        if config.strategy == "bas-tl-steps":
+            samples_per_epoch = len(joined)
+    labelled = np.isin(rows, labelled_rows)
     visible = labels["visible"][rows]
     u = np.where(labelled & visible, labels["u"][rows], np.nan).astype(np.float32)
     v = np.where(labelled & visible, labels["v"][rows], np.nan).astype(np.float32)
     images = torch.from_numpy(np.ascontiguousarray(dataset.images[rows]))
     return TrainingData(images, torch.from_numpy(u), torch.from_numpy(v), torch.from_numpy(labelled),
-                        torch.from_numpy(labels["led"][rows].astype(np.int64)), labeled_rows, rows)
+                        torch.from_numpy(labels["led"][rows].astype(np.int64)), labeled_rows, rows,
+                        samples_per_epoch or len(rows))
 
 
 @dataclass
@@ -275,8 +341,8 @@ def describe(config: TrainConfig) -> dict:
     """What `--dry-run` prints: the model's size and cost and the training set sizes."""
     dataset = open_dataset(config.dataset)
     height, width = dataset.image_size
-    data_rows = training_data(dataset, config).rows if config.strategy != "dummy" else select_labeled(dataset, config)
-    labeled = select_labeled(dataset, config)
+    data = training_data(dataset, config)
+    labeled = data.labeled_rows
     model = LedPretextFCN(config.variant)
     return {
         "variant": config.variant,
@@ -284,9 +350,10 @@ def describe(config: TrainConfig) -> dict:
         "macs_per_frame": macs_per_frame(config.variant, height, width),
         "image_size": [height, width],
         "output_size": [height // 8, width // 8],
-        "training_frames": len(data_rows),
-        "labelled_frames": len(labeled) if config.strategy != "ub" else len(data_rows),
-        "batches_per_epoch": math.ceil(len(data_rows) / config.batch),
+        "training_frames": len(data.rows),
+        "labelled_frames": len(labeled) if config.strategy != "ub" else len(data.rows),
+        "batches_per_epoch": math.ceil(data.samples_per_epoch / config.batch),
+        "mode": config.mode,
         "epochs": config.epochs,
         "lambda": config.lam,
         "learning_rates": sorted({learning_rate(config, e) for e in range(config.epochs)}, reverse=True),
@@ -337,9 +404,9 @@ def train(
         if not (out / CONFIG_FILE).is_file():
             raise InputError(out, "nothing to resume: not a run directory")
         saved_run = json.loads((out / CONFIG_FILE).read_text())
-        saved = TrainConfig.from_dict(saved_run["train"])
-        # How a run executes (device, compile) may change; what it computes may not.
-        changed = [f.name for f in fields(config) if f.name not in ("device", "compile")
+        saved = TrainConfig.from_run_config(saved_run)
+        # How a run executes (device, compile) may change, and where its directory is; what it computes may not.
+        changed = [f.name for f in fields(config) if f.name not in ("device", "compile", "out")
                    and getattr(saved, f.name) != getattr(config, f.name)]
         if changed:
             there_here = ", ".join(f"{name} {getattr(saved, name)!r} there, {getattr(config, name)!r} here"
@@ -355,7 +422,9 @@ def train(
     precision = resolve_precision(precision, device)
     run_config = {
         "train": config.to_dict(), "variant": config.variant, "image_size": [height, width],
-        "strategy": config.strategy, "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256,
+        "strategy": config.strategy, "strategy_meaning": STRATEGY_MEANING[config.strategy],
+        "strategies_version": STRATEGIES_VERSION, "dataset": str(dataset.path),
+        "dataset_manifest_sha256": dataset.sha256,
         "dataset_name": dataset.manifest.get("name"), "cfkit_version": __version__, "torch_version": torch.__version__,
         "device": str(device), "precision": precision,
     }
@@ -370,13 +439,15 @@ def train(
         write_text_atomic(out / DUMMY_FILE, json.dumps(mean))
         return out
     keep_large_allocations()
+    mode = TRAINING_MODES[config.mode]
     model = LedPretextFCN(config.variant)
-    model.init_position_prior(position_prior(height, width))
+    if mode.prior_init:
+        model.init_position_prior(position_prior(height, width))
     memory_format = torch.channels_last if channels_last(precision, device) else torch.contiguous_format
     model = model.to(device, memory_format=memory_format)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     forward = CompiledForward(model, config.batch) if config.compile else model
-    augmenter = BatchAugmenter(height, width, config.augment, seed=config.seed)
+    augmenter = BatchAugmenter(height, width, config.augment, seed=config.seed, padding=mode.padding)
     batches = torch.Generator().manual_seed(config.seed + 7)
     generators = {"augment": augmenter.generator, "batches": batches}
     if resume and (out / CHECKPOINT_FILE).is_file():
@@ -389,7 +460,7 @@ def train(
         _truncate_metrics(out / METRICS_FILE, start_epoch)
         log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, config.epochs)
     use_bf16 = precision == "bf16"
-    n = len(data.rows)
+    n = data.samples_per_epoch
     per_epoch = math.ceil(n / config.batch)
     # The paper normalises each loss term by the size of its set; per batch, by the count a batch holds on average.
     labelled_share = float(data.labelled.float().mean())
@@ -403,19 +474,19 @@ def train(
                 group["lr"] = lr
             model.train()
             started = time.perf_counter()
-            order = torch.randperm(n, generator=batches)
+            order = data.epoch_order(batches)
             sums = {"loss": 0.0, "task": 0.0, "pretext": 0.0}
             for b in range(per_epoch):
                 index = order[b * config.batch:(b + 1) * config.batch]
                 images = data.images[index].float().div_(255.0)[:, None]
                 images, u, v = augmenter(images, data.u[index], data.v[index])
-                targets = target_maps(u, v, height, width)
+                targets = target_maps(u, v, height, width, profile=mode.target)
                 images = images.to(device, non_blocking=True).contiguous(memory_format=memory_format)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
                     logits = forward(images)
                 terms = losses(logits, targets.to(device), data.labelled[index].to(device), data.led[index].to(device),
                                config.lam, task_count=len(index) * labelled_share,
-                               pretext_count=len(index) * led_known_share)
+                               pretext_count=len(index) * led_known_share, pretext_loss=mode.pretext_loss)
                 optimizer.zero_grad(set_to_none=True)
                 terms.total.backward()
                 optimizer.step()
@@ -492,7 +563,7 @@ def run_stalled(run: Path) -> bool | None:
     lines = read_metrics(run)
     if not lines:
         return None
-    return stalled(lines, TrainConfig.from_dict(json.loads((run / CONFIG_FILE).read_text())["train"]))
+    return stalled(lines, TrainConfig.from_run_config(json.loads((run / CONFIG_FILE).read_text())))
 
 
 def _warn_if_stalled(run: Path, config: TrainConfig, labelled_per_batch: float) -> None:

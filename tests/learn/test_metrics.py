@@ -76,3 +76,33 @@ def test_relative_improvement_and_statistics():
     assert mean == 2.0 and half == pytest.approx(2.4842, abs=1e-3)  # t(0.975, 2) * 1 / sqrt(3)
     assert mann_whitney_greater(np.array([5, 6, 7, 8, 9.0]), np.array([1, 2, 3, 4, 5.5])) < 0.01
     assert mann_whitney_greater(np.array([1, 2, 3, 4, 5.0]), np.array([5, 6, 7, 8, 9.0])) > 0.9
+
+
+def test_paired_comparison_on_crafted_numbers():
+    from cfkit.learn.metrics import paired_comparison, paired_t_power
+
+    base = np.array([0.60, 0.62, 0.58, 0.65, 0.61, 0.59, 0.63, 0.60, 0.64, 0.62])
+    gain = np.array([0.04, 0.06, 0.05, 0.03, 0.07, 0.05, 0.04, 0.06, 0.05, 0.05])
+    c = paired_comparison(base + gain, base)
+    assert c.count == 10 and c.mean == pytest.approx(0.05)
+    assert c.sd == pytest.approx(float(np.std(gain, ddof=1)))
+    assert c.half_width == pytest.approx(2.262157 * c.sd / np.sqrt(10), rel=1e-5)  # t(0.975, 9)
+    assert c.wilcoxon_p == pytest.approx(1 / 1024)  # all ten differences positive: the exact one-sided p
+    # Power of the one-sided paired t-test at 5 %: with d = effect / sd = 1 and 10 pairs, 0.897 (G*Power's figure);
+    # 8 pairs are the fewest with 80 %.
+    assert paired_t_power(0.08, 0.08, 10) == pytest.approx(0.897, abs=2e-3)
+    flat = paired_comparison(base + np.array([0.08, -0.08] * 5), base, effects=(0.08,))
+    assert flat.mean == pytest.approx(0.0, abs=1e-12) and flat.wilcoxon_p > 0.4
+    sd = flat.sd
+    assert flat.pairs_for_80[0.08] == next(n for n in range(2, 100) if paired_t_power(0.08, sd, n) >= 0.8)
+    assert paired_comparison(base, base).wilcoxon_p == 1.0
+    with pytest.raises(ValueError, match="two equally long"):
+        paired_comparison(base, base[:5])
+
+
+def test_p_at_several_thresholds_and_the_gross_error_rate():
+    u = np.zeros(5)
+    errors = np.array([1.0, 2.5, 5.0, 8.9, 20.0])  # px at 96 px: thresholds 3, 6 and 9 px, gross from 9 px
+    figures = localization_metrics(u, u, errors, u, 96)
+    assert figures["p10"] == pytest.approx(2 / 5) and figures["p20"] == pytest.approx(3 / 5)
+    assert figures["p30"] == pytest.approx(4 / 5) and figures["gross_error_rate"] == pytest.approx(1 / 5)

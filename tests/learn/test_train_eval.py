@@ -20,23 +20,25 @@ def config(dataset, out, **kw):
 @pytest.fixture(scope="module")
 def trained(tiny_dataset, tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    bas = train(config(tiny_dataset, root / "bas", strategy="bas", epochs=60))
+    bas_tl = train(config(tiny_dataset, root / "bas-tl", strategy="bas-tl", epochs=60))
     dummy = train(config(tiny_dataset, root / "dummy", strategy="dummy"))
-    return {"bas": bas, "dummy": dummy, "root": root}
+    return {"bas_tl": bas_tl, "dummy": dummy, "root": root}
 
 
 def test_tiny_training_beats_dummy_twice_over(trained, tiny_dataset):
-    bas = evaluate(trained["bas"], tiny_dataset)
+    bas = evaluate(trained["bas_tl"], tiny_dataset)
     dummy = evaluate(trained["dummy"], tiny_dataset)
     assert bas["count"] == dummy["count"] > 50
     assert bas["p30"] >= 2 * dummy["p30"] and bas["p30"] > 0.3, (bas["p30"], dummy["p30"])
 
 
 def test_run_directory_contract(trained):
-    run = trained["bas"]
+    run = trained["bas_tl"]
     config_json = json.loads((run / "config.json").read_text())
     assert config_json["variant"] == "reference" and config_json["image_size"] == [96, 96]
     assert len(config_json["dataset_manifest_sha256"]) == 64 and config_json["train"]["epochs"] == 60
+    assert config_json["strategy"] == "bas-tl" and config_json["strategies_version"] == 2
+    assert "T_l" in config_json["strategy_meaning"] and config_json["train"]["mode"] == "cfkit"
     # `auto` is recorded as what it resolved to on this machine
     assert config_json["train"]["precision"] == "auto"
     assert config_json["precision"] == ("bf16" if native_bf16(torch.device("cpu")) else "fp32")
@@ -79,7 +81,7 @@ def test_fp32_channels_last_training_computes_what_the_plain_layout_does(tiny_da
         assert train_module.channels_last("fp32", torch.device("cpu"))
         assert not train_module.channels_last("bf16", torch.device("cpu"))
         # A run trained channels-last saves plain tensors that load into a fresh model.
-        run = train(config(tiny_dataset, tmp_path / "fp32", strategy="bas", epochs=1, precision="fp32"))
+        run = train(config(tiny_dataset, tmp_path / "fp32", strategy="bas-tl", epochs=1, precision="fp32"))
     finally:
         torch.set_num_threads(threads)
     state = torch.load(run / "model.pt", weights_only=True)
@@ -88,8 +90,8 @@ def test_fp32_channels_last_training_computes_what_the_plain_layout_does(tiny_da
 
 
 def test_eval_figures_equal_those_recomputed_from_predictions(trained, tiny_dataset):
-    result = evaluate(trained["bas"], tiny_dataset)
-    with np.load(trained["bas"] / "predictions.npz") as p:
+    result = evaluate(trained["bas_tl"], tiny_dataset)
+    with np.load(trained["bas_tl"] / "predictions.npz") as p:
         predictions = {k: p[k] for k in p.files}
     assert set(predictions) >= {"u", "v", "u_hat", "v_hat", "led", "led_prob", "sequence", "index"}
     again = metrics_of(predictions, 96, json.loads((tiny_dataset / "manifest.json").read_text())["exposures"])
@@ -99,7 +101,7 @@ def test_eval_figures_equal_those_recomputed_from_predictions(trained, tiny_data
         predictions["visible"]] < 30 * 96 / 320)
     assert result["p30"] == pytest.approx(by_hand)
     assert set(result["subsets"]) >= {"led_on", "led_off"}
-    assert json.loads((trained["bas"] / "eval.json").read_text())["p30"] == result["p30"]
+    assert json.loads((trained["bas_tl"] / "eval.json").read_text())["p30"] == result["p30"]
 
 
 def test_resume_continues_from_the_checkpoint(tiny_dataset, tmp_path):
@@ -125,7 +127,7 @@ def test_resume_continues_from_the_checkpoint(tiny_dataset, tmp_path):
 
 
 def test_a_stop_while_the_checkpoint_is_written_keeps_the_previous_epoch(tiny_dataset, tmp_path, monkeypatch):
-    partial = config(tiny_dataset, tmp_path / "partial", strategy="bas", epochs=3)
+    partial = config(tiny_dataset, tmp_path / "partial", strategy="bas-tl", epochs=3)
     real_save = torch.save
     saves = []
 
@@ -151,7 +153,7 @@ def test_a_stop_while_the_checkpoint_is_written_keeps_the_previous_epoch(tiny_da
 def test_resume_keeps_the_precision_the_run_began_in(tiny_dataset, tmp_path, monkeypatch, caplog):
     # Begun where `auto` is bf16 (AMX), resumed where it would be fp32: the run goes on in bf16, flagged as emulated.
     monkeypatch.setattr(train_module, "native_bf16", lambda device: True)
-    partial = config(tiny_dataset, tmp_path / "partial", strategy="bas", epochs=2, precision="auto")
+    partial = config(tiny_dataset, tmp_path / "partial", strategy="bas-tl", epochs=2, precision="auto")
 
     def stop_in_epoch_two(batch, per_epoch, figures):
         if figures["epoch"] == 2:
@@ -170,7 +172,7 @@ def test_resume_keeps_the_precision_the_run_began_in(tiny_dataset, tmp_path, mon
 
 def test_bad_inputs(tiny_dataset, tmp_path, trained):
     with pytest.raises(OutputExists):
-        train(config(tiny_dataset, trained["bas"], strategy="bas"))
+        train(config(tiny_dataset, trained["bas_tl"], strategy="bas-tl"))
     broken = tmp_path / "broken"
     shutil.copytree(tiny_dataset, broken)
     (broken / "labels.npz").unlink()
@@ -192,7 +194,7 @@ def test_bad_inputs(tiny_dataset, tmp_path, trained):
     with pytest.raises(InputError, match="no T_l"):
         train(config(no_tl, tmp_path / "r3"))
     corrupt = tmp_path / "corrupt"
-    shutil.copytree(trained["bas"], corrupt)
+    shutil.copytree(trained["bas_tl"], corrupt)
     (corrupt / "model.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match="corrupt or incompatible weights"):
         evaluate(corrupt, tiny_dataset)
@@ -213,7 +215,7 @@ def test_image_size_the_model_cannot_take_and_mismatched_eval(tiny_dataset, tmp_
     with pytest.raises(InputError, match="multiples of 8"):
         train(config(odd, tmp_path / "r"))
     with pytest.raises(InputError, match="trained on 96x96"):
-        evaluate(trained["bas"], odd)
+        evaluate(trained["bas_tl"], odd)
 
 
 def run(capsys, *args):
@@ -228,7 +230,7 @@ def test_cli_train_dry_run_eval_and_errors(capsys, tiny_dataset, tmp_path, train
     assert f"on cpu in {resolve_precision('auto', torch.device('cpu'))} (auto" in out
     code, out, _ = run(capsys, "train", tiny_dataset, "--strategy", "bas", "--epochs", "1", "--out", tmp_path / "cli")
     assert code == 0 and (tmp_path / "cli" / "model.pt").is_file()
-    code, out, _ = run(capsys, "eval", trained["bas"], tiny_dataset)
+    code, out, _ = run(capsys, "eval", trained["bas_tl"], tiny_dataset)
     assert code == 0 and "P30" in out and "led_on" in out
     for args, message in [
         (["train", tiny_dataset, "--device", "cuda", "--out", tmp_path / "x"], "no CUDA GPU"),
@@ -247,7 +249,7 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
     from cfkit.learn.train import run_stalled, stalled
 
     # With a vanishing learning rate the loss stays where it started: warned once, at the first drop (epoch 2 of 8).
-    frozen = config(tiny_dataset, tmp_path / "frozen", strategy="bas", epochs=8, lr=1e-9)
+    frozen = config(tiny_dataset, tmp_path / "frozen", strategy="bas-tl", epochs=8, lr=1e-9)
     with caplog.at_level("WARNING", logger="cfkit.learn.train"):
         train(frozen)
     stuck = [r.getMessage() for r in caplog.records if "has not begun to localise" in r.getMessage()]
@@ -271,12 +273,12 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
     marked = [line.split()[0] for line in capsys.readouterr().out.splitlines() if line.endswith(mark)]
     assert marked == ["ledp"]
     # A task loss 10 % below epoch 1's at the first drop (epoch 15 of 60): the run has begun to localise; 4 %: not.
-    sixty = config(tiny_dataset, "unused", strategy="bas", epochs=60)
+    sixty = config(tiny_dataset, "unused", strategy="bas-tl", epochs=60)
     for fallen, flagged in ((0.10, False), (0.04, True)):
         lines = [{"loss_task": 2e-3 * (1 - fallen * min(e, 14) / 14)} for e in range(60)]
         assert stalled(lines, sixty) is flagged
     # Two epochs drop after the first: nothing to compare epoch 1 with (a benchmark's short runs), not flagged.
-    assert stalled([{"loss_task": 2e-3}] * 2, config(tiny_dataset, "unused", strategy="bas", epochs=2)) is None
+    assert stalled([{"loss_task": 2e-3}] * 2, config(tiny_dataset, "unused", strategy="bas-tl", epochs=2)) is None
 
 
 def test_compiled_forward_matches_the_eager_model_on_full_batches_only():
@@ -308,7 +310,7 @@ def test_compiled_forward_matches_the_eager_model_on_full_batches_only():
 
 
 def test_a_failing_compiler_falls_back_to_eager_training(tiny_dataset, tmp_path, monkeypatch, caplog):
-    eager = train(config(tiny_dataset, tmp_path / "eager", strategy="bas", epochs=2))
+    eager = train(config(tiny_dataset, tmp_path / "eager", strategy="bas-tl", epochs=2))
 
     def no_compiler(model, **_):
         def call(images):
@@ -317,7 +319,7 @@ def test_a_failing_compiler_falls_back_to_eager_training(tiny_dataset, tmp_path,
 
     monkeypatch.setattr(torch, "compile", no_compiler)
     with caplog.at_level("WARNING", logger="cfkit.learn.train"):
-        fallback = train(config(tiny_dataset, tmp_path / "fallback", strategy="bas", epochs=2, compile=True))
+        fallback = train(config(tiny_dataset, tmp_path / "fallback", strategy="bas-tl", epochs=2, compile=True))
     warned = [r.getMessage() for r in caplog.records if "torch.compile failed" in r.getMessage()]
     assert warned == ["torch.compile failed (RuntimeError: InductorError: C++ compiler not found); training in "
                       "eager mode"]
@@ -326,6 +328,6 @@ def test_a_failing_compiler_falls_back_to_eager_training(tiny_dataset, tmp_path,
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
     assert json.loads((fallback / "config.json").read_text())["train"]["compile"] is True
     # How a run executes is not what it computes: it may resume with or without --compile, not with other epochs.
-    train(config(tiny_dataset, tmp_path / "fallback", strategy="bas", epochs=2, compile=False), resume=True)
+    train(config(tiny_dataset, tmp_path / "fallback", strategy="bas-tl", epochs=2, compile=False), resume=True)
     with pytest.raises(ConfigError, match=r"--resume with other options .*\(epochs 2 there, 3 here\)"):
-        train(config(tiny_dataset, tmp_path / "fallback", strategy="bas", epochs=3), resume=True)
+        train(config(tiny_dataset, tmp_path / "fallback", strategy="bas-tl", epochs=3), resume=True)
