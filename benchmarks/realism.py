@@ -5,7 +5,11 @@ Two detectors a person might try first:
 - template matching: normalised cross-correlation with rendered drones at three distances.
 
 The world is hard enough when both localize the target within 30 px on fewer than half of the frames in
-which it is visible. Run: `python benchmarks/realism.py [--frames 600] [--seed 0]`.
+which it is visible. It also prints the LED gauges of `cfkit.dataset.gauges` (can a fixed top-hat filter read
+the LED state from the whole image, and from near the drone?): on a dataset directory given with `--dataset`,
+else on a second batch of as many frames with the target 0.15-0.6 m away, resized to 96 px as `cfkit split`
+does (sim-mini's profile, for which the targets are set). Each figure is printed against its
+target with pass or fail. Run: `python benchmarks/realism.py [--frames 600] [--seed 0] [--dataset DIR]`.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import argparse
 import cv2
 import numpy as np
 
+from cfkit.dataset.gauges import LOCAL_AUC_MIN, WHOLE_IMAGE_AUC_MAX, LedGauges, frame_gauges, led_gauges
 from cfkit.geometry import Transform, quat_from_euler, quat_to_matrix
 from cfkit.sim.environments import environment_names
 from cfkit.sim.renderer import TargetView
@@ -56,10 +61,44 @@ def template_match(frame: np.ndarray, templates: list[np.ndarray]) -> tuple[floa
     return best_uv
 
 
+def verdict(passed: bool) -> str:
+    return "pass" if passed else "FAIL"
+
+
+def print_gauges(gauges: LedGauges) -> None:
+    print(f"LED gauges on {gauges.split} ({gauges.frames} frames, {gauges.lit} lit):")
+    print(f"  whole-image top-hat AUC = {gauges.whole_image_auc:.3f}  target <= {WHOLE_IMAGE_AUC_MAX:.2f}  "
+          f"{verdict(gauges.whole_image_auc <= WHOLE_IMAGE_AUC_MAX)}")
+    print(f"  local top-hat AUC       = {gauges.local_auc:.3f}  target >= {LOCAL_AUC_MIN:.2f}  "
+          f"{verdict(gauges.local_auc >= LOCAL_AUC_MIN)}")
+
+
+def gauge_batch(renderers: list[SceneRenderer], frames: int, rng: np.random.Generator, size: int = 96,
+                distance_range_m: tuple[float, float] = (0.15, 0.6)) -> LedGauges:
+    """LED gauges of `frames` visible frames rendered as sim-mini's: the target close, resized to `size` px."""
+    images, rows = [], []
+    while len(images) < frames:
+        scene_renderer = renderers[len(images) % len(renderers)]
+        scene = sample_scene(scene_renderer, rng, distance_range_m)
+        truth = scene_renderer.ground_truth(scene)
+        frame = scene_renderer.render(scene, rng)
+        if not truth.visible:
+            continue
+        scale = size / scene_renderer.calibration.width
+        images.append(cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA))
+        # Pixel centres: column u at full size lands at (u + 0.5) * scale - 0.5.
+        rows.append(((truth.u + 0.5) * scale - 0.5, (truth.v + 0.5) * scale - 0.5, truth.distance_m, scene.leds[0]))
+    u, v, distance, lit = (np.array(column) for column in zip(*rows, strict=True))
+    fx = renderers[0].calibration.fx * size / renderers[0].calibration.width
+    return frame_gauges(np.stack(images), u, v, distance, lit, fx, f"{frames} frames at {size} px, "
+                        f"{distance_range_m[0]}-{distance_range_m[1]} m")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=600)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--dataset", help="dataset directory to compute the LED gauges on (its Q and T_u)")
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     renderers = [SceneRenderer(name) for name in environment_names()]
@@ -81,7 +120,12 @@ def main() -> None:
     print(f"{args.frames} visible frames, environments {', '.join(environment_names())}, seed {args.seed}")
     for name, values in hits.items():
         print(f"{name:18s} P30 = {np.mean(values):.3f}  (LEDs on {np.mean(by_led[name][True]):.3f}, "
-              f"off {np.mean(by_led[name][False]):.3f})  target < 0.5")
+              f"off {np.mean(by_led[name][False]):.3f})  target < 0.5  {verdict(np.mean(values) < 0.5)}")
+    if args.dataset:
+        for split in ("Q", "T_u"):
+            print_gauges(led_gauges(args.dataset, split))
+    else:
+        print_gauges(gauge_batch(renderers, args.frames, rng))
 
 
 if __name__ == "__main__":

@@ -3,14 +3,16 @@
 Each environment is built procedurally from its own fixed seed, so a room looks the same in every
 sequence (as a real lab does) while the recording seed drives trajectories, lighting jitter and noise.
 Rooms are full of what fools a naive drone detector: lamps and screens brighter than any LED, strobe
-rings of motion-capture cameras, nets and shelves of fine high-contrast clutter, small dark objects.
+rings of motion-capture cameras, nets and shelves of fine high-contrast clutter, small dark objects, and
+point lights the size and brightness of a lit Crazyflie LED (status lights, glints, strobes) on the walls, the
+ceiling and the objects, drawn with the LEDs' own glow so that a bright dot does not mean "drone".
 """
 
 from __future__ import annotations
 
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import cv2
@@ -52,12 +54,15 @@ class Billboard:
         width_m: card width, m.
         height_m: card height, m.
         image: premultiplied `(h, w, 2)` sprite (radiance * alpha, alpha).
+        lights: `(n, 3)` point lights on the card: offset right and up from its centre (m), intensity (the
+            glow's peak radiance at 1 m).
     """
 
     position: np.ndarray
     width_m: float
     height_m: float
     image: np.ndarray
+    lights: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,8 @@ class Environment:
         px_per_m: texture resolution of level 0.
         faces: the six faces.
         billboards: free-standing objects.
+        lights: `(n, 4)` point lights on the room's faces: world position (m) and intensity (the glow's peak
+            radiance at 1 m).
         ambient: light falling on the drones, relative to a white wall's radiance.
         flight_min: corner of the volume in which the drones may fly, m.
         flight_max: opposite corner, m.
@@ -87,6 +94,7 @@ class Environment:
     px_per_m: float
     faces: tuple[Face, ...]
     billboards: tuple[Billboard, ...]
+    lights: np.ndarray
     ambient: float
     flight_min: np.ndarray
     flight_max: np.ndarray
@@ -140,6 +148,11 @@ def _assemble(name: str, description: str, plan: _RoomPlan, rng: np.random.Gener
             Face(fname, axis, float(plane), axis_a, sign_a, float(ref_a), axis_b, sign_b, float(ref_b),
                  tuple(level[index] for level in offsets), np.array(corners))
         )
+    # The distractor lights have a generator of their own, so adding them left the rooms' textures unchanged.
+    lights_rng = np.random.default_rng(zlib.crc32(f"{name}:lights".encode()))
+    # Brighter in bigger rooms (beacons, strobes seen from farther), so that they show alike in every room.
+    gain = (np.hypot(sx, sy) / 2 / _REFERENCE_REACH_M) ** 2
+    billboards = tuple(replace(board, lights=_card_lights(board, gain, lights_rng)) for board in plan.billboards)
     margin = plan.flight_margin_m
     return Environment(
         name=name,
@@ -149,11 +162,58 @@ def _assemble(name: str, description: str, plan: _RoomPlan, rng: np.random.Gener
         atlas_levels=atlas_levels,
         px_per_m=ppm,
         faces=tuple(faces),
-        billboards=tuple(plan.billboards),
+        billboards=billboards,
+        lights=_face_lights(lo, hi, billboards, gain, lights_rng),
         ambient=plan.ambient,
         flight_min=np.array([lo[0] + margin, lo[1] + margin, plan.flight_height[0]]),
         flight_max=np.array([hi[0] - margin, hi[1] - margin, plan.flight_height[1]]),
     )
+
+
+# Point lights: intensities log-uniform between these (a lit LED is 0.3: 1.2 at 0.5 m), so that seen from 1-6 m
+# they span what a lit LED shows at 0.15-0.6 m, from barely there to clipped; times (half the room's
+# diagonal / _REFERENCE_REACH_M)^2.
+_REFERENCE_REACH_M = 4.6  # the office's
+_LIGHT_INTENSITY = (5.0, 100.0)
+_LIGHTS_PER_M2 = 0.08
+_LIGHTS_PER_CARD = (0, 3)
+
+
+def _intensities(rng: np.random.Generator, n: int, gain: float) -> np.ndarray:
+    return gain * np.exp(rng.uniform(*np.log(_LIGHT_INTENSITY), n))
+
+
+def _face_lights(lo: np.ndarray, hi: np.ndarray, billboards: tuple[Billboard, ...], gain: float,
+                 rng: np.random.Generator) -> np.ndarray:
+    """Point lights 1 cm in front of the walls and the ceiling, none behind a free-standing object."""
+    lights = []
+    for axis, side in ((0, 0), (0, 1), (1, 0), (1, 1), (2, 1)):
+        other = [a for a in range(3) if a != axis]
+        span = hi[other] - lo[other]
+        n = rng.poisson(_LIGHTS_PER_M2 * span[0] * span[1])
+        points = np.empty((n, 3))
+        points[:, other] = rng.uniform(lo[other] + 0.2, hi[other] - 0.2, (n, 2))
+        points[:, axis] = (hi[axis] - 0.01) if side else (lo[axis] + 0.01)
+        lights.append(np.column_stack([points, _intensities(rng, n, gain)]))
+    lights = np.concatenate(lights)
+    hidden = np.zeros(len(lights), bool)
+    for board in billboards:
+        near = np.hypot(*(lights[:, :2] - board.position[:2]).T) < board.width_m / 2 + 0.5
+        hidden |= near & (lights[:, 2] < board.position[2] + board.height_m / 2 + 0.1)
+    return lights[~hidden]
+
+
+def _card_lights(board: Billboard, gain: float, rng: np.random.Generator) -> np.ndarray:
+    """Point lights at random opaque spots of a free-standing object's card."""
+    rows, cols = np.nonzero(board.image[..., 1] > 0.5)
+    n = int(rng.integers(*_LIGHTS_PER_CARD))
+    if not len(rows):
+        return np.zeros((0, 3))
+    pick = rng.integers(0, len(rows), n)
+    sh, sw = board.image.shape[:2]
+    right = (cols[pick] + 0.5) / sw * board.width_m - board.width_m / 2
+    up = board.height_m / 2 - (rows[pick] + 0.5) / sh * board.height_m
+    return np.column_stack([right, up, _intensities(rng, n, gain)])
 
 
 MIP_LEVELS = 4

@@ -4,7 +4,8 @@ Everything is drawn into an undistorted pinhole canvas slightly larger than the 
 homography, objects as billboards, drones as convex parts, all with OpenCV's C loops), then one remap
 applies the lens distortion, so a 3D point lands exactly where `CameraCalibration.project` puts it.
 Light effects of the lens and sensor (LED glow and bloom, motion blur, defocus) are added on top and the
-`Sensor` turns radiance into an 8-bit frame.
+`Sensor` turns radiance into an 8-bit frame. A lit LED also lights its own drone's parts, and the rooms' point
+lights (status lights, glints, strobes) are drawn with the same glow, so a bright dot does not mean "drone".
 """
 
 from __future__ import annotations
@@ -22,7 +23,20 @@ from cfkit.sim.environments import Environment
 
 _NEAR_M = 0.02
 _PROP_ALPHA = 0.3
-_LED_PEAK = 4.0  # radiance of a lit LED's core at 1 m (a white wall is 1.0): it clips at normal exposure
+# A lit LED is an unresolved point source: its glow's peak (a white wall is 1.0) falls like 1/d^2, here 1.2 at
+# 0.5 m seen from straight above (unclipped at normal exposure, clipped at bright). Below _LED_RESOLVED_M the
+# 3.6 mm LED's image grows wider than the lens's blur spot (0.66 px / d at 184 px focal length against a ~2.4 px
+# spot), its surface brightness no longer rises and the peak stops growing.
+_LED_PEAK_05 = 1.2
+_LED_RESOLVED_M = 0.3
+# Light of a lit LED on the drone's own parts: extra radiance = albedo * _SELF_LIGHT / d^2 (d from the LED to the
+# part's nearest point, at least _SELF_LIGHT_MIN_M), at most _SELF_LIGHT_MAX per unit albedo: a white motor mount
+# 9 mm from its LED gets that most and outshines a white wall, the black arms and PCB edge barely brighten.
+_SELF_LIGHT = 1.5e-4
+_SELF_LIGHT_MIN_M = 0.006
+_SELF_LIGHT_MAX = 1.5
+_FAINTEST = 0.08
+_WASHOUT = 1.0  # background radiance at which a light's glow keeps half its contrast
 _DEFOCUS_PX_DIOPTRE = 0.45  # blur sigma per dioptre of defocus (fixed-focus lens focused at 1 m)
 
 
@@ -118,6 +132,82 @@ def _clip_polygon_near(points_cam: np.ndarray, near: float) -> np.ndarray:
     return np.array(out)
 
 
+def led_emission(elevation: float) -> float:
+    """Relative intensity of a Crazyflie LED seen at `elevation` (rad) above the PCB plane.
+
+    The LEDs sit on top of the PCB facing up: full from above, under a third from the side, hidden by the PCB's
+    edge from 10 degrees below the plane on.
+    """
+    e = np.rad2deg(elevation)
+    if e >= 0.0:
+        return 0.3 + 0.7 * float(np.sin(elevation))
+    return 0.3 * _clamp(1.0 + e / 10.0, 0.0, 1.0)
+
+
+def point_source_peak(intensity: np.ndarray | float, distance_m: np.ndarray | float) -> np.ndarray:
+    """Glow peak radiance of an unresolved light of `intensity` (peak at 1 m): 1/d^2, flat below _LED_RESOLVED_M."""
+    return np.asarray(intensity, dtype=np.float64) / np.maximum(distance_m, _LED_RESOLVED_M) ** 2
+
+
+_GLOW_HALF = 7
+_GLOW_STEPS = 4  # sub-pixel positions per pixel of the precomputed glows
+
+
+def _glow_table() -> np.ndarray:
+    """Unit glows (centre value 1 at zero offset) for each quarter-pixel offset: `[dy, dx, y, x]`."""
+    yy, xx = np.mgrid[-_GLOW_HALF:_GLOW_HALF + 1, -_GLOW_HALF:_GLOW_HALF + 1].astype(np.float32)
+    offsets = (np.arange(_GLOW_STEPS) / _GLOW_STEPS - 0.5 + 0.5 / _GLOW_STEPS).astype(np.float32)
+    table = np.empty((_GLOW_STEPS, _GLOW_STEPS, *yy.shape), np.float32)
+    for i, fy in enumerate(offsets):
+        for j, fx in enumerate(offsets):
+            r2 = (xx - fx) ** 2 + (yy - fy) ** 2
+            table[i, j] = (np.exp(-r2 / (2 * 1.0**2)) + 0.3 * np.exp(-r2 / (2 * 2.2**2))) / 1.3
+    return table
+
+
+_GLOW_TABLE = _glow_table()
+
+
+def _background(image: np.ndarray, u: float, v: float) -> float:
+    """Brightest radiance within 2 px of pixel position `(u, v)` (0 outside the image)."""
+    h, w = image.shape
+    cu, cv = round(u), round(v)
+    if 0 <= cu < w and 0 <= cv < h:
+        return float(image[max(0, cv - 2):cv + 3, max(0, cu - 2):cu + 3].max())
+    return 0.0
+
+
+def _add_glow(image: np.ndarray, uv: np.ndarray, peaks: np.ndarray,
+              backgrounds: np.ndarray | list[float] | None = None) -> None:
+    """Add point lights at pixel positions `uv` with glow peaks `peaks` (radiance at the centre).
+
+    Each is a core the size of the lens's blur spot plus the HM01B0's bloom around it (the lens's veiling
+    glare), so a light shows as a blob a few pixels across. It is washed out against a bright background
+    (`backgrounds`: radiance of what is behind each, None: what the image holds there): its contrast is divided
+    by 1 + background / _WASHOUT, standing in for the glare and the sensor's compression near saturation that a
+    linear model lacks.
+    """
+    h, w = image.shape
+    half = _GLOW_HALF
+    if backgrounds is None:
+        backgrounds = [None] * len(uv)
+    for (u, v), peak, background in zip(uv, peaks, backgrounds, strict=True):
+        if not (np.isfinite(u) and np.isfinite(v)):
+            continue
+        cu, cv = round(u), round(v)
+        x0, y0 = cu - half, cv - half
+        ix0, iy0 = max(0, x0), max(0, y0)
+        ix1, iy1 = min(w, x0 + 2 * half + 1), min(h, y0 + 2 * half + 1)
+        if ix1 <= ix0 or iy1 <= iy0:
+            continue
+        if background is None:
+            background = _background(image, u, v)
+        i = min(int((v - cv + 0.5) * _GLOW_STEPS), _GLOW_STEPS - 1)
+        j = min(int((u - cu + 0.5) * _GLOW_STEPS), _GLOW_STEPS - 1)
+        spot = _GLOW_TABLE[i, j, iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+        image[iy0:iy1, ix0:ix1] += spot * np.float32(peak / (1.0 + background / _WASHOUT))
+
+
 class Renderer:
     """Draws radiance images of an environment through a calibrated camera.
 
@@ -147,6 +237,13 @@ class Renderer:
         self._part_points = np.concatenate([p.points for p in self._parts])
         self._part_slices = np.cumsum([0] + [len(p.points) for p in self._parts])
         self._part_centres = np.array([p.points.mean(axis=0) for p in self._parts])
+        self._albedo = np.array([p.albedo for p in self._parts])
+        # Self-lighting per part and LED (albedo * this * LED on), from each LED to the part's nearest point.
+        # An LED does not light its own lens: a lit LED part is drawn white, its glow added on top.
+        nearest = np.array([np.linalg.norm(p.points[:, None] - cf.LED_POSITIONS_BODY[None], axis=2).min(axis=0)
+                            for p in self._parts])
+        self._self_light = cf.LED_EMISSION * _SELF_LIGHT / np.maximum(nearest, _SELF_LIGHT_MIN_M) ** 2
+        self._self_light[[p.kind == "led" for p in self._parts]] = 0.0
 
     # --- public API -----------------------------------------------------------------------------------------
 
@@ -185,6 +282,7 @@ class Renderer:
         coverage = np.zeros((h, w), np.float32) if with_coverage else None
         if background:
             self._draw_room(canvas, T_world_camera, T_camera_world)
+            self._draw_face_lights(canvas, T_camera_world)
         layers: list[tuple[float, str, object]] = []
         if background:
             for board in self.environment.billboards:
@@ -204,7 +302,9 @@ class Renderer:
                 target, T_camera_body = item
                 leds.extend(self._draw_target(canvas, coverage, target, T_camera_body, T_camera_world, exposure_s))
         image = cv2.remap(canvas, self._map_x, self._map_y, cv2.INTER_LINEAR)
-        self._add_led_glow(image, leds)
+        if leds:
+            uv = self.calibration.project(np.array([led[0] for led in leds]))
+            _add_glow(image, uv, np.array([led[1] for led in leds]), np.array([led[2] for led in leds]))
         if motion is not None:
             blur = self._camera_blur_px(T_camera_world, motion, exposure_s)
             if np.hypot(*blur) > 0.7:
@@ -308,11 +408,38 @@ class Renderer:
         roi = canvas[y0:y1, x0:x1]
         roi *= 1.0 - warped[..., 1]
         roi += warped[..., 0]
+        if len(board.lights):
+            # The card's lights go where the card's own affine map puts them, at the card's distance.
+            sprite_xy = np.column_stack([(board.lights[:, 0] / board.width_m + 0.5) * sw,
+                                         (0.5 - board.lights[:, 1] / board.height_m) * sh])
+            uv_lights = sprite_xy @ M[:, :2].T + M[:, 2] + [x0, y0]
+            self._draw_lights(canvas, uv_lights, np.full(len(uv_lights), np.linalg.norm(centre)),
+                              board.lights[:, 2])
+
+    def _draw_face_lights(self, canvas: np.ndarray, T_camera_world: Transform) -> None:
+        """Draw the room's point lights (on walls and ceiling) in front of the camera."""
+        lights = self.environment.lights
+        if not len(lights):
+            return
+        cam = T_camera_world.apply(lights[:, :3])
+        front = cam[:, 2] > 0.1
+        cam = cam[front]
+        self._draw_lights(canvas, (cam @ self.canvas_K.T)[:, :2] / cam[:, 2:3], np.linalg.norm(cam, axis=1),
+                          lights[front, 3])
+
+    def _draw_lights(self, canvas: np.ndarray, uv: np.ndarray, distance: np.ndarray, intensity: np.ndarray) -> None:
+        """Draw point lights at canvas positions `uv` with the LEDs' glow: the distractors."""
+        h, w = canvas.shape
+        peaks = point_source_peak(intensity, distance)
+        # Fainter ones are below the noise in every exposure: not worth drawing.
+        seen = (uv[:, 0] > -8) & (uv[:, 1] > -8) & (uv[:, 0] < w + 8) & (uv[:, 1] < h + 8) & (peaks > _FAINTEST)
+        if seen.any():
+            _add_glow(canvas, uv[seen], peaks[seen])
 
     # --- target ---------------------------------------------------------------------------------------------
 
     def _draw_target(self, canvas, coverage, target: TargetView, T_camera_body: Transform,
-                     T_camera_world: Transform, exposure_s: float) -> list[tuple[np.ndarray, float]]:
+                     T_camera_world: Transform, exposure_s: float) -> list[tuple[np.ndarray, float, float]]:
         h, w = canvas.shape
         pts = T_camera_body.apply(self._part_points)
         if pts[:, 2].min() < _NEAR_M:
@@ -335,37 +462,39 @@ class Renderer:
             return []
         pw, ph = x1 - x0, y1 - y0
         ss = int(_clamp(256 // max(pw, ph), 1, 4))
-        body_color = np.zeros((ph * ss, pw * ss), np.uint8)
-        prop_cover = np.zeros_like(body_color)
+        # Radiance canvases, premultiplied by coverage once downsampled; every part's radiance is above 0, so a
+        # part covers wherever its canvas is not 0.
+        body_color = np.zeros((ph * ss, pw * ss), np.float32)
+        prop_color = np.zeros_like(body_color)
         # Supersampled pixel k has its centre at k; canvas pixel c covers supersampled pixels c*ss .. c*ss+ss-1.
         fixed = np.round(((uv - [x0, y0]) * ss + (ss - 1) / 2) * 16).astype(np.int32)
         # Camera elevation above the drone's rotor plane, as seen from the drone.
         camera_in_body = T_camera_body.inverse().translation
         elevation = float(np.arctan2(camera_in_body[2], np.hypot(camera_in_body[0], camera_in_body[1])))
         shade = 0.65 + 0.35 * _clamp((np.rad2deg(elevation) + 10.0) / 30.0, 0.0, 1.0)
+        ambient = self.environment.ambient * shade
+        on = np.array(target.leds, dtype=float)
+        radiance = self._albedo * (ambient + np.minimum(self._self_light @ on, _SELF_LIGHT_MAX))
         depths = T_camera_body.apply(self._part_centres)[:, 2]
         for index in np.argsort(-depths):
             part = self._parts[index]
             hull = cv2.convexHull(fixed[self._part_slices[index]:self._part_slices[index + 1]])
-            if part.kind == "prop":
-                cv2.fillConvexPoly(prop_cover, hull, 255, cv2.LINE_8, 4)
-                continue
-            albedo = part.albedo
+            value = float(radiance[index])
             if part.kind == "led" and target.leds[part.led]:
-                albedo = 1.0
-            # Every albedo is at least 1/255, so the body's coverage is wherever the colour canvas is not 0.
-            cv2.fillConvexPoly(body_color, hull, max(1, round(albedo * 255)), cv2.LINE_8, 4)
-        body_alpha = cv2.threshold(body_color, 0, 255, cv2.THRESH_BINARY)[1]
-        ambient = self.environment.ambient * shade / 255.0
+                value = ambient
+            cv2.fillConvexPoly(prop_color if part.kind == "prop" else body_color, hull, value, cv2.LINE_8, 4)
+        body_alpha = cv2.threshold(body_color, 0, 1.0, cv2.THRESH_BINARY)[1]
+        prop_cover = cv2.threshold(prop_color, 0, 1.0, cv2.THRESH_BINARY)[1]
         if ss > 1:
             size = (pw, ph)
             body_color = cv2.resize(body_color, size, interpolation=cv2.INTER_AREA)
             body_alpha = cv2.resize(body_alpha, size, interpolation=cv2.INTER_AREA)
+            prop_color = cv2.resize(prop_color, size, interpolation=cv2.INTER_AREA)
             prop_cover = cv2.resize(prop_cover, size, interpolation=cv2.INTER_AREA)
-        color = body_color.astype(np.float32) * ambient
-        alpha = body_alpha.astype(np.float32) / 255.0
-        prop_a = prop_cover.astype(np.float32) * (_PROP_ALPHA / 255.0)
-        prop_c = prop_a * (0.1 * self.environment.ambient * shade)
+        color = body_color
+        alpha = body_alpha
+        prop_a = prop_cover * _PROP_ALPHA
+        prop_c = prop_color * _PROP_ALPHA
         if camera_in_body[2] > cf.PROP_HEIGHT_BODY_M:  # looking down: the spinning props veil the body
             color = prop_c + (1.0 - prop_a) * color
             alpha = prop_a + (1.0 - prop_a) * alpha
@@ -379,6 +508,12 @@ class Renderer:
         if defocus > 0.3:
             color = cv2.GaussianBlur(color, (0, 0), defocus, borderType=cv2.BORDER_CONSTANT)
             alpha = cv2.GaussianBlur(alpha, (0, 0), defocus, borderType=cv2.BORDER_CONSTANT)
+        # A lit LED is washed out by what lies behind the drone (a window, a lamp), read before the drone hides it.
+        leds = self._visible_leds(target, T_camera_body, camera_in_body, elevation, distance)
+        if leds:
+            cam = np.array([p for p, _ in leds])
+            behind = [_background(canvas, u, v) for u, v in (cam @ self.canvas_K.T)[:, :2] / cam[:, 2:3]]
+            leds = [(p, peak, b) for (p, peak), b in zip(leds, behind, strict=True)]
         cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
         sub = (slice(cy0 - y0, cy1 - y0), slice(cx0 - x0, cx1 - x0))
         roi = canvas[cy0:cy1, cx0:cx1]
@@ -388,49 +523,25 @@ class Renderer:
             cov = coverage[cy0:cy1, cx0:cx1]
             cov *= 1.0 - alpha[sub]
             cov += alpha[sub]
-        return self._visible_leds(target, T_camera_body, camera_in_body, elevation, distance)
+        return leds
 
     def _visible_leds(self, target: TargetView, T_camera_body: Transform, camera_in_body: np.ndarray,
                       elevation: float, distance: float) -> list[tuple[np.ndarray, float]]:
-        """Lit LEDs as (camera-frame position, peak radiance): bright from above, dim from below."""
-        elevation_deg = np.rad2deg(elevation)
-        visibility = _clamp((elevation_deg + 40.0) / 45.0, 0.25, 1.0)
+        """Lit LEDs as (camera-frame position, peak radiance), by distance and the angle to their emission axis."""
         toward_camera = camera_in_body[:2] / max(np.linalg.norm(camera_in_body[:2]), 1e-9)
+        elevation_deg = np.rad2deg(elevation)
         out = []
         for k, on in enumerate(target.leds):
             if not on:
                 continue
-            v = visibility
+            to_camera = camera_in_body - cf.LED_POSITIONS_BODY[k]
+            v = led_emission(float(np.arctan2(to_camera[2], np.hypot(to_camera[0], to_camera[1]))))
             if cf.LED_POSITIONS_BODY[k, :2] @ toward_camera < 0:  # far side: partly hidden behind the body
                 v *= 0.6 + 0.4 * _clamp(elevation_deg / 25.0, 0.0, 1.0)
-            # The LED is a point source seen through a soft lens: the glow dims with distance but its size does not.
-            peak = _LED_PEAK * cf.LED_EMISSION[k] * v / max(distance, 0.25)
-            out.append((T_camera_body.apply(cf.LED_POSITIONS_BODY[k]), peak))
+            if v > 0:
+                peak = point_source_peak(_LED_PEAK_05 * 0.5**2 * cf.LED_EMISSION[k] * v, distance)
+                out.append((T_camera_body.apply(cf.LED_POSITIONS_BODY[k]), float(peak)))
         return out
-
-    def _add_led_glow(self, image: np.ndarray, leds: list[tuple[np.ndarray, float]]) -> None:
-        """Add each lit LED as a saturating core with a bloom halo, at its distorted image position."""
-        if not leds:
-            return
-        h, w = image.shape
-        uv = self.calibration.project(np.array([p for p, _ in leds]))
-        half = 8
-        yy, xx = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float32)
-        for (u, v), (_, peak) in zip(uv, leds, strict=True):
-            if not np.isfinite(u):
-                continue
-            cu, cv = round(u), round(v)
-            fu, fv = u - cu, v - cv
-            r2 = (xx - fu) ** 2 + (yy - fv) ** 2
-            # A clipped core and the HM01B0's bloom around it (the lens's veiling glare): a lit LED shows as a
-            # bright blob a few pixels across, not a single hot pixel.
-            spot = peak * (np.exp(-r2 / (2 * 1.0**2)) + 0.3 * np.exp(-r2 / (2 * 2.2**2)))
-            x0, y0 = cu - half, cv - half
-            ix0, iy0 = max(0, x0), max(0, y0)
-            ix1, iy1 = min(w, x0 + 2 * half + 1), min(h, y0 + 2 * half + 1)
-            if ix1 <= ix0 or iy1 <= iy0:
-                continue
-            image[iy0:iy1, ix0:ix1] += spot[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
 
     def _camera_blur_px(
         self, T_camera_world: Transform, motion: CameraMotion, exposure_s: float

@@ -134,3 +134,76 @@ def test_two_threads_rendering_at_once_get_the_frames_of_a_serial_run(office):
 
     with ThreadPoolExecutor(2) as pool:
         assert all(pool.map(render_often, [0, 1, 0, 1]))
+
+
+def above_target(office, distance, elevation_deg, leds):
+    """Radiance of a level drone `distance` m away seen from `elevation_deg` above its PCB plane, on black."""
+    e = np.deg2rad(elevation_deg)
+    eye = np.array([-np.cos(e), 0.0, np.sin(e)]) * distance
+    forward = -eye / distance
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    T_world_camera = Transform(np.column_stack([right, down, forward]), eye + np.array([0.0, 0.0, 1.0]))
+    pose = Transform(np.eye(3), [0.0, 0.0, 1.0])
+    return office.renderer.render(T_world_camera, [TargetView(pose, leds)], background=False).radiance
+
+
+def test_a_lit_led_peaks_about_a_white_wall_at_half_a_metre_from_above(office):
+    from cfkit.sim.renderer import led_emission, point_source_peak
+
+    on = above_target(office, 0.5, 60.0, (True,) * 4)
+    off = above_target(office, 0.5, 60.0, (False,) * 4)
+    glow = (on - off).max()
+    # 1.2 from straight above, times the emission at 60 degrees (0.89), plus the light on the mount under it.
+    assert 1.0 < glow < 1.6, glow
+    assert 0.3 < office.sensor.capture(on, 1, np.random.default_rng(0)).max() / 255 <= 1.0
+    # An unresolved source: 1/d^2, flat where the LED's image outgrows the blur spot; dim from the side, hidden
+    # from below.
+    assert point_source_peak(1.0, 1.0) == pytest.approx(4 * point_source_peak(1.0, 2.0))
+    assert point_source_peak(1.0, 0.15) == point_source_peak(1.0, 0.3)
+    assert led_emission(np.pi / 2) == pytest.approx(1.0)
+    assert 0.1 < led_emission(0.0) < 0.4
+    assert led_emission(np.deg2rad(-15.0)) == 0.0
+
+
+def test_from_below_the_lit_leds_still_light_their_drone(office):
+    on = above_target(office, 0.4, -30.0, (True,) * 4)
+    off = above_target(office, 0.4, -30.0, (False,) * 4)
+    # No glow from below (the PCB hides the LEDs): nothing brighter than a white mount (albedo 0.78) in the most
+    # light it can catch (1.5), but the motor mounts and arms catch their light.
+    assert (on - off).max() <= 0.78 * 1.5 + 0.01
+    assert (on - off).sum() > 0.3 * off.sum()
+
+
+def test_a_light_is_washed_out_against_a_bright_background():
+    from cfkit.sim.renderer import _add_glow
+
+    dark, bright = np.zeros((40, 40), np.float32), np.full((40, 40), 5.0, np.float32)
+    _add_glow(dark, np.array([[20.0, 20.0]]), np.array([1.0]))
+    _add_glow(bright, np.array([[20.0, 20.0]]), np.array([1.0]))
+    assert dark.max() == pytest.approx(1.0, abs=0.05)
+    assert bright.max() - 5.0 < 0.2 * dark.max()
+
+
+def test_every_room_has_led_like_lights_that_are_not_the_drone():
+    from dataclasses import replace
+
+    from cfkit.dataset.gauges import top_hat_score
+    from cfkit.sim.environments import environment_names, get_environment
+
+    for name in environment_names():
+        env = get_environment(name)
+        dark_room = replace(env, lights=env.lights[:0],
+                            billboards=tuple(replace(b, lights=b.lights[:0]) for b in env.billboards))
+        lit, unlit = SceneRenderer(env), SceneRenderer(dark_room)
+        rng = np.random.default_rng(1)
+        scores = []
+        for _ in range(30):
+            scene = replace(sample_scene(lit, rng), exposure=1)
+            T_world_camera = lit.camera_pose(scene)
+            with_lights = lit.renderer.render(T_world_camera).radiance
+            without = unlit.renderer.render(T_world_camera).radiance
+            scores.append(top_hat_score(with_lights) - top_hat_score(without))
+        # Bright dots a lit LED's size show in most views of every room, without any drone in them.
+        assert np.mean(np.array(scores) > 0.3) > 0.5, (name, np.round(scores, 2))
