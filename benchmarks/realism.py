@@ -5,7 +5,7 @@ Two detectors a person might try first:
 - template matching: normalised cross-correlation with rendered drones at three distances.
 
 The world is hard enough when both localize the target within 30 px on fewer than half of the frames in
-which it is visible. It also prints the LED gauges of `cfkit.dataset.gauges` (can a fixed top-hat filter read
+which it is visible. It also prints the LED gauges of `cfkit.learn.gauges` (can a fixed top-hat filter read
 the LED state from the whole image, and from near the drone?): on a dataset directory given with `--dataset`,
 else on a second batch of as many frames with the target 0.15-0.6 m away, resized to 96 px as `cfkit split`
 does (sim-mini's profile, for which the targets are set). Each figure is printed against its
@@ -19,8 +19,8 @@ import argparse
 import cv2
 import numpy as np
 
-from cfkit.dataset.gauges import LOCAL_AUC_MIN, WHOLE_IMAGE_AUC_MAX, LedGauges, frame_gauges, led_gauges
 from cfkit.geometry import Transform, quat_from_euler, quat_to_matrix
+from cfkit.learn.gauges import LOCAL_AUC_MIN, WHOLE_IMAGE_AUC_MAX, LedGauges, frame_gauges, led_gauges
 from cfkit.sim.environments import environment_names
 from cfkit.sim.renderer import TargetView
 from cfkit.sim.scene import SceneRenderer, sample_scene

@@ -25,8 +25,10 @@ def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset
 
     if path.is_dir():
         from cfkit.dataset.format import open_dataset, summary_lines
+        from cfkit.learn.gauges import gauge_line
 
-        for line in summary_lines(open_dataset(path)):
+        dataset = open_dataset(path)
+        for line in [*summary_lines(dataset), gauge_line(dataset)]:
             typer.echo(line)
         return
 

@@ -48,7 +48,10 @@ def split(
         task = bar.add_task("labelling recordings", total=None)
         result = build_dataset(inputs, config, out, force, lambda done, total: bar.update(task, completed=done,
                                                                                           total=total))
-    for line in summary_lines(open_dataset(result.path)):
+    from cfkit.learn.gauges import gauge_line
+
+    dataset = open_dataset(result.path)
+    for line in [*summary_lines(dataset), gauge_line(dataset)]:
         typer.echo(line)
     frames = result.manifest["frames"]
     typer.echo(f"wrote {result.path} in {result.seconds:.1f} s ({frames / result.seconds:.0f} frames/s)")

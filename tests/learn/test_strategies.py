@@ -85,13 +85,16 @@ def test_reference_pretext_loss_is_cross_entropy_on_the_probabilities():
     expected = (math.log(2) + math.log(1 + math.exp(-1)) + math.log(1 + math.e)) / 3
     assert terms.pretext == pytest.approx(expected, rel=1e-5)
     bce = losses(logits[:1], targets[:1], labelled[:1], led[:1], lam=0.5)
-    ce = losses(logits[:1].clone().requires_grad_(), targets[:1], labelled[:1], led[:1], lam=0.5, pretext_loss="ce-prob")
-    assert bce.pretext == pytest.approx(math.log(2)) == ce.pretext  # equal at 0.5, but ...
-    p = torch.tensor([0.5], requires_grad=True)
-    for loss in (torch.nn.functional.binary_cross_entropy(p, torch.ones(1)),
-                 torch.nn.functional.cross_entropy(torch.stack([1 - p, p], 1), torch.ones(1, dtype=torch.long))):
+    ce = losses(logits[:1], targets[:1], labelled[:1], led[:1], lam=0.5, pretext_loss="ce-prob")
+    assert bce.pretext == pytest.approx(math.log(2)) == ce.pretext  # equal at p = 0.5, but their slopes differ:
+    slopes = []
+    for two_class in (False, True):
+        p = torch.tensor([0.5], requires_grad=True)
+        loss = (torch.nn.functional.cross_entropy(torch.stack([1 - p, p], 1), torch.ones(1, dtype=torch.long))
+                if two_class else torch.nn.functional.binary_cross_entropy(p, torch.ones(1)))
         loss.backward()
-    assert float(p.grad) == pytest.approx(-2.0 - 1.0)  # ... BCE's slope -2 there, the reference's -1
+        slopes.append(float(p.grad))
+    assert slopes == pytest.approx([-2.0, -1.0])  # BCE's -1/p, the reference's -2 sigmoid(1 - 2p)
 
 
 def test_reference_target_is_the_tanh_profile_pooled_to_the_grid():

@@ -189,7 +189,7 @@ def test_a_light_is_washed_out_against_a_bright_background():
 def test_every_room_has_led_like_lights_that_are_not_the_drone():
     from dataclasses import replace
 
-    from cfkit.dataset.gauges import top_hat_score
+    from cfkit.learn.gauges import top_hat_score
     from cfkit.sim.environments import environment_names, get_environment
 
     for name in environment_names():

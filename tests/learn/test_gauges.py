@@ -3,9 +3,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cfkit.cli import main
 from cfkit.dataset.build import build_dataset
-from cfkit.dataset.gauges import led_gauges, neighbourhood_radius_px, top_hat, top_hat_score
 from cfkit.dataset.recipe import SplitConfig
+from cfkit.learn.gauges import HALF_SPAN_M, led_gauges, neighbourhood_radius_px, top_hat, top_hat_score
 from cfkit.sim.generate import GenerateConfig, generate
 
 
@@ -48,7 +49,7 @@ def test_the_local_score_ignores_a_dot_outside_the_neighbourhood():
 
 def test_the_neighbourhood_covers_the_drone():
     # At 96 px (fx 55.2 px) the drone 0.15 m away spans 25 px from its centre; far away 8 px * 96 / 320 remain.
-    assert neighbourhood_radius_px(96, 55.2, 0.15) == pytest.approx(55.2 * 0.0683 / 0.15 + 2, abs=0.05)
+    assert neighbourhood_radius_px(96, 55.2, 0.15) == pytest.approx(55.2 * 0.0685 / 0.15 + 2, abs=0.05)
     assert neighbourhood_radius_px(96, 55.2, 20.0) == pytest.approx(2.4)
 
 
@@ -57,3 +58,20 @@ def test_the_led_state_shows_on_the_drone_but_not_in_the_whole_image(close_datas
     assert gauges.frames > 200 and 0.3 < gauges.lit / gauges.frames < 0.7
     assert gauges.whole_image_auc < 0.75, gauges
     assert gauges.local_auc > 0.8, gauges
+
+
+
+def test_the_half_span_is_the_simulated_drones_reach():
+    from cfkit.sim.crazyflie_model import PARTS
+
+    reach = max(float(np.hypot(p.points[:, 0], p.points[:, 1]).max()) for p in PARTS)
+    assert abs(HALF_SPAN_M - reach) < 1e-3
+
+
+def test_info_prints_the_gauges_of_a_dataset(close_dataset, capsys):
+    assert main(["info", str(close_dataset)]) == 0
+    line = capsys.readouterr().out.splitlines()[-1]
+    gauges = led_gauges(close_dataset, "Q")
+    assert line.startswith(f"  LED gauges on Q ({gauges.frames} frames): whole-image top-hat AUC "
+                           f"{gauges.whole_image_auc:.3f} (at most 0.70: pass)"), line
+    assert line.endswith(f"on the drone {gauges.local_auc:.3f} (at least 0.85: pass)"), line

@@ -11,11 +11,13 @@ wide gives a high response and flat or smoothly shaded areas none. Its maximum i
   drone itself. Target: at least 0.85.
 
 The disk's radius is `max(8 px * width / 320, fx * half_span / distance + 2 px)`, with `fx` the calibration's
-focal length scaled to the image width and `half_span` the drone's horizontal half-span (its propeller tips,
-`HALF_SPAN_M`). The 8 px of the issue that asked for this gauge are 2.4 px at 96 px, smaller than the drone,
-whose LEDs sit at the arm tips 10-20 px from its centre at 0.15-0.6 m; the 2 px cover the glow's spread.
+focal length scaled to the image width and `half_span` the Crazyflie 2.1's horizontal half-span to its
+propeller tips (`HALF_SPAN_M`: half the 92 mm motor diagonal plus a 45 mm propeller's radius). 8 px at 320 px
+alone would be 2.4 px at 96 px, smaller than the drone, whose LEDs sit at the arm tips 10-20 px from its centre
+at 0.15-0.6 m; the 2 px cover the glow's spread.
 
 Both are computed on the frames of a split with a known LED state (`led` 0 or 1) and the target visible.
+`cfkit split` and `cfkit info DATASET` print them for `Q` (`gauge_line`).
 """
 
 from __future__ import annotations
@@ -28,10 +30,8 @@ import numpy as np
 
 from cfkit.dataset.format import DatasetDir, open_dataset
 from cfkit.learn.metrics import roc_auc
-from cfkit.sim.crazyflie_model import PARTS
 
-# The drone's horizontal reach from its centre (propeller tips), m.
-HALF_SPAN_M = float(max(np.hypot(p.points[:, 0], p.points[:, 1]).max() for p in PARTS))
+HALF_SPAN_M = 0.092 / 2 + 0.045 / 2  # the Crazyflie 2.1 from its centre to a propeller tip, m
 WHOLE_IMAGE_AUC_MAX = 0.70
 LOCAL_AUC_MIN = 0.85
 
@@ -113,3 +113,17 @@ def frame_gauges(images: np.ndarray, u: np.ndarray, v: np.ndarray, distance_m: n
         local[i] = top_hat_score(image, (float(u[i]), float(v[i])), radius)
     lit = np.asarray(lit, bool)
     return LedGauges(split, len(images), int(lit.sum()), roc_auc(lit, whole), roc_auc(lit, local))
+
+
+def gauge_line(dataset: DatasetDir, split: str = "Q") -> str:
+    """One line with both gauges of a split against their targets (what `cfkit split` and `cfkit info` print)."""
+    g = led_gauges(dataset, split)
+    if not (np.isfinite(g.whole_image_auc) and np.isfinite(g.local_auc)):
+        return f"  LED gauges on {split}: n/a ({g.frames} frames with a known LED state, {g.lit} lit: needs both)"
+
+    def verdict(ok: bool) -> str:
+        return "pass" if ok else "FAIL"
+
+    return (f"  LED gauges on {split} ({g.frames} frames): whole-image top-hat AUC {g.whole_image_auc:.3f} (at most "
+            f"{WHOLE_IMAGE_AUC_MAX:.2f}: {verdict(g.whole_image_auc <= WHOLE_IMAGE_AUC_MAX)}), on the drone "
+            f"{g.local_auc:.3f} (at least {LOCAL_AUC_MIN:.2f}: {verdict(g.local_auc >= LOCAL_AUC_MIN)})")
