@@ -8,10 +8,10 @@ backbone's training:
    the paper's optimiser, schedule and augmentation; the pretext loss is printed as it goes (ln 2 = 0.693 is
    chance) with the LED AUC it reaches on `T_u` and on `Q`;
 2. linear probe: everything frozen but the last 1x1 convolution, which is trained on LED-P-30's labelled
-   frames with `L_task` (40 epochs, BAS's regime) and evaluated on `Q` (P30);
+   frames with `L_task` (40 epochs over them alone, the `bas-tl` regime) and evaluated on `Q` (P30);
 3. the same probe on the untrained network (its batch-norm statistics gathered from the same frames), and on
-   a backbone trained with the labels themselves (BAS-30, 40 epochs), which shows what the probe reads out of
-   features that do localise. Each probe starts from a fresh position channel of the last layer.
+   a backbone trained with the labels themselves (`bas-tl` on those 300 frames, 40 epochs), which shows what
+   the probe reads out of features that do localise. Each probe starts from a fresh position channel of the last layer.
 
 If the pretext is learned and its features localise, (2) beats (3)'s untrained network by far. Run:
 `python benchmarks/pretext_probe.py DATASET [--epochs 20] [--seed 0]` (about 2 min at 96x96 on a 2-core CPU).
