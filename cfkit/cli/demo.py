@@ -56,7 +56,7 @@ def demo(
         typer.echo(f"wrote {path}")
     # The tracking flight happens in the mocap lab: the networks learn that room.
     config = GenerateConfig(out=out / "recordings", sequences=6, duration_s=10.0, fps=8.0, seed=seed,
-                            environments=(TRACK_ROOM,), distance_range_m=(0.35, 1.0), led_interval_s=(0.5, 2.0),
+                            environments=(TRACK_ROOM,), distance_range_m=DEMO_DISTANCE_M, led_interval_s=(0.5, 2.0),
                             workers=2)
     with progress() as bar:
         task = bar.add_task(f"recording {config.sequences} simulated sequences", total=None)
@@ -72,6 +72,10 @@ def demo(
 
 
 TRACK_ROOM = "mocap-lab"
+# The recordings' range and the tracking flight's start: close enough that at 96 px the drone shows its parts (the
+# lit LED is dim beyond about 0.7 m: 1.2 times a white wall at 0.5 m, falling with the square of the distance).
+DEMO_DISTANCE_M = (0.2, 0.7)
+TRACK_DISTANCE_M = 0.45
 FLIGHT_FILE = "flight.mcap"  # the recording flight; `cfkit record` makes its stem the sequence id
 # (strategy, labelled frames or None for all, epochs): demo-sized, about two minutes of training in all. With 60
 # labels (about 6 in each of LED-P's batches) LED-P stayed on the early loss plateau in most demos. BAS is the
@@ -217,7 +221,8 @@ def fly_tracking(out: Path, run: Path, seed: int, duration_s: float) -> None:
                    f"--trajectory sweep --duration {duration_s:g} --out {path}")
         config = TrackConfig(target=sim.crazyflies["target"], observer=sim.crazyflies["observer"], camera=sim.camera,
                              mocap=sim.mocap, out=path, model=run, trajectory="sweep", duration_s=duration_s,
-                             period_s=12.0, amplitude_y_m=0.25, amplitude_z_m=0.15, seed=seed)
+                             period_s=12.0, amplitude_y_m=0.25, amplitude_z_m=0.15, distance_m=TRACK_DISTANCE_M,
+                             seed=seed)
         with quiet_cflib(), live_status(status_table) as on_status:
             result = fly_track(config, on_status=on_status)
     report(result)
