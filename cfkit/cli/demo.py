@@ -104,7 +104,7 @@ def learn(out: Path, seed: int) -> Path:
     # The flight holds about as many frames as the six sequences together: in the test split it would leave the
     # networks a third of the frames to learn from (seeds 2, 3 and 9 drew it there, and UB's tracking flight flew
     # off into the geofence).
-    build_dataset(inputs, SplitConfig(name="demo", labeled=300, size=96, test_fraction=0.25, seed=seed,
+    build_dataset(inputs, SplitConfig(name="demo", labeled=240, size=96, test_fraction=0.25, seed=seed,
                                       train_sequences=(flight.stem,) if flown else ()), data)
     for line in summary_lines(open_dataset(data)):
         typer.echo(line)
