@@ -8,7 +8,8 @@ A run directory holds:
 - `metrics.jsonl`: one JSON object per epoch.
 
 `config.json`'s `strategies_version` says what its strategy names mean: runs written before it (version 1)
-called `bas-tl` what is now `bas`; `upgrade_run_config` reads them under today's names.
+called `bas` what is now `bas-tl` (the task loss on `T_l` alone); `upgrade_run_config` reads them under
+today's names.
 """
 
 from __future__ import annotations
