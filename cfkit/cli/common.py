@@ -57,3 +57,12 @@ def progress():
         console=Console(stderr=True),
         transient=True,  # the bar vanishes when done: what stays is the summary, or the one-line error
     )
+
+
+def dataset_lines(path: Path) -> list[str]:
+    """What `cfkit split` and `cfkit info DIR` print of a dataset directory: its counts and the LED gauges of `Q`."""
+    from cfkit.dataset.format import open_dataset, summary_lines
+    from cfkit.learn.gauges import gauge_line
+
+    dataset = open_dataset(path)
+    return [*summary_lines(dataset), gauge_line(dataset)]

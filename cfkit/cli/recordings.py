@@ -24,11 +24,9 @@ def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset
     from cfkit.io.recording_reader import recording_info
 
     if path.is_dir():
-        from cfkit.dataset.format import open_dataset, summary_lines
-        from cfkit.learn.gauges import gauge_line
+        from cfkit.cli.common import dataset_lines
 
-        dataset = open_dataset(path)
-        for line in [*summary_lines(dataset), gauge_line(dataset)]:
+        for line in dataset_lines(path):
             typer.echo(line)
         return
 

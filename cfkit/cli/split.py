@@ -27,11 +27,11 @@ def split(
     Label every frame from the recorded poses and LED commands, partition by sequence into T_l (few
     position-labelled frames), T_u (the other training frames) and Q (held-out sequences), and write the
     dataset directory (images.npy, labels.npz, manifest.json, coverage.png)."""
-    from cfkit.dataset.format import open_dataset, summary_lines
+    from cfkit.cli.common import dataset_lines
     from cfkit.errors import ConfigError
 
     if summary is not None:
-        for line in summary_lines(open_dataset(summary)):
+        for line in dataset_lines(summary):
             typer.echo(line)
         return
     from cfkit.cli.common import progress
@@ -48,10 +48,7 @@ def split(
         task = bar.add_task("labelling recordings", total=None)
         result = build_dataset(inputs, config, out, force, lambda done, total: bar.update(task, completed=done,
                                                                                           total=total))
-    from cfkit.learn.gauges import gauge_line
-
-    dataset = open_dataset(result.path)
-    for line in [*summary_lines(dataset), gauge_line(dataset)]:
+    for line in dataset_lines(result.path):
         typer.echo(line)
     frames = result.manifest["frames"]
     typer.echo(f"wrote {result.path} in {result.seconds:.1f} s ({frames / result.seconds:.0f} frames/s)")

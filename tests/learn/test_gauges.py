@@ -68,8 +68,9 @@ def test_the_half_span_is_the_simulated_drones_reach():
     assert abs(HALF_SPAN_M - reach) < 1e-3
 
 
-def test_info_prints_the_gauges_of_a_dataset(close_dataset, capsys):
-    assert main(["info", str(close_dataset)]) == 0
+@pytest.mark.parametrize("command", [["info"], ["split", "--summary"]])
+def test_info_and_split_summary_print_the_gauges_of_a_dataset(close_dataset, capsys, command):
+    assert main([*command, str(close_dataset)]) == 0
     line = capsys.readouterr().out.splitlines()[-1]
     gauges = led_gauges(close_dataset, "Q")
     assert line.startswith(f"  LED gauges on Q ({gauges.frames} frames): whole-image top-hat AUC "
