@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from cfkit.geometry import Transform, quat_from_euler, quat_to_matrix
-from cfkit.learn.gauges import LOCAL_AUC_MIN, WHOLE_IMAGE_AUC_MAX, LedGauges, frame_gauges, led_gauges
+from cfkit.learn.gauges import LedGauges, describe_gauges, frame_gauges, led_gauges, verdict
 from cfkit.sim.environments import environment_names
 from cfkit.sim.renderer import TargetView
 from cfkit.sim.scene import SceneRenderer, sample_scene
@@ -59,18 +59,6 @@ def template_match(frame: np.ndarray, templates: list[np.ndarray]) -> tuple[floa
             half = template.shape[0] // 2
             best, best_uv = value, (loc[0] + half, loc[1] + half)
     return best_uv
-
-
-def verdict(passed: bool) -> str:
-    return "pass" if passed else "FAIL"
-
-
-def print_gauges(gauges: LedGauges) -> None:
-    print(f"LED gauges on {gauges.split} ({gauges.frames} frames, {gauges.lit} lit):")
-    print(f"  whole-image top-hat AUC = {gauges.whole_image_auc:.3f}  target <= {WHOLE_IMAGE_AUC_MAX:.2f}  "
-          f"{verdict(gauges.whole_image_auc <= WHOLE_IMAGE_AUC_MAX)}")
-    print(f"  local top-hat AUC       = {gauges.local_auc:.3f}  target >= {LOCAL_AUC_MIN:.2f}  "
-          f"{verdict(gauges.local_auc >= LOCAL_AUC_MIN)}")
 
 
 def gauge_batch(renderers: list[SceneRenderer], frames: int, rng: np.random.Generator, size: int = 96,
@@ -123,9 +111,9 @@ def main() -> None:
               f"off {np.mean(by_led[name][False]):.3f})  target < 0.5  {verdict(np.mean(values) < 0.5)}")
     if args.dataset:
         for split in ("Q", "T_u"):
-            print_gauges(led_gauges(args.dataset, split))
+            print(describe_gauges(led_gauges(args.dataset, split)))
     else:
-        print_gauges(gauge_batch(renderers, args.frames, rng))
+        print(describe_gauges(gauge_batch(renderers, args.frames, rng)))
 
 
 if __name__ == "__main__":

@@ -115,15 +115,20 @@ def frame_gauges(images: np.ndarray, u: np.ndarray, v: np.ndarray, distance_m: n
     return LedGauges(split, len(images), int(lit.sum()), roc_auc(lit, whole), roc_auc(lit, local))
 
 
-def gauge_line(dataset: DatasetDir, split: str = "Q") -> str:
-    """One line with both gauges of a split against their targets (what `cfkit split` and `cfkit info` print)."""
-    g = led_gauges(dataset, split)
+def verdict(ok: bool) -> str:
+    """`pass` or `FAIL`, as the gauges and the realism benchmark print a target."""
+    return "pass" if ok else "FAIL"
+
+
+def describe_gauges(g: LedGauges) -> str:
+    """Both gauges against their targets, in one line."""
     if not (np.isfinite(g.whole_image_auc) and np.isfinite(g.local_auc)):
-        return f"  LED gauges on {split}: n/a ({g.frames} frames with a known LED state, {g.lit} lit: needs both)"
-
-    def verdict(ok: bool) -> str:
-        return "pass" if ok else "FAIL"
-
-    return (f"  LED gauges on {split} ({g.frames} frames): whole-image top-hat AUC {g.whole_image_auc:.3f} (at most "
+        return f"LED gauges on {g.split}: n/a ({g.frames} frames with a known LED state, {g.lit} lit: needs both)"
+    return (f"LED gauges on {g.split} ({g.frames} frames): whole-image top-hat AUC {g.whole_image_auc:.3f} (at most "
             f"{WHOLE_IMAGE_AUC_MAX:.2f}: {verdict(g.whole_image_auc <= WHOLE_IMAGE_AUC_MAX)}), on the drone "
             f"{g.local_auc:.3f} (at least {LOCAL_AUC_MIN:.2f}: {verdict(g.local_auc >= LOCAL_AUC_MIN)})")
+
+
+def gauge_line(dataset: DatasetDir, split: str = "Q") -> str:
+    """The gauges of a split as `cfkit split` and `cfkit info` print them (indented under the counts)."""
+    return "  " + describe_gauges(led_gauges(dataset, split))
