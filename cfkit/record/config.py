@@ -7,12 +7,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cfkit.errors import ConfigError
+from cfkit.exposure import exposure_index
 from cfkit.record.led_schedule import LED_MODES
 
 ROLES = ("target", "observer")
-# The paper's three exposure settings, by index (the simulated observer's `camera.exposure` parameter takes the
-# index; `cfkit.sim.sensor.EXPOSURES` holds the same names, a test keeps the two in step).
-EXPOSURE_SETTINGS = ("dark", "normal", "bright")
 MAX_DURATION_S = 3600.0
 
 
@@ -68,7 +66,7 @@ class FlightConfig:
             `simlink://`.
         calibration: camera calibration file (YAML/JSON); None: the nominal AI-deck calibration.
         environment: name of the room or lab for the metadata; empty: the simulated room's name, if any.
-        exposure: exposure setting to use and record: a name of `EXPOSURE_SETTINGS` or its index (set on a camera
+        exposure: exposure setting to use and record: a name of `cfkit.exposure.EXPOSURES` or its index (set on a camera
             that has a `camera.exposure` parameter, only recorded otherwise); None: the camera's (or "unknown").
         setpoint_hz: rate of the streamed setpoints, Hz (the firmware levels out after 0.5 s without one).
         connect_timeout_s: per link, s.
@@ -126,7 +124,7 @@ class FlightConfig:
         if self.out.suffix.lower() != ".mcap":
             raise ConfigError(f"--out {self.out}: expected a file ending in .mcap")
         if self.exposure is not None:
-            exposure_setting(self.exposure)
+            exposure_index(self.exposure)
         if set(self.bodies) != set(ROLES) or not all(self.bodies.values()):
             raise ConfigError(f"bodies must name a rigid body for each of {', '.join(ROLES)}, got {self.bodies}")
         if self.geofence is not None:
@@ -185,17 +183,3 @@ class RecordConfig(FlightConfig):
             raise ConfigError(f"--duration must be within 0-{MAX_DURATION_S:g} s, got {self.duration_s}")
         if self.led_mode not in LED_MODES:
             raise ConfigError(f"unknown LED mode {self.led_mode!r}; choose from {', '.join(LED_MODES)}")
-
-
-def exposure_setting(value: str | int) -> tuple[int, str]:
-    """`(index, name)` of an exposure setting given by name or index.
-
-    Raises:
-        ConfigError: not one of `EXPOSURE_SETTINGS`.
-    """
-    text = str(value).strip()
-    if text.isdigit() and int(text) < len(EXPOSURE_SETTINGS):
-        return int(text), EXPOSURE_SETTINGS[int(text)]
-    if text in EXPOSURE_SETTINGS:
-        return EXPOSURE_SETTINGS.index(text), text
-    raise ConfigError(f"unknown exposure {value!r}; choose from {', '.join(EXPOSURE_SETTINGS)} (or 0-2)")

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cfkit.angles import wrap_angle
 from cfkit.errors import CfkitError, ConfigError, LinkLost, LinkTimeout, OutputError, OutputExists
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.frames import camera_extrinsics
@@ -79,11 +80,6 @@ def check_output(path: Path) -> None:
         raise OutputError(path, f"directory {parent} does not exist")
     if not os.access(parent, os.W_OK):
         raise OutputError(path, "permission denied")
-
-
-def wrap_angle(angle: float) -> float:
-    """`angle` (rad) in [-pi, pi)."""
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
 class TwoDroneFlight:

@@ -16,11 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from cfkit.errors import CfkitError, ConfigError, DroneRefused, Interrupted, LinkLost, LinkTimeout
+from cfkit.exposure import EXPOSURE_NAMES, exposure_index
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.geometry.transforms import Transform
 from cfkit.io.ports import Camera, CrazyflieLink, DroneState, Mocap
-from cfkit.record.config import ROLES, FlightConfig, RecordConfig, exposure_setting
+from cfkit.record.config import ROLES, FlightConfig, RecordConfig
 from cfkit.record.control import RecordControl
 from cfkit.record.plan import DroneSetpoint, FlightPlan
 from cfkit.record.safety import SafetyLimits, describe_geofence, outside_geofence, plan_approach
@@ -267,8 +268,9 @@ def set_exposure(observer: CrazyflieLink, exposure: str | None) -> str:
     except ConfigError:
         current = None
     if exposure is None:
-        return exposure_setting(min(int(float(current)), 2))[1] if current is not None else "unknown"
-    index, name = exposure_setting(exposure)
+        return EXPOSURE_NAMES[min(int(float(current)), 2)] if current is not None else "unknown"
+    index = exposure_index(exposure)
+    name = EXPOSURE_NAMES[index]
     if current is None:
         log.warning("the observer has no %s parameter (the stock AI-deck has none): recording exposure %r as "
                     "given; set it on the camera yourself", EXPOSURE_PARAM, name)

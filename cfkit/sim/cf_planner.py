@@ -13,12 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cfkit.angles import wrap_angle
+
 MIN_DURATION_S = 0.05
-
-
-def wrap_angle(angle: float) -> float:
-    """Angle in [-pi, pi)."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)

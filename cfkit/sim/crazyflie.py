@@ -23,10 +23,12 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
+from cfkit.angles import wrap_angle
+from cfkit.exposure import EXPOSURES
 from cfkit.geometry.transforms import quat_to_euler, quat_to_matrix
 from cfkit.sim.cf_log import LogBlocks
 from cfkit.sim.cf_params import ParamStore
-from cfkit.sim.cf_planner import Segment, wrap_angle
+from cfkit.sim.cf_planner import Segment
 from cfkit.sim.cf_state import Battery, Estimator
 from cfkit.sim.cf_toc import LogVar, ParamVar, Toc
 from cfkit.sim.crtp import (
@@ -45,12 +47,11 @@ from cfkit.sim.crtp import (
     parse,
 )
 from cfkit.sim.dynamics import GRAVITY_M_S2, DroneDynamics
-from cfkit.sim.sensor import EXPOSURES
 from cfkit.sim.world import SimWorld
 
 logger = logging.getLogger(__name__)
 
-EXPOSURE_PARAM = "camera.exposure"  # simulated observer only: index into cfkit.sim.sensor.EXPOSURES
+EXPOSURE_PARAM = "camera.exposure"  # simulated observer only: index into cfkit.exposure.EXPOSURES
 PROTOCOL_VERSION = 12  # firmware 2026.04 and 2026.08 (`crtp.h`); cflib uses the supervisor port from 12 on
 FIRMWARE_TAG = "2026.08"
 DEVICE_TYPE = "CF21"

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cfkit.angles import wrap_angle
 from cfkit.geometry.transforms import (
     Transform,
     matrix_to_quat,
@@ -73,10 +74,6 @@ class DroneState:
     yaw: float = 0.0
     yaw_rate: float = 0.0
     flying: bool = True
-
-
-def _wrap_angle(angle: float) -> float:
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
 class DroneDynamics:
@@ -152,9 +149,9 @@ class DroneDynamics:
             s.velocity *= p.max_speed_m_s / speed
         s.position += s.velocity * dt
 
-        yaw_error = _wrap_angle(self._target_yaw - s.yaw)
+        yaw_error = wrap_angle(self._target_yaw - s.yaw)
         s.yaw_rate = float(np.clip(yaw_error / p.yaw_time_constant_s, -p.max_yaw_rate_rad_s, p.max_yaw_rate_rad_s))
-        s.yaw = _wrap_angle(s.yaw + s.yaw_rate * dt)
+        s.yaw = wrap_angle(s.yaw + s.yaw_rate * dt)
 
         # Ornstein-Uhlenbeck wobble: exact discretisation keeps its variance independent of dt.
         decay = np.exp(-dt / p.wobble_time_constant_s)

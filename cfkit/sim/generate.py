@@ -118,7 +118,7 @@ def sequence_path(out: Path, index: int) -> Path:
 
 def generate_sequence(config: GenerateConfig, index: int, on_frame: Callable[[], None] | None = None) -> SequenceReport:
     """Simulate and record sequence `index` of a run."""
-    from cfkit.sim.sensor import EXPOSURES
+    from cfkit.exposure import EXPOSURES
     from cfkit.sim.world import SimWorld
 
     started = time.perf_counter()

@@ -7,8 +7,8 @@ import math
 import cv2
 import numpy as np
 
+from cfkit.exposure import EXPOSURES
 from cfkit.sim.scene import SceneRenderer, sample_scene
-from cfkit.sim.sensor import EXPOSURES
 
 _LABEL_H = 18
 

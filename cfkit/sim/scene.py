@@ -10,12 +10,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cfkit.exposure import EXPOSURES
 from cfkit.geometry.camera import CameraCalibration, target_image_point
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.geometry.transforms import Transform, quat_from_euler, quat_to_matrix
 from cfkit.sim.environments import Environment, get_environment
 from cfkit.sim.renderer import CameraMotion, Renderer, TargetView
-from cfkit.sim.sensor import EXPOSURES, Sensor
+from cfkit.sim.sensor import Sensor
 
 # The label counts as visible between these distances (the paper's data spans 0.2 to 2 m).
 VISIBLE_MIN_M = 0.15

@@ -12,46 +12,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from cfkit.errors import ConfigError
+from cfkit.exposure import EXPOSURES
 from cfkit.geometry.camera import CameraCalibration
-
-
-@dataclass(frozen=True)
-class Exposure:
-    """One exposure setting.
-
-    Attributes:
-        name: label used in recordings and datasets.
-        exposure_ms: integration time, ms (sets brightness and motion-blur length).
-        gain: analog gain (brightness and noise).
-    """
-
-    name: str
-    exposure_ms: float
-    gain: float
-
-
-EXPOSURES = (
-    Exposure("dark", 7.0, 1.0),
-    Exposure("normal", 14.0, 1.0),
-    Exposure("bright", 20.0, 1.2),
-)
-
-
-def exposure_index(name_or_index: str | int) -> int:
-    """Index into `EXPOSURES` of an exposure given by name or index.
-
-    Raises:
-        ConfigError: unknown exposure.
-    """
-    names = [e.name for e in EXPOSURES]
-    if isinstance(name_or_index, int) or str(name_or_index).isdigit():
-        index = int(name_or_index)
-        if 0 <= index < len(EXPOSURES):
-            return index
-    elif name_or_index in names:
-        return names.index(name_or_index)
-    raise ConfigError(f"unknown exposure {name_or_index!r}; choose from {', '.join(names)} (or 0-2)")
 
 
 @dataclass(frozen=True)

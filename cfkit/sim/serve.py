@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.errors import ConfigError
+from cfkit.exposure import exposure_index
 from cfkit.sim.aideck_server import AideckServer
 from cfkit.sim.crazyflie import SimCrazyflie, SimCrazyflieConfig
 from cfkit.sim.crtp_server import BASE_PORT, ROLES, CrazyflieService
@@ -38,7 +39,6 @@ from cfkit.sim.link_faults import LinkFaults
 from cfkit.sim.mocap_server import MocapDropouts, MocapServer
 from cfkit.sim.onboard import Gap8App, ServoApp, servo_library
 from cfkit.sim.runtime import SimRuntime
-from cfkit.sim.sensor import exposure_index
 from cfkit.sim.world import SimWorld
 
 log = logging.getLogger(__name__)
@@ -62,7 +62,7 @@ class ServeConfig:
         seed: seeds the world (drone wobble, camera noise) and the fault draws.
         fps: camera frame rate, Hz (the AI-deck streams at most about 46 fps at 320x320).
         camera_jpeg: stream JPEG frames instead of raw.
-        exposure: the observer camera's exposure at start (name or index of `cfkit.sim.sensor.EXPOSURES`).
+        exposure: the observer camera's exposure at start (name or index of `cfkit.exposure.EXPOSURES`).
         loss: probability that a datagram of the CRTP streams is lost, 0-1.
         latency_ms: one-way latency added to every CRTP packet, ms.
         camera_drop_every_s: cut the camera connection mid-frame after every so many seconds (None: never).

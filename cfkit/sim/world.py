@@ -24,7 +24,7 @@ class SimWorld:
         seed: seeds the drones' wobble and the camera noise; same seed and same commands, same frames.
         calibration: observer camera calibration (default: AI-deck, 320x320).
         T_body_camera: observer camera extrinsics (default: AI-deck on a Crazyflie 2.1).
-        exposure: index into `cfkit.sim.sensor.EXPOSURES`.
+        exposure: index into `cfkit.exposure.EXPOSURES`.
         flying: start both drones hovering (True) or landed on the floor (False).
         params: dynamics of both drones.
     """

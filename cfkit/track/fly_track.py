@@ -45,13 +45,14 @@ from pathlib import Path
 
 import numpy as np
 
+from cfkit.angles import wrap_angle
 from cfkit.errors import CfkitError, ConfigError, LinkLost, LinkTimeout
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.io import recording as rec
 from cfkit.io.ports import CameraFrame
 from cfkit.record.config import ROLES
 from cfkit.record.control import RecordControl, handle_interrupts
-from cfkit.record.flight import AbortFlight, TwoDroneFlight, check_output, wrap_angle
+from cfkit.record.flight import AbortFlight, TwoDroneFlight, check_output
 from cfkit.record.led_schedule import LedSchedule, make_schedule
 from cfkit.record.plan import DroneSetpoint
 from cfkit.record.preflight import (

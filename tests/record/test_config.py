@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from cfkit.errors import ConfigError
-from cfkit.record.config import EXPOSURE_SETTINGS, RecordConfig, exposure_setting, parse_bodies, parse_geofence
+from cfkit.record.config import RecordConfig, parse_bodies, parse_geofence
 
 SIM = {"target": "udp://127.0.0.1:19851", "observer": "udp://127.0.0.1:19850", "camera": "tcp://127.0.0.1:5000",
        "mocap": "sim://127.0.0.1:19900"}
@@ -57,13 +57,6 @@ def test_real_systems_need_a_geofence_and_are_not_marked_simulated():
     assert not real.is_simulated
     assert config().is_simulated  # the simulator's sim:// motion capture
     assert config(mocap="qualisys://127.0.0.1", geofence=(-1, -1, 0.3, 1, 1, 1.8), simulated=True).is_simulated
-
-
-def test_exposure_settings_are_the_simulators():
-    from cfkit.sim.sensor import EXPOSURES
-
-    assert tuple(e.name for e in EXPOSURES) == EXPOSURE_SETTINGS
-    assert exposure_setting("2") == (2, "bright") and exposure_setting("dark") == (0, "dark")
 
 
 def test_the_recording_loop_imports_neither_the_simulator_nor_cflib():
