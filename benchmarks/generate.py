@@ -23,7 +23,7 @@ import numpy as np
 from cfkit.geometry import CameraCalibration, camera_extrinsics
 from cfkit.io.recording import RecordingWriter, SequenceMetadata
 from cfkit.record.session import SequenceRecorder
-from cfkit.sim.generate import GenerateConfig, generate_sequence
+from cfkit.record.generate import GenerateConfig, generate_sequence
 
 
 def bench_generate(seconds: float, workdir: Path, index: int) -> float:

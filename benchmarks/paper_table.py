@@ -51,7 +51,7 @@ from cfkit.learn.metrics import (
 )
 from cfkit.learn.run import CONFIG_FILE
 from cfkit.learn.train import TRAINING_MODES, TrainConfig, run_stalled, train
-from cfkit.sim.generate import GenerateConfig, generate
+from cfkit.record.generate import GenerateConfig, generate
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -83,7 +83,7 @@ def main() -> None:
     import torch
 
     from cfkit.learn.model import LedPretextFCN
-    from cfkit.sim.generate import GenerateConfig, generate_sequence
+    from cfkit.record.generate import GenerateConfig, generate_sequence
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -16,7 +16,7 @@ import numpy as np
 
 from cfkit.dataset.build import build_dataset
 from cfkit.dataset.recipe import SplitConfig
-from cfkit.sim.generate import GenerateConfig, generate
+from cfkit.record.generate import GenerateConfig, generate
 
 
 def main() -> None:

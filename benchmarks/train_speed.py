@@ -36,7 +36,7 @@ from cfkit.dataset.recipe import SplitConfig
 from cfkit.learn.model import LedPretextFCN, macs_per_frame
 from cfkit.learn.run import read_metrics
 from cfkit.learn.train import TrainConfig, keep_large_allocations, resolve_precision, train
-from cfkit.sim.generate import GenerateConfig, generate
+from cfkit.record.generate import GenerateConfig, generate
 
 
 class ReferenceStyleDataset(Dataset):

@@ -32,7 +32,7 @@ def main() -> None:
 
     from cfkit.dataset.labels import label_frames, read_sequence
     from cfkit.learn.run import load_trained
-    from cfkit.sim.generate import GenerateConfig, generate_sequence
+    from cfkit.record.generate import GenerateConfig, generate_sequence
     from cfkit.viz import entities as E
     from cfkit.viz.blueprint import recording_blueprint
     from cfkit.viz.output import ViewerOutput

@@ -43,7 +43,7 @@ def demo(
 
     from cfkit.cli.common import progress
     from cfkit.sim.environments import environment_names
-    from cfkit.sim.generate import GenerateConfig, generate
+    from cfkit.record.generate import GenerateConfig, generate
     from cfkit.sim.preview import contact_sheet, render_previews
 
     if flight < 0 or track < 0:

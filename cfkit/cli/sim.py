@@ -79,8 +79,8 @@ def generate(
 
     from cfkit.cli.common import prepare_output_dir, progress
     from cfkit.sim.environments import environment_names
-    from cfkit.sim.generate import GenerateConfig
-    from cfkit.sim.generate import generate as run_generate
+    from cfkit.record.generate import GenerateConfig
+    from cfkit.record.generate import generate as run_generate
 
     config = GenerateConfig(out=out, sequences=sequences, duration_s=duration, fps=fps, seed=seed,
                             environments=tuple(env) if env else tuple(environment_names()), led_mode=led_mode,

@@ -4,7 +4,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from cfkit.sim.generate import GenerateConfig, generate
+from cfkit.record.generate import GenerateConfig, generate
 
 
 @pytest.fixture(scope="session")

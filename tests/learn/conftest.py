@@ -4,7 +4,7 @@ import pytest
 
 from cfkit.dataset.build import build_dataset
 from cfkit.dataset.recipe import SplitConfig
-from cfkit.sim.generate import GenerateConfig, generate
+from cfkit.record.generate import GenerateConfig, generate
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,7 @@ from cfkit.cli import main
 from cfkit.dataset.build import build_dataset
 from cfkit.dataset.recipe import SplitConfig
 from cfkit.learn.gauges import HALF_SPAN_M, led_gauges, neighbourhood_radius_px, top_hat, top_hat_score
-from cfkit.sim.generate import GenerateConfig, generate
+from cfkit.record.generate import GenerateConfig, generate
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@ import pytest
 
 from cfkit.cli import main
 from cfkit.io.recording_reader import open_recording
-from cfkit.sim.generate import GenerateConfig, generate
+from cfkit.record.generate import GenerateConfig, generate
 
 
 def masked_bytes(path):

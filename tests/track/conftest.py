@@ -35,7 +35,7 @@ def tracking_run(tmp_path_factory) -> Path:
     from cfkit.deploy.quantize import calibrate, to_integer
     from cfkit.learn.run import load_trained
     from cfkit.learn.train import TrainConfig, train
-    from cfkit.sim.generate import GenerateConfig, generate
+    from cfkit.record.generate import GenerateConfig, generate
 
     root = tmp_path_factory.mktemp("tracking-model")
     generate(GenerateConfig(out=root / "rec", sequences=8, duration_s=10.0, fps=8.0, seed=5,

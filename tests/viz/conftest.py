@@ -7,7 +7,7 @@ import torch
 
 from cfkit.cli import app
 from cfkit.learn.model import LedPretextFCN
-from cfkit.sim.generate import GenerateConfig, generate, generate_sequence
+from cfkit.record.generate import GenerateConfig, generate, generate_sequence
 
 
 def _register_viz_commands() -> None:

@@ -1,9 +1,10 @@
-import shutil
+"""Fixtures of the recording-file tests: one short simulated sequence."""
+
 from pathlib import Path
 
 import pytest
 
-from cfkit.sim.generate import GenerateConfig, generate_sequence
+from cfkit.record.generate import GenerateConfig, generate_sequence
 
 
 @pytest.fixture(scope="session")
@@ -12,10 +13,3 @@ def generated(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("generated")
     generate_sequence(GenerateConfig(out=out, duration_s=6.0, fps=10.0, seed=3), 0)
     return out / "seq-0000.mcap"
-
-
-@pytest.fixture()
-def generated_copy(generated, tmp_path) -> Path:
-    path = tmp_path / generated.name
-    shutil.copy(generated, path)
-    return path
