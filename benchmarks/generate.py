@@ -20,9 +20,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2
 import numpy as np
 
+from cfkit.flight.session import SequenceRecorder
 from cfkit.geometry import CameraCalibration, camera_extrinsics
 from cfkit.io.recording import RecordingWriter, SequenceMetadata
-from cfkit.record.session import SequenceRecorder
 from cfkit.record.generate import GenerateConfig, generate_sequence
 
 

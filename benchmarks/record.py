@@ -48,7 +48,7 @@ class Probe:
                 self.window["end"] = now
             self.phase = status.phase
 
-    # RecordListener: the recorder calls `frame` right after writing the frame to the file.
+    # FlightListener: the recorder calls `frame` right after writing the frame to the file.
     def frame(self, image, capture_ns, frame_id=None, truth=None):
         if self.phase == "scripted":
             self.latency_ms.append((time.time_ns() - capture_ns) / 1e6)

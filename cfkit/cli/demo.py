@@ -42,8 +42,8 @@ def demo(
     import cv2
 
     from cfkit.cli.common import progress
-    from cfkit.sim.environments import environment_names
     from cfkit.record.generate import GenerateConfig, generate
+    from cfkit.sim.environments import environment_names
     from cfkit.sim.preview import contact_sheet, render_previews
 
     if flight < 0 or track < 0:

@@ -52,7 +52,8 @@ def record_command(
     schedule, record everything to one MCAP file and land both at the end, on Ctrl-C, on link loss, low battery,
     lost tracking or a geofence breach. A second Ctrl-C stops the motors at once. The file is valid whatever
     happens."""
-    from cfkit.record.config import RecordConfig, parse_bodies, parse_geofence
+    from cfkit.flight.config import parse_bodies, parse_geofence
+    from cfkit.record.config import RecordConfig
     from cfkit.record.record import record
 
     config = RecordConfig(

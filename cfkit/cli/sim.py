@@ -78,9 +78,9 @@ def generate(
     from rich.table import Table
 
     from cfkit.cli.common import prepare_output_dir, progress
-    from cfkit.sim.environments import environment_names
     from cfkit.record.generate import GenerateConfig
     from cfkit.record.generate import generate as run_generate
+    from cfkit.sim.environments import environment_names
 
     config = GenerateConfig(out=out, sequences=sequences, duration_s=duration, fps=fps, seed=seed,
                             environments=tuple(env) if env else tuple(environment_names()), led_mode=led_mode,

@@ -68,7 +68,7 @@ def fly_track_command(
     breach, or when the target stays lost; the observer hovers after 750 ms without a detection. Everything is
     recorded to MCAP, plus the predictions, the controller's state and the tracking error."""
     from cfkit.cli.record import live_status, live_viewer, quiet_cflib
-    from cfkit.record.config import parse_bodies, parse_geofence
+    from cfkit.flight.config import parse_bodies, parse_geofence
     from cfkit.track.config import TrackConfig
     from cfkit.track.fly_track import fly_track
 

@@ -1,1 +1,1 @@
-"""Data collection: flight plans, LED schedules, the session loop shared by simulated and real recording."""
+"""Data collection: flight plans, sequence scripts, `cfkit record` (a mission on `cfkit.flight`), `generate`."""

@@ -20,13 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.errors import ConfigError
+from cfkit.flight.coverage import Coverage
+from cfkit.flight.led_schedule import LED_MODES
+from cfkit.flight.session import SequenceRecorder
 from cfkit.io.recording import TOPIC_GROUND_TRUTH, RecordingWriter, SequenceMetadata, ground_truth_message
 from cfkit.leds import shared_state
-from cfkit.record.coverage import Coverage
-from cfkit.record.led_schedule import LED_MODES
 from cfkit.record.plan import FlightPlan
 from cfkit.record.script import sequence_script, sequence_seeds
-from cfkit.record.session import SequenceRecorder
 
 log = logging.getLogger(__name__)
 

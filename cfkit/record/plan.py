@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cfkit.errors import ConfigError
+from cfkit.flight.session import DroneSetpoint
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform, quat_from_euler, quat_to_matrix
 
@@ -120,15 +121,6 @@ class _Track:
             if t <= segment.t1:
                 return segment.sample(t)
         return self.end_value.copy(), np.zeros_like(self.start)
-
-
-@dataclass(frozen=True)
-class DroneSetpoint:
-    """Where a drone should be at one instant: position (m), velocity feed-forward (m/s), yaw (rad)."""
-
-    position: np.ndarray
-    velocity: np.ndarray
-    yaw: float
 
 
 class FlightPlan:

@@ -1,8 +1,9 @@
 """`cfkit record`: fly the scripted recording flight with two Crazyflies and record it to the MCAP contract.
 
 The same plan, LED schedule and recorder as `cfkit sim generate` (`cfkit.record.script`,
-`cfkit.record.session`), but driving ports in real time: real drones over a Crazyradio, or the simulator's
-(`cfkit sim serve`) over UDP or in-process, which stock cflib cannot tell apart.
+`cfkit.flight.session`), but driving ports in real time: real drones over a Crazyradio, or the simulator's
+(`cfkit sim serve`) over UDP or in-process, which stock cflib cannot tell apart. `RecordMission` is the flight
+as a mission on the two-drone platform (`cfkit.flight.flight.Flight`).
 
 What `record(config)` does, in order:
 
@@ -31,7 +32,6 @@ setpoints, high-level commands and LED commands at the time they were sent.
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,18 +39,20 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.errors import LinkLost
-from cfkit.record.config import ROLES, RecordConfig
-from cfkit.record.control import RecordControl, handle_interrupts
-from cfkit.record.flight import FLIGHT_METADATA, AbortFlight, TwoDroneFlight, check_output
-from cfkit.record.plan import DroneSetpoint
-from cfkit.record.preflight import RecordPorts, approach_stages, check, make_ports, start_positions
-from cfkit.record.safety import COMPLETED, Abort, SafetyMonitor
+from cfkit.flight.config import ROLES
+from cfkit.flight.control import FlightControl, handle_interrupts
+from cfkit.flight.flight import Flight, check_output
+from cfkit.flight.mission import Preflight
+from cfkit.flight.moves import approach, prepare, takeoff
+from cfkit.flight.preflight import FlightPorts, make_ports
+from cfkit.flight.safety import COMPLETED, FAILED, Abort
+from cfkit.flight.session import DroneSetpoint
+from cfkit.flight.status import FlightListener, FlightStatus
+from cfkit.record.config import RecordConfig
+from cfkit.record.preflight import approach_stages, check, start_positions
 from cfkit.record.script import SequenceScript
-from cfkit.record.status import RecordListener, RecordStatus
 
 log = logging.getLogger(__name__)
-
-__all__ = ["FLIGHT_METADATA", "RecordControl", "RecordResult", "record"]
 
 
 @dataclass(frozen=True)
@@ -59,7 +61,7 @@ class RecordResult:
 
     Attributes:
         path: the MCAP file (None when nothing was written: a link or a check failed first).
-        reason: why it ended (`cfkit.record.safety.REASONS`; `completed` when the plan ran to its end).
+        reason: why it ended (`cfkit.flight.safety.REASONS`; `completed` when the plan ran to its end).
         detail: one line about it.
         frames: camera frames recorded.
         dropped_frames: frames the camera lost.
@@ -88,11 +90,11 @@ class RecordResult:
 
 def record(
     config: RecordConfig,
-    ports: RecordPorts | None = None,
+    ports: FlightPorts | None = None,
     *,
-    listener: RecordListener | None = None,
-    on_status: Callable[[RecordStatus], None] | None = None,
-    control: RecordControl | None = None,
+    listener: FlightListener | None = None,
+    on_status: Callable[[FlightStatus], None] | None = None,
+    control: FlightControl | None = None,
 ) -> RecordResult:
     """Fly and record one sequence (see the module docstring for the steps).
 
@@ -116,95 +118,102 @@ def record(
     """
     check_output(config.out)
     ports = ports or make_ports(config)
-    control = control or RecordControl()
+    control = control or FlightControl()
     with handle_interrupts(control):
-        flight = _Flight(config, ports, listener, on_status, control)
+        mission = RecordMission(config)
+        flight = Flight(config, mission, ports, listener, on_status, control)
         flight.run()
-        return flight.result()
+        return mission.result(flight)
 
 
-class _Flight(TwoDroneFlight):
-    """One recording flight: the plan's takeoff, approach and scripted part on the shared flight machinery."""
+class RecordMission:
+    """The recording flight as a `Mission`: the plan's takeoff, approach and scripted part."""
 
-    recorder_name = "cfkit record"
+    name = "cfkit record"
     main_phase = "scripted"
 
-    def __init__(self, config: RecordConfig, ports: RecordPorts, listener: RecordListener | None,
-                 on_status: Callable[[RecordStatus], None] | None, control: RecordControl):
-        super().__init__(config, ports, listener, on_status, control)
-        self.config: RecordConfig = config
-        self.script: SequenceScript | None = None
+    def __init__(self, config: RecordConfig):
+        self.config = config
         self.duration_s = config.duration_s
+        self.led_mode = config.led_mode
+        self.seed = config.seed
+        self.script: SequenceScript | None = None
 
-    def _preflight(self) -> None:
-        self.phase = "preparing"
-        setup = check(self.ports, self.config, self.control)
-        self.calibration, self.T_body_camera = setup.calibration, setup.T_body_camera
-        self.limits, self.script = setup.limits, setup.script
-        self.exposure_name, self.environment = setup.exposure, setup.environment
-        self.states = dict(setup.states)
-        self.monitor = SafetyMonitor(self.limits, ROLES)
+    def preflight(self, flight: Flight) -> Preflight:
+        setup = check(flight.ports, self.config, flight.control)
+        self.script = setup.script
+        return Preflight(setup.calibration, setup.T_body_camera, setup.limits, setup.states, setup.exposure,
+                         setup.environment)
 
-    def _fly(self) -> None:
-        self._start_streams()
-        self._prepare(self.script.schedule.events[0][1])
+    def fly(self, flight: Flight) -> Abort:
+        flight.start_streams()
+        prepare(flight, self.script.schedule.events[0][1])
         starts = start_positions(self.script.plan)
-        self._takeoff({role: float(starts[role].position[2]) for role in ROLES})
-        floor = {role: self._position(role) for role in ROLES}
+        takeoff(flight, {role: float(starts[role].position[2]) for role in ROLES})
+        floor = {role: flight.position(role) for role in ROLES}
         stages = approach_stages(self.script.plan, floor) or [("observer",), ("target",)]
-        self._approach({role: (starts[role].position, starts[role].yaw) for role in ROLES}, stages)
-        self._scripted()
-        raise AbortFlight(Abort(COMPLETED, f"{self.config.duration_s:g} s of the plan flown"))
+        approach(flight, {role: (starts[role].position, starts[role].yaw) for role in ROLES}, stages)
+        self._scripted(flight)
+        return Abort(COMPLETED, f"{self.config.duration_s:g} s of the plan flown")
 
-    def _scripted(self) -> None:
-        self.phase = "scripted"
+    def _scripted(self, flight: Flight) -> None:
+        flight.phase = "scripted"
         plan, schedule = self.script.plan, self.script.schedule
         period = 1.0 / self.config.setpoint_hz
-        began = time.monotonic()
-        self.plan_started = began
+        began = flight.clock.monotonic()
+        flight.plan_started = began
         previous = 0.0
         tick = 0
         while True:
-            now = time.monotonic()
+            now = flight.clock.monotonic()
             t = now - began
             if t >= self.config.duration_s:
-                self.plan_time = self.config.duration_s
+                flight.plan_time = self.config.duration_s
                 return
-            self.plan_time = t
-            self._check()
-            sent_ns = time.time_ns()
+            flight.plan_time = t
+            flight.check()
+            sent_ns = flight.clock.time_ns()
             for role, setpoint in (("target", plan.target_setpoint(t)), ("observer", plan.observer_setpoint(t))):
                 try:
-                    self.links[role].send_position_setpoint(setpoint.position, setpoint.yaw)
+                    flight.links[role].send_position_setpoint(setpoint.position, setpoint.yaw)
                 except LinkLost as exc:
-                    self._mark_lost(role, exc.reason or str(exc))
+                    flight.mark_lost(role, exc.reason or str(exc))
                     continue
                 # Only position and yaw go to the drone: record the velocity as not commanded.
                 commanded = DroneSetpoint(setpoint.position, np.zeros(3), setpoint.yaw)
-                self.recorder.setpoint(role, commanded, sent_ns)
-                self.notify("setpoint", role, setpoint.position, sent_ns)
+                flight.recorder.setpoint(role, commanded, sent_ns)
+                flight.notify("setpoint", role, setpoint.position, sent_ns)
             for _, bitmask in schedule.switches_between(previous, t):
-                self.streams.led(bitmask)
+                flight.streams.led(bitmask)
             previous = t
             tick += 1
-            self.control.wait(began + tick * period - time.monotonic())
+            flight.control.wait(began + tick * period - flight.clock.monotonic())
 
-    def result(self) -> RecordResult:
-        """How it went (after `run`), with the coverage figure written."""
-        abort = self.abort or Abort("failed", "unknown")
-        streams = self.streams
+    def before_land(self, flight: Flight, role: str) -> None:
+        """Nothing to hand back: the streamed setpoints stop with the loop."""
+
+    def summary(self, flight: Flight) -> dict[str, str]:
+        return {}
+
+    def status(self, flight: Flight, fields: dict) -> FlightStatus:
+        return FlightStatus(**fields)
+
+    def result(self, flight: Flight) -> RecordResult:
+        """How it went (after `flight.run()`), with the coverage figure written."""
+        abort = flight.abort or Abort(FAILED, "unknown")
+        config, streams = self.config, flight.streams
         summary = streams.coverage_summary() if streams is not None else {}
         png = None
-        if self.writer is not None and self.config.coverage_png and streams is not None and self.frames:
-            png = self.config.out.with_suffix(".coverage.png")
+        if flight.writer is not None and config.coverage_png and streams is not None and flight.frames:
+            png = config.out.with_suffix(".coverage.png")
             try:
-                streams.coverage.save_png(png, f"{self.config.out.stem}: {self.environment or 'lab'}, exposure "
-                                            f"{self.exposure_name}, LEDs {self.config.led_mode}")
+                streams.coverage.save_png(png, f"{config.out.stem}: {flight.environment or 'lab'}, exposure "
+                                            f"{flight.exposure_name}, LEDs {config.led_mode}")
             except OSError as exc:
                 log.warning("could not write %s: %s", png, exc)
                 png = None
         return RecordResult(
-            path=self.config.out if self.writer is not None else None, reason=abort.reason, detail=abort.detail,
-            frames=self.frames, dropped_frames=self.dropped, scripted_s=self.scripted_s, landed=dict(self.landed),
-            coverage=summary, coverage_png=png, clean=self.clean,
+            path=config.out if flight.writer is not None else None, reason=abort.reason, detail=abort.detail,
+            frames=flight.frames, dropped_frames=flight.dropped, scripted_s=flight.scripted_s,
+            landed=dict(flight.landed), coverage=summary, coverage_png=png, clean=flight.clean,
         )

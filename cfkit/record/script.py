@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cfkit.flight.led_schedule import LedSchedule, make_schedule
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
-from cfkit.record.led_schedule import LedSchedule, make_schedule
 from cfkit.record.plan import FlightPlan, PlanConfig
 
 
@@ -58,7 +58,7 @@ def sequence_script(
         geofence_max: opposite corner.
         calibration: the observer camera (the target's waypoints are chosen in its image).
         T_body_camera: the observer camera's extrinsics.
-        led_mode: LED schedule mode (`cfkit.record.led_schedule.LED_MODES`).
+        led_mode: LED schedule mode (`cfkit.flight.led_schedule.LED_MODES`).
         led_interval_s: range of the random intervals between LED switches, s.
         distance_range_m: camera-to-target distances the plan covers, m.
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cfkit.errors import ConfigError
-from cfkit.record.config import MAX_DURATION_S, FlightConfig
-from cfkit.record.led_schedule import LED_MODES
+from cfkit.flight.config import MAX_DURATION_S, FlightConfig
+from cfkit.flight.led_schedule import LED_MODES
 from cfkit.track.servo import ServoParams
 from cfkit.track.trajectories import TRAJECTORIES
 
@@ -33,7 +33,7 @@ class TrackConfig(FlightConfig):
         period_s: period of the sweep and the figure eight, s.
         step_s: hold time of each step of `steps`, s.
         margin_m: both drones keep this far inside the geofence, m.
-        led_mode: the target's LEDs during the flight (`cfkit.record.led_schedule.LED_MODES`).
+        led_mode: the target's LEDs during the flight (`cfkit.flight.led_schedule.LED_MODES`).
         seed: seeds the LED schedule.
         time_constant_s: the servo's gains are chosen so that the image error decays with this time constant at
             the start distance: `k = distance / (focal length * time constant)`, (m/s)/px.

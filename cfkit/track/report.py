@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.errors import InputError
+from cfkit.flight.flight import FLIGHT_METADATA
 from cfkit.io import recording as rec
 from cfkit.io.recording_reader import open_recording
 
-TRACK_METADATA = "cfkit.track"
-FLIGHT_METADATA = "cfkit.flight"
+TRACK_METADATA = "cfkit.track"  # the metadata record `cfkit.track.mission` writes
 
 
 @dataclass

@@ -168,9 +168,9 @@ def test_bad_inputs_one_line_errors(capsys, recordings, tmp_path):
 
 
 def test_different_image_sizes_are_refused(recordings, tmp_path):
+    from cfkit.flight.session import SequenceRecorder
     from cfkit.geometry import CameraCalibration, camera_extrinsics
     from cfkit.io.recording import RecordingWriter, SequenceMetadata
-    from cfkit.record.session import SequenceRecorder
 
     small = tmp_path / "small.mcap"
     meta = SequenceMetadata("s", "normal", "on", 0, True, CameraCalibration.aideck(160), camera_extrinsics())

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from cfkit.errors import ConfigError
-from cfkit.record.config import RecordConfig, parse_bodies, parse_geofence
+from cfkit.flight.config import parse_bodies, parse_geofence
+from cfkit.record.config import RecordConfig
 
 SIM = {"target": "udp://127.0.0.1:19851", "observer": "udp://127.0.0.1:19850", "camera": "tcp://127.0.0.1:5000",
        "mocap": "sim://127.0.0.1:19900"}

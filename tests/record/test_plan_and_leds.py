@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from cfkit.errors import ConfigError
+from cfkit.flight.led_schedule import make_schedule
 from cfkit.geometry import CameraCalibration, camera_extrinsics
 from cfkit.leds import ALL_OFF, ALL_ON, led_states
-from cfkit.record.led_schedule import make_schedule
 from cfkit.record.plan import FlightPlan, PlanConfig
 
 CAL = CameraCalibration.aideck()

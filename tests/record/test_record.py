@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 
 from cfkit.errors import ConfigError, DroneRefused, Interrupted, LinkTimeout
+from cfkit.flight.control import FlightControl
 from cfkit.io import recording as rec
 from cfkit.io.proto.cfkit.setpoint_pb2 import Setpoint
 from cfkit.io.recording_reader import open_recording
 from cfkit.leds import led_states
-from cfkit.record.record import RecordControl, record
+from cfkit.record.record import record
 from cfkit.record.script import sequence_script
 from cfkit.sim.cflib_driver import set_faults
 from cfkit.sim.link_faults import LinkFaults
@@ -173,7 +174,7 @@ def test_a_geofence_breach_lands_both(tmp_path):
 
 def test_a_second_interrupt_stops_the_motors_at_once_and_the_file_is_valid(tmp_path):
     out = tmp_path / "flight.mcap"
-    control = RecordControl()
+    control = FlightControl()
     with simulator() as sim:
 
         def twice():
@@ -213,7 +214,7 @@ def test_checks_before_flight_name_what_fails_and_nothing_flies_or_is_written(tm
         # The observer stands at x = -0.6 m: outside a geofence that starts at x = 0 (0.2 m tolerance).
         with pytest.raises(ConfigError, match=r"observer stands at .* outside the geofence"):
             record(quick_flight(sim, out, geofence=(0.0, -1.8, 0.3, 2.3, 1.8, 1.9)))
-        stopped = RecordControl()
+        stopped = FlightControl()
         stopped.stop("Ctrl-C")
         with pytest.raises(Interrupted, match="nothing flew"):
             record(quick_flight(sim, out), control=stopped)

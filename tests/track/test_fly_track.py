@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
+from cfkit.flight.safety import COMPLETED, TARGET_LOST
 from cfkit.io import recording as rec
 from cfkit.io.recording_reader import open_recording
-from cfkit.record.safety import COMPLETED, TARGET_LOST
 from cfkit.track.config import TrackConfig
 from cfkit.track.fly_track import fly_track
 from cfkit.track.inference import FramePrediction, make_predictor

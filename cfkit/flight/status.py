@@ -1,7 +1,7 @@
-"""What a recording flight reports while it runs: live figures (`RecordStatus`) and the listener hook.
+"""What a flight reports while it runs: live figures (`FlightStatus`) and the listener hook.
 
 `on_status(status)` is called from the flight's control thread a few times a second, for live figures.
-A `RecordListener` (a live viewer such as `cfkit.viz.live.LiveViewer`, whose methods it mirrors) is called
+A `FlightListener` (a live viewer such as `cfkit.viz.live.LiveViewer`, whose methods it mirrors) is called
 for every frame, pose, LED command and setpoint as it is recorded. Its methods must return at once (queue the
 work); an exception in one is logged and the listener is dropped: the recording goes on.
 """
@@ -18,8 +18,8 @@ from cfkit.geometry.transforms import Transform
 
 
 @runtime_checkable
-class RecordListener(Protocol):
-    """Receives what a recording flight records, as it records it (all times ns, host clock)."""
+class FlightListener(Protocol):
+    """Receives what a flight records, as it records it (all times ns, host clock)."""
 
     def camera(self, calibration: CameraCalibration, T_body_camera: Transform) -> object:
         """Once, before the first frame."""
@@ -69,8 +69,8 @@ class DroneStatus:
 
 
 @dataclass(frozen=True)
-class RecordStatus:
-    """A snapshot of a recording flight, for live figures.
+class FlightStatus:
+    """A snapshot of a flight, for live figures.
 
     Attributes:
         phase: `connecting`, `preparing`, `takeoff`, `approach`, `scripted`, `landing`, `done`.

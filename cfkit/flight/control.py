@@ -1,4 +1,4 @@
-"""Stopping a recording flight from outside: Ctrl-C, SIGTERM, or a caller's own thread."""
+"""Stopping a flight from outside: Ctrl-C, SIGTERM, or a caller's own thread."""
 
 from __future__ import annotations
 
@@ -8,17 +8,23 @@ import signal
 import threading
 from collections.abc import Iterator
 
+from cfkit.flight.clock import SYSTEM_CLOCK, Clock
+
 log = logging.getLogger(__name__)
 
 
-class RecordControl:
-    """Stops a recording flight: what Ctrl-C and SIGTERM do, and what tests and front ends call.
+class FlightControl:
+    """Stops a flight: what Ctrl-C and SIGTERM do, and what tests and front ends call.
 
     The first `interrupt()` asks for a landing, the second for an emergency stop (motors off at once), a third
     raises `KeyboardInterrupt` (the file is still finished by the writer's context manager).
+
+    Args:
+        clock: the flight's time (its waits are this object's).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Clock = SYSTEM_CLOCK) -> None:
+        self.clock = clock
         self._stop = threading.Event()
         self._emergency = threading.Event()
         self.presses = 0
@@ -57,15 +63,15 @@ class RecordControl:
 
     def wait(self, timeout_s: float) -> bool:
         """Sleep up to `timeout_s`, waking at a stop request; returns whether one came."""
-        return self._stop.wait(max(0.0, timeout_s))
+        return self.clock.wait(self._stop, max(0.0, timeout_s))
 
     def wait_emergency(self, timeout_s: float) -> bool:
         """Sleep up to `timeout_s`, waking at an emergency stop; returns whether one came."""
-        return self._emergency.wait(max(0.0, timeout_s))
+        return self.clock.wait(self._emergency, max(0.0, timeout_s))
 
 
 @contextlib.contextmanager
-def handle_interrupts(control: RecordControl) -> Iterator[None]:
+def handle_interrupts(control: FlightControl) -> Iterator[None]:
     """Route SIGINT and SIGTERM to `control` while the block runs (main thread only; elsewhere it does nothing)."""
     if threading.current_thread() is not threading.main_thread():
         yield

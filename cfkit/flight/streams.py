@@ -1,4 +1,4 @@
-"""The three worker threads of a recording flight: camera frames, motion capture, LED commands.
+"""The three worker threads of a flight: camera frames, motion capture, LED commands.
 
 - camera: every frame is written as it arrives (`log_time` = host receive time, `publish_time` = capture time)
   and added to the coverage, projected from the latest motion-capture poses;
@@ -15,21 +15,21 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-import time
 from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
 from cfkit.errors import LinkLost, LinkTimeout
+from cfkit.flight.clock import SYSTEM_CLOCK, Clock
+from cfkit.flight.coverage import Coverage
+from cfkit.flight.safety import CAMERA_LOST, FAILED, LOST_TRACKING, Abort, SafetyMonitor
+from cfkit.flight.session import SequenceRecorder
+from cfkit.flight.status import FlightListener
 from cfkit.geometry.camera import CameraCalibration, target_image_point
 from cfkit.geometry.transforms import Transform
 from cfkit.io.ports import Camera, CameraFrame, CrazyflieLink, Mocap
 from cfkit.leds import shared_state
-from cfkit.record.coverage import Coverage
-from cfkit.record.safety import CAMERA_LOST, FAILED, LOST_TRACKING, Abort, SafetyMonitor
-from cfkit.record.session import SequenceRecorder
-from cfkit.record.status import RecordListener
 
 log = logging.getLogger(__name__)
 
@@ -37,9 +37,9 @@ RATE_WINDOW_S = 2.0
 
 
 class Notifier:
-    """Calls a `RecordListener` safely: a listener that raises is logged once and then left out."""
+    """Calls a `FlightListener` safely: a listener that raises is logged once and then left out."""
 
-    def __init__(self, listener: RecordListener | None):
+    def __init__(self, listener: FlightListener | None):
         self.listener = listener
 
     def __call__(self, method: str, *args, **kwargs) -> None:
@@ -71,6 +71,7 @@ class Streams:
         on_problem: called with the reason to land when a thread fails.
         since_ns: frames and poses received before this (queued while connecting) are not recorded.
         on_frame: gets every frame after it was recorded, on the camera thread (must return quickly).
+        clock: the flight's time.
 
     `camera` may be None (a flight without a camera stream): then no camera thread runs.
     """
@@ -79,7 +80,7 @@ class Streams:
                  recorder: SequenceRecorder, monitor: SafetyMonitor, calibration: CameraCalibration,
                  T_body_camera: Transform, notify: Notifier, lost: dict[str, str],
                  on_lost: Callable[[str, str], None], on_problem: Callable[[Abort], None], since_ns: int,
-                 on_frame: Callable[[CameraFrame], None] | None = None):
+                 on_frame: Callable[[CameraFrame], None] | None = None, clock: Clock = SYSTEM_CLOCK):
         self.camera = camera
         self.mocap = mocap
         self.links = links
@@ -93,6 +94,7 @@ class Streams:
         self.on_lost = on_lost
         self.on_problem = on_problem
         self.since_ns = since_ns
+        self.clock = clock
         self.on_frame = on_frame
         self.coverage = Coverage(calibration.width, calibration.height)
         self.frames = 0
@@ -168,7 +170,7 @@ class Streams:
                 continue  # queued before the recording began
             self.recorder.frame(frame.image, frame.frame_id, frame.capture_time_ns, frame.receive_time_ns)
             self.frames += 1
-            self.frame_times.append(time.monotonic())
+            self.frame_times.append(self.clock.monotonic())
             truth = self._cover(frame)
             self.notify("frame", frame.image, frame.capture_time_ns, frame.frame_id, truth=truth)
             if self.on_frame is not None:
@@ -200,7 +202,7 @@ class Streams:
                 return
             if frame.capture_time_ns < self.since_ns:
                 continue  # queued before the recording began: stale for the estimators too
-            now = time.monotonic()
+            now = self.clock.monotonic()
             for role, name in self.bodies.items():
                 body = frame.bodies.get(name)
                 if body is None:
@@ -223,7 +225,7 @@ class Streams:
             bitmask = self._led_queue.get()
             if bitmask is None:
                 return
-            sent_ns = time.time_ns()
+            sent_ns = self.clock.time_ns()
             self.recorder.led(bitmask, sent_ns)
             self.notify("led", bitmask, sent_ns)
             if "target" not in self.lost:

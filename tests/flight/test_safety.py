@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cfkit.record.safety import (
+from cfkit.flight.safety import (
     GEOFENCE,
     LINK_LOST,
     LOST_TRACKING,

@@ -1,6 +1,7 @@
-"""When a recording flight must land, decided from what the links report: pure logic, no I/O.
+"""When a flight must land, decided from what the links report: pure logic, no I/O.
 
-Every reason to stop ends in the same landing (see `cfkit.record.record`); this module only names the reason.
+Every reason to stop ends in the same landing (`cfkit.flight.moves.land`); this module only names the reason
+(`Abort`, raised as `AbortFlight` inside a flight's phases).
 `SafetyMonitor` is fed observations with their (monotonic) times and answers with an `Abort` or None:
 
 - low battery: a drone's voltage stays under `low_battery_v` for `low_battery_for_s` while flying (a dip
@@ -51,6 +52,14 @@ class Abort:
 
     def __str__(self) -> str:
         return f"{self.reason}: {self.detail}" if self.detail else self.reason
+
+
+class AbortFlight(Exception):
+    """Raised inside a flight's phases to end it (and land) for `abort`'s reason."""
+
+    def __init__(self, abort: Abort):
+        super().__init__(str(abort))
+        self.abort = abort
 
 
 @dataclass(frozen=True)

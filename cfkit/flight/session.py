@@ -1,6 +1,11 @@
-"""What one recorded sequence writes, topic by topic: shared by `cfkit sim generate` and `cfkit record`."""
+"""What one recorded sequence writes, topic by topic (`SequenceRecorder`), and the setpoint it records.
+
+Shared by every flight (`cfkit record`, `cfkit fly-track`) and by `cfkit sim generate`.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -8,7 +13,15 @@ from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
 from cfkit.io import recording as rec
 from cfkit.io.recording import RecordingWriter
-from cfkit.record.plan import DroneSetpoint
+
+
+@dataclass(frozen=True)
+class DroneSetpoint:
+    """Where a drone should be at one instant: position (m), velocity feed-forward (m/s), yaw (rad)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    yaw: float
 
 
 class SequenceRecorder:
