@@ -1,23 +1,20 @@
 """`fly_track()` closing the loop on the simulator in real time: the ground loop (frames over CPX -> the trained
 network -> the servo -> setpoints over cflib), the onboard path (the simulated observer runs the int8 network
-and the C servo core; the host only sets parameters and reads logs), hovering when detections stop, landing on
-a lost target and on Ctrl-C. The network is a small one trained on the simulator (`tracking_run`); nothing is
-mocked but the network's eyes in the hover test, which are closed on purpose."""
+and the C servo core; the host only sets parameters and reads logs), landing on Ctrl-C. The network is a small
+one trained on the simulator (`tracking_run`); nothing is mocked. Hovering when detections stop and landing on
+a lost target are the drivers' logic, tested on fakes in test_observer_drivers.py."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
-from cfkit.flight.safety import COMPLETED, TARGET_LOST
+from cfkit.flight.safety import COMPLETED
 from cfkit.io import recording as rec
 from cfkit.io.recording_reader import open_recording
 from cfkit.track.config import TrackConfig
 from cfkit.track.fly_track import fly_track
-from cfkit.track.inference import FramePrediction, make_predictor
 from cfkit.track.report import load_run
-from cfkit.track.servo import Mode, SetpointKind
+from cfkit.track.servo import Mode
 from tests.record.helpers import interrupt_cli, landed, simulator
 
 ROLES = ("target", "observer")
@@ -98,61 +95,6 @@ def test_onboard_the_simulated_observer_runs_the_int8_network_and_the_c_servo(tr
     assert result.latencies_ms == [] and result.confident > 0.8 * result.predictions > 25
     servo = [m.decode() for m in open_recording(out).messages(rec.TOPIC_SERVO)]
     assert {s.source for s in servo} == {"onboard"} and any(s.mode == Mode.TRACK for s in servo)
-
-
-class Blindfold:
-    """The trained network, until `close()`: then it sees nothing (confidence 0), as when the target leaves
-    the image or the network fails to find it."""
-
-    def __init__(self, run):
-        self.network = make_predictor(run, (320, 320))
-        self.name = self.network.name
-        self.closed_at: int | None = None
-
-    def close(self) -> None:
-        self.closed_at = time.time_ns()
-
-    def __call__(self, frame: np.ndarray) -> FramePrediction:
-        prediction = self.network(frame)
-        if self.closed_at is None:
-            return prediction
-        return FramePrediction(prediction.u_px, prediction.v_px, 0.0, prediction.led_probability,
-                               prediction.inference_s)
-
-
-def test_the_observer_hovers_when_detections_stop_and_both_land_when_the_target_stays_lost(tracking_run, tmp_path):
-    out = tmp_path / "blind.mcap"
-    eyes = Blindfold(tracking_run)
-    started = []
-
-    def on_status(status) -> None:
-        if status.phase == "tracking" and not started:
-            started.append(time.monotonic())
-        elif started and time.monotonic() - started[0] > 1.5 and eyes.closed_at is None:
-            eyes.close()
-
-    with simulator(env="mocap-lab") as sim:
-        result = fly_track(track_config(sim, out, tracking_run, duration_s=20.0, land_after_s=2.0), predictor=eyes,
-                           on_status=on_status)
-        assert all(landed(sim, role) for role in ROLES)
-    assert eyes.closed_at is not None
-    assert result.reason == TARGET_LOST and result.landed == {"target": True, "observer": True} and result.clean
-    servo = [(m.log_time_ns, m.decode()) for m in open_recording(out).messages(rec.TOPIC_SERVO)]
-    after = [(t, s) for t, s in servo if t > eyes.closed_at]
-    assert after[0][1].mode == Mode.TRACK  # the last confident detection still steers...
-    hover = next(t for t, s in after if s.mode == Mode.HOVER)
-    # ...for 750 ms after it, then it holds its position (the last one came up to a frame, 67 ms, before the
-    # blindfold).
-    assert 0.65 <= (hover - eyes.closed_at) / 1e9 <= 1.0
-    held = [s for t, s in after if s.mode == Mode.HOVER]
-    assert all(s.kind == SetpointKind.POSITION for s in held) and len(held) > 10
-    positions = np.array([[s.x, s.y, s.z] for s in held])
-    assert np.ptp(positions, axis=0).max() < 1e-6  # one position, held
-    # land_after_s after the last detection the target counts as lost: the flight ends and both land. Timed from
-    # the hover, which is 750 ms after that detection, since a loaded machine can deliver the last frame before the
-    # blindfold well over a frame period early.
-    lost_after_hover_s = (after[-1][0] - hover) / 1e9
-    assert 1.1 <= lost_after_hover_s <= 1.6, lost_after_hover_s
 
 
 def test_ctrl_c_during_tracking_lands_both_drones_and_leaves_a_valid_file(tracking_run, tmp_path):
