@@ -35,7 +35,7 @@ from cfkit.record.script import SequenceScript, sequence_script
 
 
 @dataclass(frozen=True)
-class FlightSetup:
+class RecordSetup:
     """What the checks established.
 
     Attributes:
@@ -72,7 +72,7 @@ def approach_stages(plan: FlightPlan, floor: dict[str, np.ndarray]) -> list[tupl
     return plan_approach(lifted, goals, plan.config.min_separation_m)
 
 
-def check(ports: FlightPorts, config: RecordConfig, control: FlightControl) -> FlightSetup:
+def check(ports: FlightPorts, config: RecordConfig, control: FlightControl) -> RecordSetup:
     """Everything that must hold before takeoff, on open links.
 
     Raises:
@@ -100,4 +100,4 @@ def check(ports: FlightPorts, config: RecordConfig, control: FlightControl) -> F
                           f"{separation:g} m; place them elsewhere or choose another --seed")
     exposure = set_exposure(ports.observer, config.exposure)
     environment = config.environment or str(info.get("environment", ""))
-    return FlightSetup(calibration, T_body_camera, limits, script, exposure, environment, states, floor)
+    return RecordSetup(calibration, T_body_camera, limits, script, exposure, environment, states, floor)

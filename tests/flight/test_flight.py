@@ -7,6 +7,9 @@ tests/track.
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -177,3 +180,10 @@ def test_first_poses_waits_for_both_bodies_and_names_those_it_never_sees():
     with pytest.raises(ConfigError, match=r"does not track 'cf2' \(target\); bodies seen: observer, target"):
         first_poses(wrong.ports.mocap, wrong.config, wrong.control)
     assert 2.0 <= wrong.clock.elapsed_s < 2.1
+
+
+def test_the_platform_and_the_tracking_flight_import_nothing_of_record():
+    code = ("import sys, cfkit.flight.flight, cfkit.track.fly_track\n"
+            "bad = [m for m in sys.modules if m.startswith('cfkit.record')]\n"
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
