@@ -8,6 +8,7 @@ at `setpoint_hz` while recording the observer's error against its ideal position
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -30,6 +31,7 @@ from cfkit.flight.safety import COMPLETED, FAILED, Abort, plan_approach
 from cfkit.flight.session import DroneSetpoint
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.io import recording as rec
+from cfkit.io.ports import CameraFrame
 from cfkit.track.config import TrackConfig
 from cfkit.track.ground import GroundLoop
 from cfkit.track.inference import FramePredictor, make_predictor
@@ -44,7 +46,15 @@ MIN_SEPARATION_M = 0.22  # the drones never come closer than this on the way to 
 
 
 class ObserverDriver(Protocol):
-    """What steers the observer during the tracking: `GroundLoop` or `OnboardApp`."""
+    """What steers the observer during the tracking: `GroundLoop` or `OnboardApp`.
+
+    Attributes:
+        servo_mode: the controller's state (None before it is engaged).
+        predictions: predictions made or received so far.
+        confident: of which at least `min_confidence`.
+        latencies_ms: capture -> setpoint latencies measured on the ground, ms.
+        skipped_frames: frames the ground network had no time for.
+    """
 
     servo_mode: Mode | None
     predictions: int
@@ -52,12 +62,29 @@ class ObserverDriver(Protocol):
     latencies_ms: list[float]
     skipped_frames: int
 
-    def frame_sink(self): ...
-    def start(self) -> None: ...
-    def wait(self, timeout_s: float) -> None: ...
-    def tick(self) -> None: ...
-    def stop(self) -> None: ...
-    def before_land(self, role: str) -> None: ...
+    def frame_sink(self) -> Callable[[CameraFrame], None] | None:
+        """What gets each recorded frame on the camera thread, if the driver needs frames."""
+        ...
+
+    def start(self) -> None:
+        """Engage, where the observer is (the start of the settling)."""
+        ...
+
+    def wait(self, timeout_s: float) -> None:
+        """Wait up to `timeout_s` for the next control tick, doing the driver's work meanwhile."""
+        ...
+
+    def tick(self) -> None:
+        """One control tick (raise `AbortFlight` to end the flight)."""
+        ...
+
+    def stop(self) -> None:
+        """Stop what runs on the ground."""
+        ...
+
+    def before_land(self, role: str) -> None:
+        """Hand the drone's commander back before its landing command."""
+        ...
 
 
 class TrackMission:
