@@ -21,8 +21,10 @@ from cfkit.flight.safety import (
     COMPLETED,
     EMERGENCY,
     FAILED,
+    GEOFENCE,
     INTERRUPTED,
     LINK_LOST,
+    LOW_BATTERY,
     Abort,
     AbortFlight,
 )
@@ -108,6 +110,7 @@ def test_nothing_lands_when_nothing_flew():
     (lambda flight: flight.control.interrupt("Ctrl-C"), INTERRUPTED),
     (lambda flight: setattr(flight.links["observer"], "dead", True), LINK_LOST),
     (lambda flight: flight.report(Abort(CAMERA_LOST, "no frame")), CAMERA_LOST),
+    (lambda flight: flight.monitor.pose("target", np.array([2.5, 0.0, 1.0]), flight.clock.monotonic()), GEOFENCE),
 ])
 def test_each_reason_to_land_ends_the_flight_at_the_next_check(cause, reason):
     flight = fake_flight(height_m=1.0, airborne=True, tracking_timeout_s=100.0)
@@ -130,6 +133,19 @@ def test_a_drone_that_sends_no_state_counts_as_lost_after_the_telemetry_timeout(
     with pytest.raises(AbortFlight) as raised:
         flight.check()
     assert raised.value.abort.reason == LINK_LOST and raised.value.abort.drone == "target"
+
+
+def test_a_battery_low_in_flight_for_long_enough_lands_both():
+    flight = fake_flight(height_m=1.0, airborne=True, tracking_timeout_s=100.0, low_battery_v=3.5,
+                         low_battery_for_s=1.0)
+    flight.links["target"].battery_v = 3.4
+    flight.check()
+    flight.clock.advance(0.9)
+    flight.check()  # a dip under load is not a low battery
+    flight.clock.advance(0.2)
+    with pytest.raises(AbortFlight) as raised:
+        flight.check()
+    assert raised.value.abort.reason == LOW_BATTERY and raised.value.abort.drone == "target"
 
 
 def test_takeoff_waits_for_both_heights_and_fails_in_time_when_one_does_not_climb():

@@ -1,4 +1,6 @@
-"""`record()` flying the simulator in real time: a whole flight, every safety landing, the checks before flight.
+"""`record()` flying the simulator in real time: a whole flight, the landings for a lost link, lost tracking and
+an emergency stop, the checks before flight. The landing logic for every reason is tested on fakes in
+tests/flight/test_flight.py.
 
 The simulator runs in this process (`cfkit.sim.serve`), its drones reached through the in-process cflib driver
 (radio-like links), the camera over CPX/TCP and the motion capture over its TCP stream: the real adapters, with
@@ -127,17 +129,6 @@ def test_link_loss_of_one_drone_lands_the_other(tmp_path):
     assert open_recording(out).metadata()["cfkit.flight"]["links_lost"] == "target"
 
 
-def test_low_battery_lands_both(tmp_path):
-    out = tmp_path / "flight.mcap"
-    # 3.70 V on the ground (above the 3.6 V takeoff minimum), 3.45 V under the load of flight.
-    with simulator(battery=0.45) as sim:
-        result = record(quick_flight(sim, out, low_battery_v=3.5, low_battery_for_s=0.3))
-        assert result.reason == "low battery" and "V" in result.detail
-        assert result.landed == {"target": True, "observer": True}
-        assert all(landed(sim, role) for role in ROLES)
-    assert open_recording(out).clean
-
-
 def test_lost_tracking_lands_both(tmp_path):
     out = tmp_path / "flight.mcap"
     with simulator() as sim:
@@ -151,22 +142,6 @@ def test_lost_tracking_lands_both(tmp_path):
         lose = when_phase("takeoff", lambda: setattr(sim.mocap_server, "pose_source", without_observer))
         result = record(quick_flight(sim, out, duration_s=6.0), on_status=lose)
         assert result.reason == "lost tracking" and result.detail.startswith("observer")
-        assert result.landed == {"target": True, "observer": True}
-        assert all(landed(sim, role) for role in ROLES)
-    assert open_recording(out).clean
-
-
-def test_a_geofence_breach_lands_both(tmp_path):
-    out = tmp_path / "flight.mcap"
-    with simulator() as sim:
-        fence_x = float(sim.world.scene_renderer.environment.flight_max[0])
-
-        def push():  # a gust carries the target out of the flight volume
-            with sim.runtime.lock:
-                sim.world.target.state.position[0] = fence_x + 0.4
-
-        result = record(quick_flight(sim, out, duration_s=6.0), on_status=when_phase("takeoff", push))
-        assert result.reason == "geofence breach" and result.detail.startswith("target")
         assert result.landed == {"target": True, "observer": True}
         assert all(landed(sim, role) for role in ROLES)
     assert open_recording(out).clean
