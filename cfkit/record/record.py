@@ -140,12 +140,14 @@ class RecordMission:
         self.script: SequenceScript | None = None
 
     def preflight(self, flight: Flight) -> Preflight:
+        """`cfkit.record.preflight.check`, keeping the plan and the LED schedule it scripted."""
         setup = check(flight.ports, self.config, flight.control)
         self.script = setup.script
         return Preflight(setup.calibration, setup.T_body_camera, setup.limits, setup.states, setup.exposure,
                          setup.environment)
 
     def fly(self, flight: Flight) -> Abort:
+        """Threads, estimators, takeoff, the approach to the plan's start, then the plan."""
         flight.start_streams()
         prepare(flight, self.script.schedule.events[0][1])
         starts = start_positions(self.script.plan)
@@ -193,9 +195,11 @@ class RecordMission:
         """Nothing to hand back: the streamed setpoints stop with the loop."""
 
     def summary(self, flight: Flight) -> dict[str, str]:
+        """Nothing beyond the platform's figures."""
         return {}
 
     def status(self, flight: Flight, fields: dict) -> FlightStatus:
+        """The platform's figures."""
         return FlightStatus(**fields)
 
     def result(self, flight: Flight) -> RecordResult:

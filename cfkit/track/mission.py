@@ -119,6 +119,7 @@ class TrackMission:
     # ------------------------------------------------------------------ before flight
 
     def preflight(self, flight: Flight) -> Preflight:
+        """The platform's checks, the experiment planned in the room, the network loaded or the app found."""
         config, ports = self.config, flight.ports
         calibration = load_calibration(config)
         T_body_camera = camera_extrinsics()
@@ -182,6 +183,7 @@ class TrackMission:
     # ------------------------------------------------------------------ the flight
 
     def fly(self, flight: Flight) -> Abort:
+        """Threads, estimators, takeoff, the approach to the starts, then the settling and the trajectory."""
         plan = self.plan
         flight.start_streams(on_frame=self.driver.frame_sink())
         prepare(flight, self.schedule.events[0][1])
@@ -264,12 +266,14 @@ class TrackMission:
         flight.notify("scalar", "track/error_m", error, stamp)
 
     def before_land(self, flight: Flight, role: str) -> None:
+        """The driver hands the observer back (onboard: the app disengaged)."""
         if self.driver is not None:
             self.driver.before_land(role)
 
     # ------------------------------------------------------------------ figures
 
     def status(self, flight: Flight, fields: dict) -> TrackStatus:
+        """The platform's figures and the tracking's."""
         driver = self.driver
         errors = [e for _, e in self.errors]
         latencies = driver.latencies_ms if driver is not None else []
@@ -283,6 +287,7 @@ class TrackMission:
         )
 
     def summary(self, flight: Flight) -> dict[str, str]:
+        """The tracking's figures for the `cfkit.flight` record."""
         driver = self.driver
         errors = np.array([e for _, e in self.errors])
         summary = {"tracked_s": f"{flight.plan_time:.3f}", "error_samples": str(len(errors)),
