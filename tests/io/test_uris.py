@@ -59,8 +59,8 @@ def test_library_code_never_imports_the_simulator():
     offenders = []
     for path in root.rglob("*.py"):
         relative = path.relative_to(root).parts
-        if relative[0] in ("sim", "cli"):
-            continue  # the simulator itself and the CLI wiring may
+        if relative[0] in ("sim", "cli") or relative == ("record", "generate.py"):
+            continue  # the simulator itself, the CLI wiring and the recording in virtual time (generate) may
         for node in ast.walk(ast.parse(path.read_text())):
             names = []
             if isinstance(node, ast.Import):
