@@ -205,8 +205,9 @@ def summarize(runs: Path) -> None:
 def fly_tracking(out: Path, run: Path, seed: int, duration_s: float) -> None:
     """`cfkit fly-track` with `run` against the simulator (in this process, over UDP, TCP and sim://), then
     `cfkit track-report` on it."""
-    from cfkit.cli.record import live_status, quiet_cflib
-    from cfkit.cli.track import report, status_table
+    from cfkit.cli.flying import live_status, quiet_cflib
+    from cfkit.cli.flying import print_tracking as report
+    from cfkit.cli.flying import tracking_table as status_table
     from cfkit.sim.serve import ServeConfig, serve
     from cfkit.track.config import TrackConfig
     from cfkit.track.fly_track import fly_track
@@ -249,7 +250,8 @@ def replay_flight(out: Path, model: Path) -> None:
 
 def fly(path: Path, seed: int, duration_s: float = 10.0) -> None:
     """`cfkit record` against `cfkit sim serve` (in this process, on free ports, over UDP, TCP and sim://)."""
-    from cfkit.cli.record import live_status, quiet_cflib, report
+    from cfkit.cli.flying import live_status, quiet_cflib
+    from cfkit.cli.flying import print_recording as report
     from cfkit.record.config import RecordConfig
     from cfkit.record.record import record
     from cfkit.sim.serve import ServeConfig, serve

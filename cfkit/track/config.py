@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 
 from cfkit.errors import ConfigError
@@ -12,6 +13,13 @@ from cfkit.track.servo import ServoParams
 from cfkit.track.trajectories import TRAJECTORIES
 
 MODES = ("ground", "onboard")
+OUT_DIR = Path("runs") / "fly-track"  # where a flight without --out is recorded
+
+
+def default_out(now: datetime | None = None) -> Path:
+    """`runs/fly-track/<YYYYmmdd-HHMMSS>.mcap` (local time `now`, default the present), its directory created."""
+    OUT_DIR.mkdir(parents=True, exist_ok=True)
+    return OUT_DIR / f"{now or datetime.now():%Y%m%d-%H%M%S}.mcap"
 
 
 @dataclass(frozen=True, kw_only=True)

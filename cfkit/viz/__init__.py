@@ -3,7 +3,8 @@
 - `replay.py`: one recording (camera, true and predicted target point, poses, LED, setpoints) to Rerun.
 - `dataset.py`: a dataset directory (frames with labels, split statistics).
 - `run.py`: a training run against its dataset (best and worst test frames, errors, metrics per epoch).
-- `live.py`: `LiveViewer`, which the record and fly-track loops feed without ever blocking.
+- `live.py`: `LiveViewer`, which the record and fly-track loops feed without ever blocking, and
+  `ViewerTarget`, where their `--rerun` sends it.
 - `entities.py`, `blueprint.py`: the entity layout and screen layout all of them share.
 - `output.py`, `server.py`: where the data goes (a `.rrd` file, or Rerun's web viewer on 127.0.0.1).
 

@@ -36,10 +36,12 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from cfkit.errors import ConfigError
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
 from cfkit.leds import shared_state
@@ -52,6 +54,32 @@ IMAGE_HZ = 10.0
 POSE_HZ = 30.0
 QUEUE_SIZE = 256
 _STOP = object()
+
+
+@dataclass(frozen=True)
+class ViewerTarget:
+    """Where a live view goes (the arguments of `LiveViewer.open`): a `.rrd` file, a served web viewer, or a
+    running viewer's gRPC URL."""
+
+    save: Path | None = None
+    serve: bool = False
+    connect: str | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> ViewerTarget:
+        """`--rerun`'s value: `serve` (web viewer on 127.0.0.1), a `FILE.rrd` to write, or a running viewer's
+        `rerun+http://HOST:PORT/proxy` URL.
+
+        Raises:
+            ConfigError: anything else.
+        """
+        if text == "serve":
+            return cls(serve=True)
+        if text.startswith("rerun+http://"):
+            return cls(connect=text)
+        if text.endswith(".rrd"):
+            return cls(save=Path(text))
+        raise ConfigError(f"--rerun {text!r}: expected serve, a FILE.rrd or a rerun+http://HOST:PORT/proxy URL")
 
 
 class LiveViewer:

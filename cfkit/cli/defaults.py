@@ -1,0 +1,133 @@
+"""Command-line options whose defaults are the library's: a config dataclass's field or a function's parameter.
+
+`option("cfkit.learn.train:TrainConfig", "epochs", "--epochs", help=...)` is a `typer.Option` whose default is
+`TrainConfig.epochs`'s, so every default is written once, in the library. Typer builds every command's options
+at start-up, and importing the configs there would load torch, numpy and the simulator for `cfkit --help`; so
+the default is read from the module's source instead: a literal, `field(default=...)`, or a module constant
+(followed through `from ... import`). `tests/cli/test_defaults.py` checks each one against the imported class.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import importlib.util
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import typer
+
+# id(typer OptionInfo) -> (reference, name, format): which library default each derived option shows.
+DERIVED: dict[int, tuple[str, str, Callable[[Any], Any] | None]] = {}
+
+
+def option(reference: str, name: str, *flags: str, format: Callable[[Any], Any] | None = None, **kwargs) -> Any:
+    """A `typer.Option` whose default is the default of `name` in `reference`.
+
+    Args:
+        reference: `module:Class` (a dataclass's field; a class with its own `__init__`: that parameter) or
+            `module:function` (a parameter).
+        name: the field or parameter.
+        *flags: the option's names (`--epochs`).
+        format: turns the library's value into the option's (a pair `(1.0, 4.0)` into the text `1,4`).
+        **kwargs: the other `typer.Option` arguments (`help`, ...).
+    """
+    value = library_default(reference, name)
+    info = typer.Option(format(value) if format is not None else value, *flags, **kwargs)
+    DERIVED[id(info)] = (reference, name, format)
+    return info
+
+
+def pair_text(pair: tuple[float, float]) -> str:
+    """`(1.0, 4.0)` -> `1,4`: a MIN,MAX option's text."""
+    return ",".join(f"{value:g}" for value in pair)
+
+
+def library_default(reference: str, name: str) -> Any:
+    """The default of field or parameter `name` of `reference` (`module:Class` or `module:function`), from source.
+
+    Raises:
+        LookupError: no such class, function, field or parameter, or its default is not a constant.
+    """
+    module, _, qualname = reference.partition(":")
+    node = _definitions(module).get(qualname)
+    if node is None:
+        raise LookupError(f"{reference}: no such class or function")
+    default = _default_node(module, node, name)
+    if default is None:
+        raise LookupError(f"{reference}: {name} has no default")
+    return _evaluate(module, default, reference, name)
+
+
+@functools.cache
+def _source(module: str) -> ast.Module:
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise LookupError(f"no module {module}")
+    return ast.parse(Path(spec.origin).read_text(encoding="utf-8"))
+
+
+@functools.cache
+def _definitions(module: str) -> dict[str, ast.AST]:
+    """The module's top-level classes, functions and constants by name; imported names as their `ImportFrom`."""
+    names: dict[str, ast.AST] = {}
+    for node in _source(module).body:
+        if isinstance(node, ast.ClassDef | ast.FunctionDef):
+            names[node.name] = node
+        elif isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            names[node.targets[0].id] = node.value
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and node.value is not None:
+            names[node.target.id] = node.value
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            for alias in node.names:
+                names[alias.asname or alias.name] = ast.ImportFrom(node.module, [ast.alias(alias.name)], 0)
+    return names
+
+
+def _default_node(module: str, node: ast.AST, name: str) -> ast.expr | None:
+    if isinstance(node, ast.ImportFrom):
+        return _default_node(node.module, _definitions(node.module)[node.names[0].name], name)
+    if isinstance(node, ast.FunctionDef):
+        args = node.args
+        positional = [*args.posonlyargs, *args.args]
+        defaults = dict(zip([a.arg for a in positional[len(positional) - len(args.defaults):]], args.defaults,
+                            strict=True))
+        defaults.update((a.arg, d) for a, d in zip(args.kwonlyargs, args.kw_defaults, strict=True) if d is not None)
+        if name not in defaults and name not in {a.arg for a in [*positional, *args.kwonlyargs]}:
+            raise LookupError(f"{module}:{node.name} has no parameter {name}")
+        return defaults.get(name)
+    if isinstance(node, ast.ClassDef):
+        init = next((n for n in node.body if isinstance(n, ast.FunctionDef) and n.name == "__init__"), None)
+        if init is not None:
+            return _default_node(module, init, name)
+        for item in node.body:  # a dataclass: its annotated fields
+            if isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name) and item.target.id == name:
+                return item.value
+        for base in node.bases:  # inherited fields
+            if isinstance(base, ast.Name) and base.id in _definitions(module):
+                base_node = _definitions(module)[base.id]
+                try:
+                    return _default_node(module, base_node, name)
+                except LookupError:
+                    continue
+        raise LookupError(f"{module}:{node.name} has no field {name}")
+    raise LookupError(f"{module}: {name} is looked up on something that is neither a class nor a function")
+
+
+def _evaluate(module: str, node: ast.expr, reference: str, name: str) -> Any:
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "field":
+        value = next((k.value for k in node.keywords if k.arg == "default"), None)
+        if value is None:
+            raise LookupError(f"{reference}: {name}'s default is a factory, not a constant")
+        return _evaluate(module, value, reference, name)
+    if isinstance(node, ast.Name):
+        target = _definitions(module).get(node.id)
+        if isinstance(target, ast.ImportFrom):
+            return _evaluate(target.module, ast.Name(target.names[0].name), reference, name)
+        if isinstance(target, ast.expr):
+            return _evaluate(module, target, reference, name)
+    try:
+        return ast.literal_eval(node)
+    except ValueError:
+        raise LookupError(f"{reference}: {name}'s default {ast.unparse(node)} is not a constant") from None
