@@ -7,7 +7,9 @@ from pathlib import Path
 import typer
 
 from cfkit.cli.common import prepare_output_dir
+from cfkit.cli.defaults import option
 
+EXPORT = "cfkit.deploy.export:ExportConfig"
 EPILOG = ("Example: cfkit export runs/train/led-p-30 --out deploy/led-p-30 --calib datasets/sim-mini "
           "--qat-epochs 2  (then build firmware_app/gap8 with deploy/led-p-30/model_int8.h)")
 
@@ -20,14 +22,16 @@ def register(app: typer.Typer) -> None:
 def export(
     run: Path = typer.Argument(..., help="Run directory written by `cfkit train`."),
     out: Path = typer.Option(..., "--out", help="Output directory (created; must be empty unless --force)."),
-    calib: Path | None = typer.Option(None, "--calib", help="Dataset directory: T_l and T_u frames calibrate "
-                                      "the activation ranges, Q gives the float vs int8 accuracy "
-                                      "(default: the dataset the run's config names)."),
-    qat_epochs: int = typer.Option(0, "--qat-epochs", help="Epochs of quantization-aware fine-tuning "
-                                   "(distillation from the float model)."),
-    calib_frames: int = typer.Option(256, "--calib-frames", help="Calibration frames drawn from T_l and T_u."),
-    band_rows: int = typer.Option(1, "--band-rows", help="Row-band height of the C core (memory vs barriers)."),
-    seed: int = typer.Option(0, "--seed", help="Random seed of the calibration draw and the fine-tuning."),
+    calib: Path | None = option(EXPORT, "calib", "--calib", help="Dataset directory: T_l and T_u frames calibrate "
+                                "the activation ranges, Q gives the float vs int8 accuracy "
+                                "(default: the dataset the run's config names)."),
+    qat_epochs: int = option(EXPORT, "qat_epochs", "--qat-epochs", help="Epochs of quantization-aware fine-tuning "
+                             "(distillation from the float model)."),
+    calib_frames: int = option(EXPORT, "calib_frames", "--calib-frames", help="Calibration frames drawn from T_l "
+                               "and T_u."),
+    band_rows: int = option(EXPORT, "band_rows", "--band-rows", help="Row-band height of the C core (memory vs "
+                            "barriers)."),
+    seed: int = option(EXPORT, "seed", "--seed", help="Random seed of the calibration draw and the fine-tuning."),
     force: bool = typer.Option(False, "--force", help="Empty an existing output directory first."),
 ) -> None:
     """Quantize a trained run to int8 and write the GAP8 blob, its C header, ONNX and export.json."""

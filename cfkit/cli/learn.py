@@ -7,8 +7,13 @@ from typing import TYPE_CHECKING
 
 import typer
 
+from cfkit.cli.defaults import option
+
 if TYPE_CHECKING:
     from cfkit.learn.train import TrainConfig  # imports torch: not at CLI start-up
+
+TRAIN = "cfkit.learn.train:TrainConfig"
+EVALUATE = "cfkit.learn.evaluate:evaluate"
 
 
 def register(app: typer.Typer) -> None:
@@ -19,32 +24,32 @@ def register(app: typer.Typer) -> None:
 
 def train(
     dataset: Path = typer.Argument(..., help="Dataset directory (from cfkit split)."),
-    strategy: str = typer.Option(
-        "ledp", "--strategy", help="ledp (LED-P); bas (the paper's BAS: LED-P's batches with lambda 0); bas-tl (T_l "
-                                   "alone); bas-tl-steps (T_l alone, LED-P's batches an epoch); ub; dummy."),
-    lam: float = typer.Option(None, "--lambda", help="Pretext weight lambda (ledp; default 0.001)."),
-    labeled: int = typer.Option(None, "--labeled", help="Use N frames of T_l (seeded subsample)."),
-    labeled_fraction: float = typer.Option(None, "--labeled-fraction", help="Use this fraction of T_l (0.3: BAS-30, "
-                                                                            "LED-P-30)."),
-    subset_seed: int = typer.Option(None, "--subset-seed", help="Seed of the T_l subsample (default: --seed); fix "
-                                                                "it to vary only the training across replicas."),
-    mode: str = typer.Option("cfkit", "--mode", help="Training mode: cfkit, or reference (the reference code's "
-                                                     "pretext loss, target map, initialisation and padding)."),
-    epochs: int = typer.Option(200, "--epochs", help="Passes over the training frames (the paper: 200)."),
-    batch: int = typer.Option(64, "--batch", help="Mini-batch size."),
-    seed: int = typer.Option(0, "--seed", help="Seed of subsample, initialisation, batches, augmentation."),
-    device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
-    precision: str = typer.Option(
-        "auto", "--precision", help="auto (bf16 where the CPU or GPU computes it natively: AMX or AVX512-BF16, "
-                                    "about 2x faster; fp32 elsewhere, where bf16 is emulated and 5-7x slower), bf16 "
-                                    "or fp32."),
-    variant: str = typer.Option("reference", "--variant", help="Model variant: reference or paper."),
-    compile_model: bool = typer.Option(
-        False, "--compile", help="torch.compile the training step: 1.2-1.5x faster at 320x320 on a 2-core CPU, after a "
-                                 "one-off compilation of 10-40 s (a few s once cached); needs a C++ compiler (without "
-                                 "one: a warning, then eager)."),
+    strategy: str = option(
+        TRAIN, "strategy", "--strategy", help="ledp (LED-P); bas (the paper's BAS: LED-P's batches with lambda 0); "
+        "bas-tl (T_l alone); bas-tl-steps (T_l alone, LED-P's batches an epoch); ub; dummy."),
+    lam: float = option(TRAIN, "lam", "--lambda", help="Pretext weight lambda (ledp; default 0.001)."),
+    labeled: int = option(TRAIN, "labeled", "--labeled", help="Use N frames of T_l (seeded subsample)."),
+    labeled_fraction: float = option(TRAIN, "labeled_fraction", "--labeled-fraction", help="Use this fraction of "
+                                     "T_l (0.3: BAS-30, LED-P-30)."),
+    subset_seed: int = option(TRAIN, "subset_seed", "--subset-seed", help="Seed of the T_l subsample (default: "
+                              "--seed); fix it to vary only the training across replicas."),
+    mode: str = option(TRAIN, "mode", "--mode", help="Training mode: cfkit, or reference (the reference code's "
+                       "pretext loss, target map, initialisation and padding)."),
+    epochs: int = option(TRAIN, "epochs", "--epochs", help="Passes over the training frames (the paper: 200)."),
+    batch: int = option(TRAIN, "batch", "--batch", help="Mini-batch size."),
+    seed: int = option(TRAIN, "seed", "--seed", help="Seed of subsample, initialisation, batches, augmentation."),
+    device: str = option(TRAIN, "device", "--device", help="cpu, cuda or auto."),
+    precision: str = option(
+        TRAIN, "precision", "--precision", help="auto (bf16 where the CPU or GPU computes it natively: AMX or "
+        "AVX512-BF16, about 2x faster; fp32 elsewhere, where bf16 is emulated and 5-7x slower), bf16 or fp32."),
+    variant: str = option(TRAIN, "variant", "--variant", help="Model variant: reference or paper."),
+    compile_model: bool = option(
+        TRAIN, "compile", "--compile", help="torch.compile the training step: 1.2-1.5x faster at 320x320 on a 2-core "
+        "CPU, after a one-off compilation of 10-40 s (a few s once cached); needs a C++ compiler (without one: a "
+        "warning, then eager)."),
     out: Path = typer.Option(None, "--out", help="Run directory to write (must not exist unless --resume)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its checkpoint."),
+    resume: bool = option("cfkit.learn.train:train", "resume", "--resume", help="Continue an interrupted run from "
+                          "its checkpoint."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the model's parameters and MACs per frame and "
                                                           "the training set, then stop."),
 ) -> None:
@@ -114,8 +119,8 @@ def trained_line(run: Path) -> str:
 def evaluate(
     run: Path = typer.Argument(..., help="Run directory (from cfkit train)."),
     dataset: Path = typer.Argument(..., help="Dataset directory."),
-    split: str = typer.Option("test", "--split", help="test (Q), T_l or T_u."),
-    decode: str = typer.Option("argmax", "--decode", help="argmax or barycenter."),
+    split: str = option(EVALUATE, "split", "--split", help="test (Q), T_l or T_u."),
+    decode: str = option(EVALUATE, "decode", "--decode", help="argmax or barycenter."),
 ) -> None:
     """Compute the paper's metrics on a split: writes eval.json and predictions.npz into the run."""
     from rich.console import Console

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from cfkit.cli.common import check_output_file
+from cfkit.cli.defaults import option, pair_text
 from cfkit.errors import ConfigError, OutputError
 
 app = typer.Typer(
@@ -17,6 +18,8 @@ app = typer.Typer(
 )
 
 MAX_PREVIEW_FRAMES = 400
+GENERATE = "cfkit.sim.generate:GenerateConfig"
+SERVE = "cfkit.sim.serve:ServeConfig"
 
 
 @app.command(epilog="Example: cfkit sim envs")
@@ -58,16 +61,17 @@ def preview(
 @app.command(epilog="Example: cfkit sim generate --out recordings --sequences 6 --duration 30 --fps 15 --seed 1")
 def generate(
     out: Path = typer.Option(..., "--out", help="Output directory: one seq-NNNN.mcap per sequence."),
-    sequences: int = typer.Option(4, "--sequences", help="Number of sequences."),
-    duration: float = typer.Option(30.0, "--duration", help="Length of each sequence, s."),
-    fps: float = typer.Option(10.0, "--fps", help="Camera frame rate, Hz."),
-    seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same files."),
+    sequences: int = option(GENERATE, "sequences", "--sequences", help="Number of sequences."),
+    duration: float = option(GENERATE, "duration_s", "--duration", help="Length of each sequence, s."),
+    fps: float = option(GENERATE, "fps", "--fps", help="Camera frame rate, Hz."),
+    seed: int = option(GENERATE, "seed", "--seed", help="Seed: the same seed gives the same files."),
     env: list[str] = typer.Option(None, "--env", help="Rooms to rotate over (repeat the option); default: all."),
-    led_mode: str = typer.Option("toggle", "--led-mode", help="LED schedule: toggle, on, off or independent."),
-    led_interval: str = typer.Option("1,4", "--led-interval", help="MIN,MAX seconds between LED switches."),
-    distance_range: str = typer.Option("0.2,2", "--distance-range", help="MIN,MAX camera-to-target distance the "
-                                       "flights cover, m."),
-    workers: int = typer.Option(1, "--workers", help="Sequences generated in parallel processes."),
+    led_mode: str = option(GENERATE, "led_mode", "--led-mode", help="LED schedule: toggle, on, off or independent."),
+    led_interval: str = option(GENERATE, "led_interval_s", "--led-interval", format=pair_text,
+                               help="MIN,MAX seconds between LED switches."),
+    distance_range: str = option(GENERATE, "distance_range_m", "--distance-range", format=pair_text,
+                                 help="MIN,MAX camera-to-target distance the flights cover, m."),
+    workers: int = option(GENERATE, "workers", "--workers", help="Sequences generated in parallel processes."),
     force: bool = typer.Option(False, "--force", help="Replace the contents of an existing --out directory."),
 ) -> None:
     """Simulate recordings in virtual time, one MCAP file per sequence.
@@ -102,35 +106,40 @@ def generate(
 
 @app.command(epilog="Example: cfkit sim serve --env office --fps 46 --loss 0.1 --latency 5 --camera-drop-every 20")
 def serve(
-    drones: int = typer.Option(2, "--drones", help="2: observer and target; 1: the observer alone."),
-    host: str = typer.Option("127.0.0.1", "--host", help="Address to bind (127.0.0.1: this machine only)."),
-    base_port: int = typer.Option(19850, "--base-port", help="Drone i answers CRTP on udp://HOST:<base-port + i> "
-                                  "(0 observer, 1 target); 0: free ports."),
-    camera_port: int = typer.Option(5000, "--camera-port", help="The AI-deck's CPX stream (0: a free port)."),
-    mocap_port: int = typer.Option(19900, "--mocap-port", help="The motion capture's stream (0: a free port)."),
-    env: str = typer.Option("mocap-lab", "--env", help="Environment name (see `cfkit sim envs`)."),
-    seed: int = typer.Option(0, "--seed", help="Seeds the world and the fault draws."),
-    fps: float = typer.Option(30.0, "--fps", help="Camera frame rate, Hz (the AI-deck streams at most ~46 fps)."),
-    jpeg: bool = typer.Option(False, "--camera-jpeg", help="Stream JPEG frames instead of raw."),
-    exposure: str = typer.Option("normal", "--exposure", help="Initial exposure: dark, normal or bright (the "
-                                 "observer's camera.exposure parameter changes it)."),
-    loss: float = typer.Option(0.0, "--loss", help="Probability that a datagram of the CRTP streams is lost."),
-    latency: float = typer.Option(0.0, "--latency", help="One-way latency added to every CRTP packet, ms."),
-    camera_drop_every: float = typer.Option(None, "--camera-drop-every", help="Cut the camera connection "
-                                            "mid-frame every so many seconds."),
-    mocap_hz: float = typer.Option(100.0, "--mocap-hz", help="Motion-capture rate, Hz."),
-    mocap_dropout_every: float = typer.Option(None, "--mocap-dropout-every", help="A tracking dropout of one "
-                                              "body every so many seconds."),
-    mocap_dropout_duration: float = typer.Option(0.3, "--mocap-dropout-duration", help="Length of each dropout, s."),
-    mocap_frame_loss: float = typer.Option(0.0, "--mocap-frame-loss", help="Probability of losing a mocap frame."),
-    battery: float = typer.Option(0.9, "--battery", help="Both drones' state of charge at boot, 0-1."),
+    drones: int = option(SERVE, "drones", "--drones", help="2: observer and target; 1: the observer alone."),
+    host: str = option(SERVE, "host", "--host", help="Address to bind (127.0.0.1: this machine only)."),
+    base_port: int = option(SERVE, "base_port", "--base-port", help="Drone i answers CRTP on "
+                            "udp://HOST:<base-port + i> (0 observer, 1 target); 0: free ports."),
+    camera_port: int = option(SERVE, "camera_port", "--camera-port", help="The AI-deck's CPX stream (0: a free "
+                              "port)."),
+    mocap_port: int = option(SERVE, "mocap_port", "--mocap-port", help="The motion capture's stream (0: a free "
+                             "port)."),
+    env: str = option(SERVE, "env", "--env", help="Environment name (see `cfkit sim envs`)."),
+    seed: int = option(SERVE, "seed", "--seed", help="Seeds the world and the fault draws."),
+    fps: float = option(SERVE, "fps", "--fps", help="Camera frame rate, Hz (the AI-deck streams at most ~46 fps)."),
+    jpeg: bool = option(SERVE, "camera_jpeg", "--camera-jpeg", help="Stream JPEG frames instead of raw."),
+    exposure: str = option(SERVE, "exposure", "--exposure", help="Initial exposure: dark, normal or bright (the "
+                           "observer's camera.exposure parameter changes it)."),
+    loss: float = option(SERVE, "loss", "--loss", help="Probability that a datagram of the CRTP streams is lost."),
+    latency: float = option(SERVE, "latency_ms", "--latency", help="One-way latency added to every CRTP packet, "
+                            "ms."),
+    camera_drop_every: float = option(SERVE, "camera_drop_every_s", "--camera-drop-every", help="Cut the camera "
+                                      "connection mid-frame every so many seconds."),
+    mocap_hz: float = option(SERVE, "mocap_hz", "--mocap-hz", help="Motion-capture rate, Hz."),
+    mocap_dropout_every: float = option(SERVE, "mocap_dropout_every_s", "--mocap-dropout-every", help="A tracking "
+                                        "dropout of one body every so many seconds."),
+    mocap_dropout_duration: float = option(SERVE, "mocap_dropout_s", "--mocap-dropout-duration", help="Length of "
+                                           "each dropout, s."),
+    mocap_frame_loss: float = option(SERVE, "mocap_frame_loss", "--mocap-frame-loss", help="Probability of losing "
+                                     "a mocap frame."),
+    battery: float = option(SERVE, "battery", "--battery", help="Both drones' state of charge at boot, 0-1."),
     seconds: float = typer.Option(0.0, "--seconds", help="Stop after this long (0: at Ctrl-C)."),
-    onboard_model: Path = typer.Option(None, "--onboard-model", help="The observer runs the onboard tracking apps "
-                                       "(the int8 network on its GAP8, the C servo core on its STM32) with this "
-                                       "integer network: model_int8.bin or a directory holding it (cfkit "
-                                       "export's); for cfkit fly-track --mode onboard."),
-    gap8_fps: float = typer.Option(21.0, "--gap8-fps", help="The simulated GAP8's inference rate with "
-                                   "--onboard-model, Hz."),
+    onboard_model: Path = option(SERVE, "onboard_model", "--onboard-model", help="The observer runs the onboard "
+                                 "tracking apps (the int8 network on its GAP8, the C servo core on its STM32) with "
+                                 "this integer network: model_int8.bin or a directory holding it (cfkit export's); "
+                                 "for cfkit fly-track --mode onboard."),
+    gap8_fps: float = option(SERVE, "gap8_fps", "--gap8-fps", help="The simulated GAP8's inference rate with "
+                             "--onboard-model, Hz."),
 ) -> None:
     """Serve the simulated drones, camera and motion capture in real time.
 

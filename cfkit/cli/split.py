@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli.defaults import option
+
 
 def register(app: typer.Typer) -> None:
     app.command(epilog="Example: cfkit split recordings/ --recipe datasets/sim-mini.yaml --out data/sim-mini")(split)
@@ -19,7 +21,8 @@ def split(
     test_fraction: float = typer.Option(None, "--test-fraction", help="Share of sequences held out as Q."),
     size: int = typer.Option(None, "--size", help="Resize frames to SIZE x SIZE px (multiple of 8)."),
     seed: int = typer.Option(None, "--seed", help="Seed of the partition."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing --out directory."),
+    force: bool = option("cfkit.dataset.build:build_dataset", "force", "--force", help="Replace an existing --out "
+                         "directory."),
     summary: Path = typer.Option(None, "--summary", help="Only print the counts of an existing dataset directory."),
 ) -> None:
     """Build a dataset directory (T_l, T_u, Q) from recordings.

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli.defaults import option
+
 viz_app = typer.Typer(
     help="Look at datasets and training runs in Rerun (saved as .rrd, or served on 127.0.0.1).",
     epilog="Example: cfkit viz dataset data/sim-mini --split Q",
@@ -20,6 +22,7 @@ def register(app: typer.Typer) -> None:
     app.add_typer(viz_app, name="viz")
 
 
+OUTPUT = "cfkit.viz.output:ViewerOutput"
 _SAVE_HELP = "Write the Rerun recording to this .rrd file (default: {} next to the input)."
 _SERVE_HELP = "Host Rerun's web viewer on 127.0.0.1, print its URL and serve until Ctrl-C."
 _PORT_HELP = "Web-viewer port with --serve (0: any free port)."
@@ -49,10 +52,11 @@ def replay(
     model: Path = typer.Option(None, "--model", help="A run directory: also show the model's prediction, position "
                                "map and LED probability on every frame."),
     save: Path = typer.Option(None, "--save", help=_SAVE_HELP.format("REC.rrd")),
-    serve: bool = typer.Option(False, "--serve", help=_SERVE_HELP),
-    port: int = typer.Option(9090, "--port", help=_PORT_HELP),
-    grpc_port: int = typer.Option(9876, "--grpc-port", help=_GRPC_HELP),
-    batch: int = typer.Option(32, "--batch", help="Frames per model batch."),
+    serve: bool = option(OUTPUT, "serve", "--serve", help=_SERVE_HELP),
+    port: int = option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
+    grpc_port: int = option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
+    batch: int = option("cfkit.viz.replay:replay_recording", "batch_frames", "--batch", help="Frames per model "
+                        "batch."),
 ) -> None:
     """Replay a recording in Rerun (with a model's predictions, optionally).
 
@@ -84,11 +88,11 @@ def replay(
 @viz_app.command(epilog="Example: cfkit viz dataset data/sim-mini --split T_l --save t_l.rrd")
 def dataset(
     directory: Path = typer.Argument(..., help="A dataset directory (written by cfkit split)."),
-    split: str = typer.Option(None, "--split", help="Only this split: T_l, T_u or Q."),
+    split: str = option("cfkit.viz.dataset:log_dataset", "split", "--split", help="Only this split: T_l, T_u or Q."),
     save: Path = typer.Option(None, "--save", help=_SAVE_HELP.format("DIR.rrd")),
-    serve: bool = typer.Option(False, "--serve", help=_SERVE_HELP),
-    port: int = typer.Option(9090, "--port", help=_PORT_HELP),
-    grpc_port: int = typer.Option(9876, "--grpc-port", help=_GRPC_HELP),
+    serve: bool = option(OUTPUT, "serve", "--serve", help=_SERVE_HELP),
+    port: int = option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
+    grpc_port: int = option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
 ) -> None:
     """Show a dataset directory in Rerun.
 
@@ -112,11 +116,12 @@ def dataset(
 def run(
     run_dir: Path = typer.Argument(..., help="A run directory (written by cfkit train, ideally also cfkit eval)."),
     dataset_dir: Path = typer.Argument(..., help="The dataset directory the run was evaluated on."),
-    count: int = typer.Option(16, "--count", help="Worst and best test frames to show (each)."),
+    count: int = option("cfkit.viz.run:log_run", "count", "--count", help="Worst and best test frames to show "
+                        "(each)."),
     save: Path = typer.Option(None, "--save", help=_SAVE_HELP.format("RUN.rrd")),
-    serve: bool = typer.Option(False, "--serve", help=_SERVE_HELP),
-    port: int = typer.Option(9090, "--port", help=_PORT_HELP),
-    grpc_port: int = typer.Option(9876, "--grpc-port", help=_GRPC_HELP),
+    serve: bool = option(OUTPUT, "serve", "--serve", help=_SERVE_HELP),
+    port: int = option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
+    grpc_port: int = option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
 ) -> None:
     """Show a training run in Rerun: worst and best test frames, errors, metrics.
 
