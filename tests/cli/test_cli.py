@@ -118,18 +118,27 @@ def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path)
 
 
 def test_ctrl_c_while_the_demo_trains_stops_both_trainings_with_one_line(tmp_path):
-    import time
+    import psutil
 
     from tests.record.helpers import interrupt_cli
 
     out_dir = tmp_path / "demo"
     background, foreground = out_dir / "runs" / "ub" / "metrics.jsonl", out_dir / "runs" / "bas" / "metrics.jsonl"
-    code, _out, err = interrupt_cli(["demo", "--out", str(out_dir), "--flight", "0", "--track", "0"],
-                                    lambda: background.is_file() and foreground.is_file(), timeout_s=120)
+    workers: list[psutil.Process] = []  # the demo's child processes (the second trainer) once both train
+
+    def both_training() -> bool:
+        if not (background.is_file() and foreground.is_file()):
+            return False
+        demo = [p for p in psutil.process_iter(["cmdline"]) if str(out_dir) in " ".join(p.info["cmdline"] or ())]
+        workers[:] = [child for p in demo for child in p.children(recursive=True)]
+        return True
+
+    code, _out, err = interrupt_cli(["demo", "--out", str(out_dir), "--flight", "0", "--track", "0"], both_training,
+                                    timeout_s=120)
     assert code == 130, err
     assert err.strip().splitlines()[-1] == (f"cfkit: error: stopped while training; the runs finished so far are in "
                                             f"{out_dir / 'runs'}; `cfkit demo --out {out_dir} --force` starts again")
     assert "Traceback" not in err
-    epochs = background.read_text().count("\n")
-    time.sleep(3)  # the second process's UB training ends with the demo: its log grows no more
-    assert background.read_text().count("\n") == epochs
+    assert workers  # the second trainer ran beside the first
+    _, alive = psutil.wait_procs(workers, timeout=30)  # it ends with the demo (the demo joins it before exiting)
+    assert not alive, alive

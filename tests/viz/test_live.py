@@ -2,14 +2,16 @@
 
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from cfkit.errors import ConfigError
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
 from cfkit.viz import entities as E
-from cfkit.viz.live import LiveViewer
+from cfkit.viz.live import LiveViewer, ViewerTarget
 from tests.viz.rrd import Rrd
 
 IMAGE = np.arange(320 * 320, dtype=np.uint32).astype(np.uint8).reshape(320, 320)
@@ -135,3 +137,20 @@ def test_close_is_idempotent_and_later_calls_are_ignored(tmp_path):
 def test_open_needs_a_destination():
     with pytest.raises(ValueError):
         LiveViewer.open()
+
+
+@pytest.mark.parametrize(
+    ("text", "target"),
+    [
+        ("serve", ViewerTarget(serve=True)),
+        ("out/live.rrd", ViewerTarget(save=Path("out/live.rrd"))),
+        ("rerun+http://127.0.0.1:9876/proxy", ViewerTarget(connect="rerun+http://127.0.0.1:9876/proxy")),
+    ],
+)
+def test_a_rerun_target_is_a_served_viewer_a_file_or_a_running_viewer(text, target):
+    assert ViewerTarget.parse(text) == target
+
+
+def test_any_other_rerun_target_is_refused_with_the_choices():
+    with pytest.raises(ConfigError, match=r"expected serve, a FILE\.rrd or a rerun"):
+        ViewerTarget.parse("live.png")
