@@ -10,11 +10,12 @@ the default is read from the module's source instead: a literal, `field(default=
 from __future__ import annotations
 
 import ast
+import contextlib
 import functools
 import importlib.util
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import typer
 
@@ -54,68 +55,69 @@ def library_default(reference: str, name: str) -> Any:
     node = _definitions(module).get(qualname)
     if node is None:
         raise LookupError(f"{reference}: no such class or function")
-    default = _default_node(module, node, name)
-    if default is None:
+    found = _default_node(module, node, name)
+    if found is None:
         raise LookupError(f"{reference}: {name} has no default")
-    return _evaluate(module, default, reference, name)
+    return _evaluate(*found, reference, name)
+
+
+class _Imported(NamedTuple):
+    """A name a module imports: `from MODULE import NAME`."""
+
+    module: str
+    name: str
 
 
 @functools.cache
-def _source(module: str) -> ast.Module:
+def _definitions(module: str) -> dict[str, ast.AST | _Imported]:
+    """The module's top-level classes, functions and constants (their value's node) by name, and its imports."""
     spec = importlib.util.find_spec(module)
     if spec is None or spec.origin is None:
         raise LookupError(f"no module {module}")
-    return ast.parse(Path(spec.origin).read_text(encoding="utf-8"))
-
-
-@functools.cache
-def _definitions(module: str) -> dict[str, ast.AST]:
-    """The module's top-level classes, functions and constants by name; imported names as their `ImportFrom`."""
-    names: dict[str, ast.AST] = {}
-    for node in _source(module).body:
+    names: dict[str, ast.AST | _Imported] = {}
+    for node in ast.parse(Path(spec.origin).read_text(encoding="utf-8")).body:
         if isinstance(node, ast.ClassDef | ast.FunctionDef):
             names[node.name] = node
         elif isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
             names[node.targets[0].id] = node.value
         elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and node.value is not None:
             names[node.target.id] = node.value
-        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             for alias in node.names:
-                names[alias.asname or alias.name] = ast.ImportFrom(node.module, [ast.alias(alias.name)], 0)
+                names[alias.asname or alias.name] = _Imported(node.module, alias.name)
     return names
 
 
-def _default_node(module: str, node: ast.AST, name: str) -> ast.expr | None:
-    if isinstance(node, ast.ImportFrom):
-        return _default_node(node.module, _definitions(node.module)[node.names[0].name], name)
+def _default_node(module: str, node: ast.AST | _Imported, name: str) -> tuple[str, ast.expr] | None:
+    """The default's expression and the module it is written in; None if `name` has no default."""
+    if isinstance(node, _Imported):
+        return _default_node(node.module, _definitions(node.module)[node.name], name)
     if isinstance(node, ast.FunctionDef):
         args = node.args
         positional = [*args.posonlyargs, *args.args]
+        if name not in {a.arg for a in [*positional, *args.kwonlyargs]}:
+            raise LookupError(f"{module}:{node.name} has no parameter {name}")
         defaults = dict(zip([a.arg for a in positional[len(positional) - len(args.defaults):]], args.defaults,
                             strict=True))
         defaults.update((a.arg, d) for a, d in zip(args.kwonlyargs, args.kw_defaults, strict=True) if d is not None)
-        if name not in defaults and name not in {a.arg for a in [*positional, *args.kwonlyargs]}:
-            raise LookupError(f"{module}:{node.name} has no parameter {name}")
-        return defaults.get(name)
+        return (module, defaults[name]) if name in defaults else None
     if isinstance(node, ast.ClassDef):
         init = next((n for n in node.body if isinstance(n, ast.FunctionDef) and n.name == "__init__"), None)
         if init is not None:
             return _default_node(module, init, name)
         for item in node.body:  # a dataclass: its annotated fields
             if isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name) and item.target.id == name:
-                return item.value
+                return (module, item.value) if item.value is not None else None
         for base in node.bases:  # inherited fields
             if isinstance(base, ast.Name) and base.id in _definitions(module):
-                base_node = _definitions(module)[base.id]
-                try:
-                    return _default_node(module, base_node, name)
-                except LookupError:
-                    continue
+                with contextlib.suppress(LookupError):
+                    return _default_node(module, _definitions(module)[base.id], name)
         raise LookupError(f"{module}:{node.name} has no field {name}")
     raise LookupError(f"{module}: {name} is looked up on something that is neither a class nor a function")
 
 
 def _evaluate(module: str, node: ast.expr, reference: str, name: str) -> Any:
+    """The value of a constant expression written in `module`: a literal, `field(default=...)` or a constant."""
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "field":
         value = next((k.value for k in node.keywords if k.arg == "default"), None)
         if value is None:
@@ -123,8 +125,8 @@ def _evaluate(module: str, node: ast.expr, reference: str, name: str) -> Any:
         return _evaluate(module, value, reference, name)
     if isinstance(node, ast.Name):
         target = _definitions(module).get(node.id)
-        if isinstance(target, ast.ImportFrom):
-            return _evaluate(target.module, ast.Name(target.names[0].name), reference, name)
+        if isinstance(target, _Imported):
+            return _evaluate(target.module, ast.Name(target.name), reference, name)
         if isinstance(target, ast.expr):
             return _evaluate(module, target, reference, name)
     try:

@@ -137,6 +137,19 @@ def test_inherited_fields_and_imported_constants_are_followed():
     assert library_default("cfkit.sim.serve:ServeConfig", "base_port") == 19850  # cfkit.sim.crtp_server's
 
 
+def test_a_default_is_read_in_the_module_that_writes_it(tmp_path, monkeypatch):
+    (tmp_path / "cfkit_test_base.py").write_text("from dataclasses import dataclass, field\nRATE = 3\n\n"
+                                                 "@dataclass\nclass Base:\n    rate: int = field(default=RATE)\n")
+    (tmp_path / "cfkit_test_sub.py").write_text("from cfkit_test_base import Base\nRATE = 99\n\n"
+                                                "class Sub(Base):\n    pass\n\n"
+                                                "def run(a, b=-RATE, *, c=(1, 2)):\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert library_default("cfkit_test_sub:Sub", "rate") == 3  # the base module's RATE, not the subclass's
+    assert library_default("cfkit_test_sub:run", "c") == (1, 2)
+    with pytest.raises(LookupError, match="not a constant"):
+        library_default("cfkit_test_sub:run", "b")  # an expression, even of constants
+
+
 def test_building_the_commands_imports_neither_torch_nor_numpy():
     code = ("import sys, typer, cfkit.cli\n"
             "typer.main.get_command(cfkit.cli.app)\n"
