@@ -12,7 +12,8 @@ from __future__ import annotations
 import ast
 import contextlib
 import functools
-import importlib.util
+import importlib.machinery
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -71,11 +72,8 @@ class _Imported(NamedTuple):
 @functools.cache
 def _definitions(module: str) -> dict[str, ast.AST | _Imported]:
     """The module's top-level classes, functions and constants (their value's node) by name, and its imports."""
-    spec = importlib.util.find_spec(module)
-    if spec is None or spec.origin is None:
-        raise LookupError(f"no module {module}")
     names: dict[str, ast.AST | _Imported] = {}
-    for node in ast.parse(Path(spec.origin).read_text(encoding="utf-8")).body:
+    for node in ast.parse(_module_path(module).read_text(encoding="utf-8")).body:
         if isinstance(node, ast.ClassDef | ast.FunctionDef):
             names[node.name] = node
         elif isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
@@ -86,6 +84,20 @@ def _definitions(module: str) -> dict[str, ast.AST | _Imported]:
             for alias in node.names:
                 names[alias.asname or alias.name] = _Imported(node.module, alias.name)
     return names
+
+
+def _module_path(module: str) -> Path:
+    """The source file of `module`, found without importing it or the packages above it."""
+    spec, path = None, None
+    parts = module.split(".")
+    for depth in range(1, len(parts) + 1):
+        name = ".".join(parts[:depth])
+        loaded = sys.modules.get(name)  # where it was imported from, if it was
+        spec = loaded.__spec__ if loaded is not None else importlib.machinery.PathFinder.find_spec(name, path)
+        if spec is None or spec.origin is None:
+            raise LookupError(f"no module {module}")
+        path = spec.submodule_search_locations
+    return Path(spec.origin)
 
 
 def _default_node(module: str, node: ast.AST | _Imported, name: str) -> tuple[str, ast.expr] | None:
