@@ -8,12 +8,10 @@ import typer
 
 from cfkit.cli.defaults import option
 
+RECORD = "cfkit.record.config:RecordConfig"
 EXAMPLE = ("Example: cfkit record --target radio://0/80/2M/E7E7E7E702 --observer radio://0/80/2M/E7E7E7E701 "
            "--camera tcp://192.168.4.1:5000 --mocap vicon://10.0.0.2 --bodies target=cf2,observer=cf1 "
            "--geofence -1.5,-1.5,0.3,1.5,1.5,1.8 --out seq-0001.mcap --duration 120 --seed 1")
-
-
-RECORD = "cfkit.record.config:RecordConfig"
 
 
 def register(app: typer.Typer) -> None:
