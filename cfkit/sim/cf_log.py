@@ -1,8 +1,8 @@
 """Log blocks of the simulated Crazyflie (port 5), as the firmware's `log.c` runs them.
 
-Control requests on 5:1 are answered `[cmd][blockId][err]`; started blocks stream `[blockId][u24 ms since
-boot][values]` on 5:2 at their period. Only the TOC v2 commands of current firmware exist: the v1 create and
-append (0, 1) get ENOEXEC, as they do on a real Crazyflie.
+5:0 reads the TOC (`Toc.reply`). Control requests on 5:1 are answered `[cmd][blockId][err]`; started blocks
+stream `[blockId][u24 ms since boot][values]` on 5:2 at their period. Only the TOC v2 commands of current
+firmware exist: the v1 create and append (0, 1) get ENOEXEC, as they do on a real Crazyflie.
 """
 
 from __future__ import annotations
@@ -59,6 +59,19 @@ class LogBlocks:
 
     def reset(self) -> None:
         self._blocks.clear()
+
+    def handle(self, channel: int, data: bytes, now_s: float) -> list[tuple[int, bytes]]:
+        """One request on channel 0 (TOC) or 1 (block control); returns `(channel, payload)` replies.
+
+        Raises:
+            IndexError, struct.error: the request is too short (the caller drops it).
+        """
+        if channel == 0:
+            reply = self._toc.reply(data, info_extra=bytes([MAX_BLOCKS, MAX_OPS]))
+            return [(0, reply)] if reply is not None else []
+        if channel == 1:
+            return [(1, self.control(data, now_s))]
+        return []
 
     def control(self, payload: bytes, now_s: float) -> bytes:
         """Handle one 5:1 request; returns the reply payload `[cmd][blockId][err]`."""

@@ -1,8 +1,9 @@
 """The parameter service of the simulated Crazyflie (port 2), as `param_logic.c` answers it.
 
-2:1 reads `[id u16]` -> `[id][status][value]`; 2:2 writes are echoed (the echo is how cflib learns the value;
-a read-only parameter gets no reply at all); 2:3 carries set-by-name, extended types, default values and the
-persistent (EEPROM) store, in their V2 forms (protocol >= 11) and the legacy ones.
+2:0 reads the TOC (`Toc.reply`); 2:1 reads `[id u16]` -> `[id][status][value]`; 2:2 writes are echoed (the
+echo is how cflib learns the value; a read-only parameter gets no reply at all); 2:3 carries set-by-name,
+extended types, default values and the persistent (EEPROM) store, in their V2 forms (protocol >= 11) and the
+legacy ones.
 """
 
 from __future__ import annotations
@@ -52,11 +53,13 @@ class ParamStore:
             p.on_write(value)
 
     def handle(self, channel: int, data: bytes) -> list[tuple[int, bytes]]:
-        """One request on channel 1 (read), 2 (write) or 3 (misc); returns `(channel, payload)` replies.
+        """One request on channel 0 (TOC), 1 (read), 2 (write) or 3 (misc); returns `(channel, payload)` replies.
 
         Raises:
             IndexError, struct.error: the request is too short (the caller drops it).
         """
+        if channel == 0:
+            return [(0, reply)] if (reply := self.toc.reply(data)) is not None else []
         if channel == 1:
             ident = struct.unpack_from("<H", data)[0]
             p = self.toc.get(ident)

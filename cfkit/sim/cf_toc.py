@@ -3,6 +3,9 @@
 cflib caches a TOC under its CRC alone and never checks it, so the CRC must change whenever a TOC changes
 and the log and parameter CRCs must differ. Like the firmware (`log.c`, `param_logic.c`) the CRC chains
 standard CRC-32 over the entries: `crc_i = CRC32(le32(crc_{i-1}) | type | group NUL name NUL)`.
+
+Both ports' channel 0 read a TOC with the same two v2 commands (`Toc.reply`): GET_INFO_V2 (count and CRC, plus
+the log's block limits) and GET_ITEM_V2 (one entry). The v1 commands were removed from current firmware.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from cfkit.sim.crtp import LOG_TYPES, PARAM_CORE, PARAM_EXTENDED, PARAM_RONLY, P
 
 # A TOC item reply is `[cmd][id u16][type][group NUL][name NUL]` in 30 bytes.
 MAX_NAME_CHARS = 24
+CMD_GET_ITEM_V2, CMD_GET_INFO_V2 = 2, 3
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,7 @@ class Toc(Generic[T]):
         for e in self.entries:
             crc = zlib.crc32(struct.pack("<IB", crc, e.toc_type) + self._naming(e))
         self.crc = crc
+        self.item_requests = 0  # entries fetched by clients (a client with a TOC cache fetches none)
 
     @staticmethod
     def _naming(entry: LogVar | ParamVar) -> bytes:
@@ -117,6 +122,27 @@ class Toc(Generic[T]):
 
     def get(self, ident: int) -> T | None:
         return self.entries[ident] if 0 <= ident < len(self.entries) else None
+
+    def reply(self, data: bytes, info_extra: bytes = b"") -> bytes | None:
+        """The answer to a TOC request (channel 0 of the log and parameter ports), None for no answer.
+
+        Args:
+            data: the request, `[cmd]...`.
+            info_extra: appended to GET_INFO_V2's answer (the log port's max blocks and operations).
+
+        Raises:
+            IndexError, struct.error: the request is too short (the caller drops it).
+        """
+        cmd = data[0]
+        if cmd == CMD_GET_INFO_V2:
+            return struct.pack("<BHI", CMD_GET_INFO_V2, len(self), self.crc) + info_extra
+        if cmd == CMD_GET_ITEM_V2:
+            self.item_requests += 1
+            ident = struct.unpack_from("<H", data, 1)[0]
+            if self.get(ident) is None:
+                return bytes([CMD_GET_ITEM_V2])
+            return struct.pack("<BH", CMD_GET_ITEM_V2, ident) + self.item(ident)
+        return None
 
     def item(self, ident: int) -> bytes:
         """`[type][group NUL][name NUL]` of entry `ident` (the caller adds cmd and id)."""

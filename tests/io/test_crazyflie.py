@@ -274,7 +274,7 @@ def test_leaving_on_an_error_lands_first(tmp_path):
             raise RuntimeError("boom")
         cf = sim.service.crazyflies["target"]
         assert sim.world.target.state.position[2] == 0.0 and cf.state.name != "LOCKED"
-        assert cf._falling_vz is None  # landed, not dropped
+        assert not cf.motors.falling  # landed, not dropped
 
 
 def test_a_parameter_write_without_echo_times_out(tmp_path):

@@ -59,7 +59,7 @@ def landed(sim: SimEndpoints, role: str) -> bool:
     """Down, and brought down by a landing: not dropped (motors cut in the air), not locked by a watchdog."""
     with sim.runtime.lock:
         firmware = sim.firmware[role]
-        return down(sim, role) and firmware._falling_vz is None and firmware.state.name not in ("LOCKED",
+        return down(sim, role) and not firmware.motors.falling and firmware.state.name not in ("LOCKED",
                                                                                                "EXCEPT_FREE_FALL")
 
 

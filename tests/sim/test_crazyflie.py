@@ -9,18 +9,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cfkit.leds import ALL_ON
-from cfkit.sim.crazyflie import (
+from cfkit.sim.cf_platform import PROTOCOL_VERSION
+from cfkit.sim.cf_supervisor import (
     BIT_ARMED,
     BIT_CAN_FLY,
     BIT_FLYING,
     BIT_HL_DISABLED,
     BIT_HL_FLYING,
     BIT_LOCKED,
-    PROTOCOL_VERSION,
-    SimCrazyflie,
-    SimCrazyflieConfig,
     SupervisorState,
 )
+from cfkit.sim.crazyflie import SimCrazyflie, SimCrazyflieConfig
 from cfkit.sim.crtp import build, parse
 from cfkit.sim.dynamics import DynamicsParams
 from cfkit.sim.world import SimWorld
