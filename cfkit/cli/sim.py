@@ -141,6 +141,7 @@ def serve(
     import threading
     import time
 
+    from cfkit.deploy.onboard_cores import load_cores
     from cfkit.sim.serve import ServeConfig
     from cfkit.sim.serve import serve as run_serve
 
@@ -153,7 +154,7 @@ def serve(
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with run_serve(config) as sim:
+        with run_serve(config, onboard=load_cores) as sim:
             for line in sim.describe():
                 typer.echo(line)
             command = sim.record_command()

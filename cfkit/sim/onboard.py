@@ -1,41 +1,35 @@
 """The observer's onboard apps, simulated: what `firmware_app/` runs on a real AI-deck and Crazyflie.
 
 - `Gap8App` stands for `firmware_app/gap8/app/main.c`: it captures a frame of the simulated camera (the world
-  rendered at that instant, with its own sensor noise), feeds it to the integer network (the numpy reference,
-  bit-exact with the C core the GAP8 runs), decodes it with integers and sends the 16-byte result message
-  (`cfkit.deploy.message`) to the STM32 app, as CPX APP packets do. A frame's result arrives one inference
-  time (`1 / fps`, the GAP8's frame period) after its capture, and the next capture follows at once (the real
-  app captures into a second buffer while the cluster works).
+  rendered at that instant, with its own sensor noise), feeds it to the integer network, decodes it with
+  integers and sends the 16-byte result message to the STM32 app, as CPX APP packets do. A frame's result
+  arrives one inference time (`1 / fps`, the GAP8's frame period) after its capture, and the next capture
+  follows at once (the real app captures into a second buffer while the cluster works).
 - `ServoApp` stands for `firmware_app/stm32/src/cfk_servo_app.c` inside the simulated Crazyflie firmware: the
   same `cfkservo.*` parameters and logs, a 100 Hz loop reading the state estimate, feeding the queued results
-  to the **C servo core** (`firmware_app/stm32/core/cfk_servo.c`, host-compiled, through ctypes) and sending
-  its setpoints to the commander at the streamed-setpoint priority; `enable = 0` disengages and relaxes the
-  priority so that a high-level landing from the host takes over.
+  to the **C servo core** (`firmware_app/stm32/core/cfk_servo.c`) and sending its setpoints to the commander
+  at the streamed-setpoint priority; `enable = 0` disengages and relaxes the priority so that a high-level
+  landing from the host takes over.
 
 So a host drives the onboard path only through CRTP, exactly as on hardware: set `cfkservo.*` parameters,
 `cfkservo.enable = 1`, read the `cfkservo` logs.
 
-Frames larger than the network's input are area-resized onto it (`cfkit.deploy.intmodel.camera_input`, the
-HM01B0's 2 x 2 binning for a 160 x 160 network on 320 x 320 frames); the real GAP8 app crops instead (its
-networks take the full 320 x 320 frame).
+The network and the servo core are the deployed ones, taken through a port (`OnboardCores`) so that the
+simulated world does not depend on the deploy stage: the deploy stage's `onboard_cores` module implements it,
+and the command that serves the world passes it in.
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
-import os
 import queue
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
-from cfkit.deploy import ccore
-from cfkit.deploy.intmodel import IntegerModel, camera_input, decode_integer, run_integer
-from cfkit.deploy.message import ResultMessage, encode
 from cfkit.sim.cf_toc import LogVar, ParamVar
 from cfkit.sim.crtp import LOG_FLOAT, LOG_UINT8, LOG_UINT32, PARAM_FLOAT, PARAM_UINT8, PARAM_UINT32
 
@@ -54,43 +48,58 @@ _PARAMS = {
 }
 
 
-def cache_dir() -> Path:
-    """Where the host-compiled cores live: `$XDG_CACHE_HOME/cfkit/ccore`, else `~/.cache/cfkit/ccore`."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "cfkit" / "ccore"
+class ServoCore(Protocol):
+    """The STM32 servo core as its app calls it (`cfk_servo.h`); dicts hold the C structs' fields."""
+
+    def set_params(self, params: dict) -> None: ...
+
+    def engage(self, state: dict) -> None: ...
+
+    def disengage(self) -> None: ...
+
+    def on_message(self, data: bytes, arrival_ms: int) -> dict | None:
+        """A 16-byte GAP8 result: the prediction it carries, or None for one that does not decode."""
+        ...
+
+    def update(self, state: dict) -> dict:
+        """One control step: the setpoint (`kind`, `mode`, velocities, position, yaw, image errors)."""
+        ...
 
 
-def servo_library() -> Path:
-    """The STM32 servo core built with `-O2` for this host, cached by the hash of its sources and the compiler.
+class OnboardCores(Protocol):
+    """What the onboard apps run: the deployed network and servo core (the deploy stage's `DeployedCores`).
 
-    Raises:
-        BuildError: no C compiler, or it failed.
+    Attributes:
+        name: the network's name, for the log.
+        in_size: the network's input, (height, width) px.
     """
-    root = ccore.firmware_dir()
-    _, includes, _ = ccore.TARGETS["stm32"]
-    digest = hashlib.sha256(ccore.compiler().encode())
-    for folder in includes:
-        for path in sorted((root / folder).glob("*.[ch]")):
-            digest.update(path.name.encode() + path.read_bytes())
-    out = cache_dir() / digest.hexdigest()[:16]
-    library = out / "libcfk_stm32.so"
-    if not library.is_file():
-        out.mkdir(parents=True, exist_ok=True)
-        built = ccore.build("stm32", out, sanitize=False, name=f"libcfk_stm32.{os.getpid()}.tmp.so")
-        built.replace(library)  # atomic: another process building the same never sees half a file
-    return library
+
+    name: str
+    in_size: tuple[int, int]
+
+    def servo_defaults(self) -> dict:
+        """The servo core's default parameters (`cfk_servo_params_t` fields)."""
+        ...
+
+    def new_servo(self) -> ServoCore:
+        """A servo core in its power-on state."""
+        ...
+
+    def infer(self, frame: np.ndarray, frame_id: int) -> bytes:
+        """One camera frame's 16-byte result message, as the GAP8 computes it."""
+        ...
 
 
 class ServoApp:
     """The STM32 servo app in a simulated Crazyflie (see the module docstring).
 
     Args:
-        library: the STM32 core (`servo_library()`).
+        cores: provides the servo core.
     """
 
-    def __init__(self, library: str | Path):
-        self.library = Path(library)
-        self.defaults = ccore.ServoCore.default_params(library)
+    def __init__(self, cores: OnboardCores):
+        self.cores = cores
+        self.defaults = cores.servo_defaults()
         self.firmware = None  # the SimCrazyflie, once bound
         self._inbox: queue.Queue[tuple[bytes, int]] = queue.Queue()
         self.reset()
@@ -105,7 +114,7 @@ class ServoApp:
         self.next_tick_s: float | None = None
         self.logs = {"mode": 0, "erru": 0.0, "errv": 0.0, "vx": 0.0, "vy": 0.0, "vz": 0.0, "conf": 0.0, "led": 0.0,
                      "age": 0, "frames": 0, "badcrc": 0}
-        self.core = ccore.ServoCore(self.library)
+        self.core = self.cores.new_servo()
         while not self._inbox.empty():
             self._inbox.get_nowait()
 
@@ -192,18 +201,18 @@ class Gap8App:
     """The GAP8 inference app on the simulated AI-deck (see the module docstring): a thread.
 
     Args:
-        model: the integer network.
+        infer: a frame and its id -> the 16-byte result message (`OnboardCores.infer`).
         capture: returns the camera frame of the current instant (uint8) and its world time (s).
         send: takes each 16-byte result (the CPX link to the STM32 app).
         fps: the GAP8's frame rate, Hz (its inference time is `1 / fps`).
         clock: world time now, s.
     """
 
-    def __init__(self, model: IntegerModel, capture: Callable[[], np.ndarray], send: Callable[[bytes], None],
-                 fps: float = GAP8_FPS, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, infer: Callable[[np.ndarray, int], bytes], capture: Callable[[], np.ndarray],
+                 send: Callable[[bytes], None], fps: float = GAP8_FPS, clock: Callable[[], float] = time.monotonic):
         if not 0 < fps <= 100:
             raise ValueError(f"the GAP8 frame rate must be within 0-100 fps, got {fps}")
-        self.model = model
+        self.infer = infer
         self.capture = capture
         self.send = send
         self.period_s = 1.0 / fps
@@ -224,17 +233,6 @@ class Gap8App:
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None
-
-    def infer(self, frame: np.ndarray, frame_id: int) -> bytes:
-        """One frame's result message, as the GAP8 computes it."""
-        maps = run_integer(self.model, camera_input(frame, self.model.in_size))
-        result = decode_integer(maps, self.model.stride, self.model.logit_frac_bits)
-        # In the frame's pixels (the network may take a binned frame), 1/16 px.
-        sx, sy = frame.shape[1] / self.model.in_size[1], frame.shape[0] / self.model.in_size[0]
-        u_q4 = round((result.u_q4 + 8) * sx - 8)
-        v_q4 = round((result.v_q4 + 8) * sy - 8)
-        return encode(ResultMessage(frame_id & 0xFFFFFFFF, max(0, min(0xFFFF, u_q4)), max(0, min(0xFFFF, v_q4)),
-                                    result.led_q16, result.confidence_q16))
 
     def _run(self) -> None:
         next_capture = self.clock()

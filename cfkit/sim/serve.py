@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,7 +37,7 @@ from cfkit.sim.crazyflie import SimCrazyflie, SimCrazyflieConfig
 from cfkit.sim.crtp_server import BASE_PORT, ROLES, CrazyflieService
 from cfkit.sim.link_faults import LinkFaults
 from cfkit.sim.mocap_server import MocapDropouts, MocapServer
-from cfkit.sim.onboard import Gap8App, ServoApp, servo_library
+from cfkit.sim.onboard import Gap8App, OnboardCores, ServoApp
 from cfkit.sim.runtime import SimRuntime
 from cfkit.sim.world import SimWorld
 
@@ -46,6 +46,8 @@ log = logging.getLogger(__name__)
 CAMERA_PORT = 5000  # the ESP32's CPX port on a real AI-deck
 MOCAP_PORT = 19900
 MAX_CAMERA_FPS = 100.0
+
+OnboardLoader = Callable[[Path], OnboardCores]  # `--onboard-model PATH` -> the deployed cores
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -77,7 +79,8 @@ class ServeConfig:
         namespace: prefix of the in-process names (`simlink://<namespace>-<role>`), to run several in one process.
         rate_hz: physics and firmware rate, Hz.
         onboard_model: the observer runs the onboard tracking apps (`cfkit.sim.onboard`) with this integer
-            network (`model_int8.bin`, or a `cfkit export` directory); None: a stock observer.
+            network (`model_int8.bin`, or a `cfkit export` directory); None: a stock observer. `serve` needs
+            an `onboard` loader to run it.
         gap8_fps: the simulated GAP8's inference rate, Hz.
     """
 
@@ -200,11 +203,13 @@ def _bind_error(what: str, host: str, port: int, exc: OSError) -> ConfigError:
 
 
 @contextlib.contextmanager
-def serve(config: ServeConfig) -> Iterator[SimEndpoints]:
+def serve(config: ServeConfig, onboard: OnboardLoader | None = None) -> Iterator[SimEndpoints]:
     """Run the simulated world and its servers until the block ends.
 
     Args:
         config: what to run.
+        onboard: loads `config.onboard_model`'s cores (the deploy stage's `load_cores`, passed in by the
+            command); needed only with an onboard model.
 
     Yields:
         The endpoints (URIs) and the running parts.
@@ -232,7 +237,9 @@ def serve(config: ServeConfig) -> Iterator[SimEndpoints]:
 
     gap8, servo_app = None, None
     if config.onboard_model is not None:
-        gap8, servo_app = _onboard_apps(config, world, runtime, firmware)
+        if onboard is None:
+            raise ConfigError("--onboard-model needs the onboard cores: pass serve() a loader (onboard=)")
+        gap8, servo_app = _onboard_apps(onboard(config.onboard_model), config, world, runtime, firmware)
     info = {"environment": env.name, "flight_min": [float(v) for v in env.flight_min],
             "flight_max": [float(v) for v in env.flight_max], "simulated": True}
     dropouts = MocapDropouts(every_s=config.mocap_dropout_every_s, duration_s=config.mocap_dropout_s,
@@ -270,24 +277,20 @@ def serve(config: ServeConfig) -> Iterator[SimEndpoints]:
         )
 
 
-def _onboard_apps(config: ServeConfig, world: SimWorld, runtime: SimRuntime,
+def _onboard_apps(cores: OnboardCores, config: ServeConfig, world: SimWorld, runtime: SimRuntime,
                   firmware: SimCrazyflieConfig) -> tuple[Gap8App, ServoApp]:
     """The observer's GAP8 and STM32 apps: its firmware is built here, with the servo app in it.
 
     Raises:
-        InputError: the network cannot be read.
-        ConfigError: it does not fit the camera.
+        ConfigError: the network does not fit the camera.
         BuildError: the C servo core does not build.
     """
-    from cfkit.deploy.blob import find_blob, load_blob
-
-    model = load_blob(find_blob(None, config.onboard_model, "--onboard-model"))
     calibration = world.calibration
-    height, width = model.in_size
+    height, width = cores.in_size
     if calibration.height * width != calibration.width * height:
         raise ConfigError(f"--onboard-model takes {width}x{height} images, the camera sends "
                           f"{calibration.width}x{calibration.height}: another aspect ratio")
-    servo_app = ServoApp(servo_library())
+    servo_app = ServoApp(cores)
     runtime.add_crazyflie("observer", firmware, apps=[servo_app])
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 21]))
 
@@ -297,6 +300,7 @@ def _onboard_apps(config: ServeConfig, world: SimWorld, runtime: SimRuntime,
             scene = world.scene()
         return world.scene_renderer.render(scene, rng)
 
-    gap8 = Gap8App(model, capture, servo_app.receive, fps=config.gap8_fps, clock=lambda: runtime.now_ns() / 1e9)
-    log.info("observer runs the onboard apps: %s network, GAP8 at %g fps", model.variant, config.gap8_fps)
+    gap8 = Gap8App(cores.infer, capture, servo_app.receive, fps=config.gap8_fps,
+                   clock=lambda: runtime.now_ns() / 1e9)
+    log.info("observer runs the onboard apps: %s network, GAP8 at %g fps", cores.name, config.gap8_fps)
     return gap8, servo_app

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
+from cfkit.deploy.onboard_cores import load_cores
 from cfkit.record.config import RecordConfig
 from cfkit.sim.serve import ServeConfig, SimEndpoints, serve
 from tests.sim.helpers import CFKIT, wait_until
@@ -22,7 +23,7 @@ def simulator(**options):
     """`cfkit sim serve` in this process: the small office room, 15 fps, every port free."""
     settings = {"base_port": 0, "camera_port": 0, "mocap_port": 0, "env": "office", "fps": 15.0,
                 "namespace": f"rec{next(_names)}", **options}
-    with serve(ServeConfig(**settings)) as sim:
+    with serve(ServeConfig(**settings), onboard=load_cores) as sim:
         yield sim
 
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from cfkit.deploy.ccore import ServoCore
+from cfkit.deploy.onboard_cores import servo_library
 from cfkit.geometry.camera import CameraCalibration, target_image_point
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.sim.dynamics import DroneDynamics
-from cfkit.sim.onboard import servo_library
 from cfkit.track.config import TrackConfig
 from cfkit.track.servo import Mode, ObserverState, Prediction, ServoController, SetpointKind
 from cfkit.track.trajectories import CameraGeometry, TrackPlane, ideal_observer, target_start
