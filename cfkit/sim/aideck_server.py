@@ -25,12 +25,11 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Self
 
 import numpy as np
 
 from cfkit.io.cpx import STREAMER_ROUTE, ImageHeader, ImageType, image_packets
-from cfkit.sim.listen import tcp_listener
+from cfkit.sim.tcp_server import TcpServer
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +82,7 @@ def encode_frame(image: np.ndarray, jpeg: bool = False, jpeg_quality: int = 90) 
     return b"".join(image_packets(header, data, STREAMER_ROUTE))
 
 
-class AideckServer:
+class AideckServer(TcpServer):
     """Streams `frame_source()` images at `fps` to one TCP client at a time.
 
     Args:
@@ -97,6 +96,10 @@ class AideckServer:
         drop_every_s: cut the connection mid-frame after every so many seconds of streaming (None: never).
         send_timeout_s: a client that accepts no data for this long is dropped, s.
     """
+
+    name = "AI-deck"
+    scheme = "tcp"  # what `CpxCamera` takes
+    backlog = 1  # one client, as the ESP32
 
     def __init__(
         self,
@@ -114,67 +117,26 @@ class AideckServer:
             raise ValueError(f"fps must be positive, got {fps}")
         if drop_every_s is not None and not drop_every_s > 0:
             raise ValueError(f"drop_every_s must be positive, got {drop_every_s}")
+        super().__init__(host, port)
         self.frame_source = frame_source
-        self.host = host
-        self.port = port
         self.fps = fps
         self.jpeg = jpeg
         self.jpeg_quality = jpeg_quality
         self.drop_every_s = drop_every_s
         self.send_timeout_s = send_timeout_s
         self.stats = AideckServerStats()
-        self._listener: socket.socket | None = None
-        self._address: tuple[str, int] | None = None
         self._client: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._lock = threading.Lock()
         self.client_connected = threading.Event()
 
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound `(host, port)` (after `start()`; still known after `stop()`)."""
-        if self._address is None:
-            raise RuntimeError("the AI-deck server is not started")
-        return self._address
+    def _workers(self) -> list[tuple[Callable[[], None], str]]:
+        return [(self._serve, "aideck-server")]
 
-    @property
-    def uri(self) -> str:
-        """`tcp://host:port`, what `CpxCamera` takes."""
-        host, port = self.address
-        return f"tcp://{host}:{port}"
-
-    def start(self) -> tuple[str, int]:
-        """Bind, listen and start serving in a background thread; returns the bound address."""
-        if self._thread is not None:
-            raise RuntimeError("the AI-deck server is already started")
-        listener = tcp_listener(self.host, self.port, 1)  # one client, as the ESP32
-        self._listener = listener
-        self._address = listener.getsockname()[:2]
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name="aideck-server", daemon=True)
-        self._thread.start()
-        return self.address
-
-    def stop(self) -> None:
-        """Stop serving and close every socket (idempotent)."""
-        self._stop.set()
+    def _interrupt(self) -> None:
         with self._lock:
             if self._client is not None:
                 with contextlib.suppress(OSError):
                     self._client.shutdown(socket.SHUT_RDWR)
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-        if self._listener is not None:
-            self._listener.close()
-
-    def __enter__(self) -> Self:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     def _serve(self) -> None:
         listener = self._listener

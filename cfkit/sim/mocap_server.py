@@ -21,13 +21,13 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import Any
 
 import numpy as np
 
 from cfkit.geometry.transforms import Transform
 from cfkit.io.mocap_stream import encode_frame, encode_hello
-from cfkit.sim.listen import tcp_listener
+from cfkit.sim.tcp_server import TcpServer
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +103,7 @@ class DropoutSchedule:
         return list(names)
 
 
-class MocapServer:
+class MocapServer(TcpServer):
     """Serves `pose_source()` at `rate_hz` to any number of TCP clients.
 
     Args:
@@ -115,6 +115,9 @@ class MocapServer:
         dropouts: simulated tracking losses.
         info: sent to every client in the hello line (JSON values: the room's name and flight volume).
     """
+
+    name = "mocap"
+    scheme = "sim"  # what `SimMocap` takes
 
     def __init__(
         self,
@@ -128,66 +131,27 @@ class MocapServer:
     ):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        super().__init__(host, port)
         self.pose_source = pose_source
-        self.host = host
-        self.port = port
         self.rate_hz = rate_hz
         self.dropouts = dropouts or MocapDropouts()
         self.info = dict(info or {})
         self.seq = 0
         # (seq, time_ns, names sent) of recent frames; None for names when the whole frame was lost.
         self.history: deque[tuple[int, int, frozenset[str] | None]] = deque(maxlen=10_000)
-        self._listener: socket.socket | None = None
-        self._address: tuple[str, int] | None = None
         self._clients: dict[socket.socket, bytearray] = {}
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self.client_connected = threading.Event()
 
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound `(host, port)` (after `start()`; still known after `stop()`)."""
-        if self._address is None:
-            raise RuntimeError("the mocap server is not started")
-        return self._address
-
-    @property
-    def uri(self) -> str:
-        """`sim://host:port`, what `SimMocap` takes."""
-        host, port = self.address
-        return f"sim://{host}:{port}"
-
-    def start(self) -> tuple[str, int]:
-        """Bind, listen and start serving in a background thread; returns the bound address."""
-        if self._thread is not None:
-            raise RuntimeError("the mocap server is already started")
-        listener = tcp_listener(self.host, self.port, 8)
+    def _prepare(self, listener: socket.socket) -> None:
         listener.setblocking(False)
-        self._listener = listener
-        self._address = listener.getsockname()[:2]
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name="mocap-server", daemon=True)
-        self._thread.start()
-        return self._address
 
-    def stop(self) -> None:
-        """Stop serving and close every socket (idempotent)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+    def _workers(self) -> list[tuple[Callable[[], None], str]]:
+        return [(self._serve, "mocap-server")]
+
+    def _close(self) -> None:
         for client in list(self._clients):
             client.close()
         self._clients.clear()
-        if self._listener is not None:
-            self._listener.close()
-
-    def __enter__(self) -> Self:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     def _serve(self) -> None:
         period = 1.0 / self.rate_hz

@@ -40,12 +40,12 @@ import struct
 import threading
 import time
 from collections.abc import Callable, Mapping
-from typing import Any, Self
+from typing import Any
 from xml.sax.saxutils import escape
 
 from cfkit.geometry.transforms import quat_to_matrix
-from cfkit.sim.listen import tcp_listener
 from cfkit.sim.mocap_server import DropoutSchedule, MocapDropouts, sample_poses
+from cfkit.sim.tcp_server import TcpServer
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +120,7 @@ class _Client:
             self.sock.sendall(data)
 
 
-class QtmServer:
+class QtmServer(TcpServer):
     """A simulated QTM serving `pose_source()` at `rate_hz` over the QTM RT protocol.
 
     Args:
@@ -131,6 +131,10 @@ class QtmServer:
         rate_hz: frames per second.
         dropouts: simulated tracking losses.
     """
+
+    name = "QTM"
+    scheme = "qualisys"  # what `MotionCaptureMocap` takes
+    port_offset = 1  # the RT *base* port is reported; TCP is on base + 1
 
     def __init__(
         self,
@@ -143,76 +147,36 @@ class QtmServer:
     ):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        super().__init__(host, port)
         self.pose_source = pose_source
-        self.host = host
-        self.port = port
         self.rate_hz = rate_hz
         self.dropouts = dropouts or MocapDropouts()
         self.frame = 0
         self.frames_sent = 0
-        self._listener: socket.socket | None = None
         self._udp: socket.socket | None = None
-        self._address: tuple[str, int] | None = None
         self._clients: list[_Client] = []
         self._lock = threading.Lock()
-        self._threads: list[threading.Thread] = []
-        self._stop = threading.Event()
         self.client_streaming = threading.Event()
         self._t0_ns = 0
 
-    @property
-    def address(self) -> tuple[str, int]:
-        """`(host, base port)`: what `qualisys://` takes (the TCP listener is on base + 1)."""
-        if self._address is None:
-            raise RuntimeError("the QTM server is not started")
-        return self._address
-
-    @property
-    def uri(self) -> str:
-        """`qualisys://host:base_port`, what `MotionCaptureMocap` takes."""
-        host, port = self.address
-        return f"qualisys://{host}:{port}"
-
-    def start(self) -> tuple[str, int]:
-        """Bind, listen and serve in background threads; returns `(host, base port)`."""
-        if self._listener is not None:
-            raise RuntimeError("the QTM server is already started")
-        listener = tcp_listener(self.host, self.port + 1 if self.port else 0, 8)  # ephemeral ports are never 1
+    def _prepare(self, listener: socket.socket) -> None:
         listener.settimeout(0.1)
-        self._listener = listener
-        host, tcp_port = listener.getsockname()[:2]
-        self._address = (host, tcp_port - 1)
         self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._t0_ns = time.monotonic_ns()
-        self._stop.clear()
-        for target, name in ((self._accept, "qtm-accept"), (self._stream, "qtm-stream")):
-            thread = threading.Thread(target=target, name=name, daemon=True)
-            thread.start()
-            self._threads.append(thread)
-        return self._address
 
-    def stop(self) -> None:
-        """Stop serving and close every socket (idempotent)."""
-        self._stop.set()
+    def _workers(self) -> list[tuple[Callable[[], None], str]]:
+        return [(self._accept, "qtm-accept"), (self._stream, "qtm-stream")]
+
+    def _interrupt(self) -> None:
         with self._lock:
             clients = list(self._clients)
         for client in clients:
             with contextlib.suppress(OSError):
                 client.sock.shutdown(socket.SHUT_RDWR)
-        for thread in self._threads:
-            thread.join(timeout=5.0)
-        self._threads.clear()
-        if self._listener is not None:
-            self._listener.close()
+
+    def _close(self) -> None:
         if self._udp is not None:
             self._udp.close()
-
-    def __enter__(self) -> Self:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     # -- TCP: one thread per client ------------------------------------------------------------------------
 
