@@ -24,12 +24,12 @@ import multiprocessing
 import re
 import time
 from multiprocessing.connection import Connection
-from typing import Self
 from urllib.parse import parse_qsl, urlsplit
 
 import numpy as np
 
 from cfkit.errors import ConfigError, LinkLost, LinkTimeout
+from cfkit.io.mocap_client import MocapClient
 from cfkit.io.ports import MocapFrame, RigidBodyPose
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,7 @@ def _options(kind: str, spec: str, query: str) -> dict[str, str]:
     return options
 
 
-class MotionCaptureMocap:
+class MotionCaptureMocap(MocapClient):
     """Rigid-body poses from a motion-capture system through the `motioncapture` library.
 
     Args:
@@ -108,18 +108,20 @@ class MotionCaptureMocap:
     """
 
     def __init__(self, spec: str):
-        self.uri = spec
+        super().__init__(spec)
         self.kind, self.config = parse_mocap_spec(spec)
         self._process: multiprocessing.process.BaseProcess | None = None
         self._conn: Connection | None = None
         self._pending: MocapFrame | None = None
         self._lost: str | None = None
-        self.frames = 0
-        self.empty_frames = 0
 
     @property
     def what(self) -> str:
         return f"motion capture ({self.kind})"
+
+    @property
+    def is_open(self) -> bool:
+        return self._conn is not None
 
     @property
     def pid(self) -> int | None:
@@ -161,7 +163,7 @@ class MotionCaptureMocap:
                     raise LinkTimeout(self.what, self.uri, timeout_s, message[1])
                 elif message[0] == "frame":
                     frame = self._frame(message)
-                    if frame is not None:
+                    if self._counted(frame):
                         self._pending = frame
                         return
         except BaseException:
@@ -169,31 +171,16 @@ class MotionCaptureMocap:
             raise
 
     def read(self, timeout_s: float = 1.0) -> MocapFrame:
-        """The next frame with at least one body.
+        """The next frame with at least one body (the one `open` waited for comes first).
 
         Raises:
             LinkTimeout: none within `timeout_s` (frames without bodies do not count).
             LinkLost: the child process stopped (the library raised; the reason is in the message).
         """
-        if self._conn is None:
-            raise RuntimeError(f"{self.uri} is not open")
         if self._pending is not None:
             frame, self._pending = self._pending, None
             return frame
-        deadline = time.monotonic() + timeout_s
-        empty_before = self.empty_frames
-        while True:
-            message = self._receive(deadline)
-            if message is None:
-                hint = "frames arrive but contain no rigid bodies" if self.empty_frames > empty_before else "no frame"
-                raise LinkTimeout(self.what, self.uri, timeout_s, hint)
-            if message[0] == "frame":
-                frame = self._frame(message)
-                if frame is not None:
-                    return frame
-            elif message[0] == "error":
-                self._lost = message[1]
-                raise LinkLost(self.what, self.uri, message[1])
+        return super().read(timeout_s)
 
     def close(self) -> None:
         """Stop and reap the child process (idempotent)."""
@@ -212,13 +199,6 @@ class MotionCaptureMocap:
                 process.join(1.0)
             process.close()
 
-    def __enter__(self) -> Self:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def _receive(self, deadline: float) -> tuple | None:
         """The child's next message, None at the deadline.
 
@@ -235,15 +215,24 @@ class MotionCaptureMocap:
             reason = self._lost or f"the motioncapture process exited (code {self._process.exitcode})"
             raise LinkLost(self.what, self.uri, reason) from None
 
-    def _frame(self, message: tuple) -> MocapFrame | None:
+    def _next_frame(self, deadline: float) -> MocapFrame | None:
+        """The child's next frame; its error ends the link (`LinkLost`)."""
+        while True:
+            message = self._receive(deadline)
+            if message is None:
+                return None
+            if message[0] == "frame":
+                return self._frame(message)
+            if message[0] == "error":
+                self._lost = message[1]
+                raise LinkLost(self.what, self.uri, message[1])
+
+    @staticmethod
+    def _frame(message: tuple) -> MocapFrame:
         _, time_ns, raw = message
         bodies = {}
         for name, x, y, z, qx, qy, qz, qw in raw:
             if not all(math.isfinite(v) for v in (x, y, z, qx, qy, qz, qw)):
                 continue  # an untracked body, as some backends report it: a gap, not a pose
             bodies[name] = RigidBodyPose(name, np.array([x, y, z]), np.array([qx, qy, qz, qw]))
-        if not bodies:
-            self.empty_frames += 1
-            return None
-        self.frames += 1
         return MocapFrame(bodies, time_ns, time_ns)

@@ -18,12 +18,12 @@ import math
 import socket
 import time
 from collections.abc import Mapping, Sequence
-from typing import Self
 from urllib.parse import urlsplit
 
 import numpy as np
 
 from cfkit.errors import ConfigError, LinkLost, LinkTimeout
+from cfkit.io.mocap_client import MocapClient
 from cfkit.io.ports import MocapFrame, RigidBodyPose
 
 PROTOCOL_VERSION = 1
@@ -88,7 +88,7 @@ def parse_sim_uri(uri: str) -> tuple[str, int]:
     return parts.hostname, port
 
 
-class SimMocap:
+class SimMocap(MocapClient):
     """Client of the simulated motion capture's stream (`cfkit sim serve`).
 
     Args:
@@ -98,18 +98,22 @@ class SimMocap:
         ConfigError: a malformed URI.
     """
 
+    what = _WHAT
+
     def __init__(self, uri: str):
-        self.uri = uri
+        super().__init__(uri)
         self.host, self.port = parse_sim_uri(uri)
         self.rate_hz: float | None = None
         # What the server says about the simulated world (`environment`, `flight_min`, `flight_max`), from its hello.
         self.info: dict[str, object] = {}
-        self.frames = 0
         self.missing_frames = 0  # seq gaps: frames the simulated system lost
-        self.empty_frames = 0
         self._sock: socket.socket | None = None
         self._buf = bytearray()
         self._last_seq: int | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
 
     def open(self, timeout_s: float = 5.0) -> None:
         """Connect and read the server's hello.
@@ -152,32 +156,22 @@ class SimMocap:
             self.close()
             raise
 
-    def read(self, timeout_s: float = 1.0) -> MocapFrame:
-        """The next frame with at least one body.
+    def _next_frame(self, deadline: float) -> MocapFrame | None:
+        """The next frame line decoded (seq gaps counted); raises `LinkLost` on a line of another protocol."""
+        line = self._line(deadline)
+        if line is None:
+            return None
+        try:
+            seq, frame = decode_frame(line, time.time_ns())
+        except MocapStreamError as exc:
+            raise LinkLost(_WHAT, self.uri, str(exc)) from None
+        if self._last_seq is not None and seq > self._last_seq + 1:
+            self.missing_frames += seq - self._last_seq - 1
+        self._last_seq = seq
+        return frame
 
-        Raises:
-            LinkTimeout: none within `timeout_s` (frames without bodies do not count).
-            LinkLost: the server closed the stream or sent something that is not this protocol.
-        """
-        if self._sock is None:
-            raise RuntimeError(f"{self.uri} is not open")
-        deadline = time.monotonic() + timeout_s
-        while True:
-            line = self._line(deadline)
-            if line is None:
-                raise LinkTimeout(_WHAT, self.uri, timeout_s, "no frame with a rigid body")
-            try:
-                seq, frame = decode_frame(line, time.time_ns())
-            except MocapStreamError as exc:
-                raise LinkLost(_WHAT, self.uri, str(exc)) from None
-            if self._last_seq is not None and seq > self._last_seq + 1:
-                self.missing_frames += seq - self._last_seq - 1
-            self._last_seq = seq
-            if not frame.bodies:
-                self.empty_frames += 1
-                continue
-            self.frames += 1
-            return frame
+    def _timeout_hint(self, empty_frames_arrived: bool) -> str:
+        return "no frame with a rigid body"
 
     def close(self) -> None:
         """Close the connection (idempotent)."""
@@ -185,13 +179,6 @@ class SimMocap:
             self._sock.close()
             self._sock = None
         self._buf.clear()
-
-    def __enter__(self) -> Self:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _line(self, deadline: float) -> bytes | None:
         """The next line, None at the deadline.

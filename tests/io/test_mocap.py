@@ -106,7 +106,8 @@ def test_untracked_bodies_are_dropped_not_passed_on():
     nan = float("nan")
     frame = mocap._frame(("frame", 5, [("a", nan, nan, nan, 0, 0, 0, 1), ("b", 1, 2, 3, 0, 0, 0, 1)]))
     assert set(frame.bodies) == {"b"} and frame.capture_time_ns == 5
-    assert mocap._frame(("frame", 6, [("a", nan, 0, 0, 0, 0, 0, 1)])) is None and mocap.empty_frames == 1
+    empty = mocap._frame(("frame", 6, [("a", nan, 0, 0, 0, 0, 0, 1)]))
+    assert empty.bodies == {} and not mocap._counted(empty) and mocap.empty_frames == 1
 
 
 def test_spec_parsing():
