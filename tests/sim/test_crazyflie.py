@@ -428,6 +428,8 @@ def test_random_bytes_never_crash_the_firmware(packets):
 def test_truncated_commands_are_counted_not_raised(port):
     b = Bench()
     before = b.cf.malformed
-    for cmd in range(16):
-        b.cf.receive(build(port, 1 if port in (5, 9) else 0, bytes([cmd])))
-    assert b.cf.malformed >= before
+    replies = {cmd: b.cf.receive(build(port, 1 if port in (5, 9) else 0, bytes([cmd]))) for cmd in range(16)}
+    if port == 5:  # log control answers a command without its block id with ENOENT, as log.c does
+        assert all(parse(r[0]).payload[2] == errno.ENOENT for cmd, r in replies.items() if cmd != 5)
+    else:
+        assert b.cf.malformed > before

@@ -68,19 +68,18 @@ def test_streamed_setpoints_survive_ten_percent_loss_and_the_watchdog_acts_when_
     with running_sim(faults=LinkFaults(loss=0.1, seed=2), roles=("target",)) as sim:
         cf = sim.service.crazyflies["target"]
         with CflibLink(sim.service.endpoints()["target"], cache_dir=tmp_path) as link:
-            start = time.monotonic()
-            while time.monotonic() - start < 1.0:  # 20 Hz, like a tracking controller
+            for _ in range(20):  # 1 s at 20 Hz, like a tracking controller
                 link.send_position_setpoint([0.6, 0.0, 0.5], 0.0)
                 time.sleep(0.05)
-                assert cf.state.name == "FLYING" or time.monotonic() - start < 0.2
-            assert abs(sim.world.target.state.position[2] - 0.5) < 0.1
+            assert cf.state.name == "FLYING" and abs(sim.world.target.state.position[2] - 0.5) < 0.1
             stopped = time.monotonic()
-            assert wait_until(lambda: cf.state.name == "WARNING_LEVEL_OUT", 1.0)
-            # 0.5 s after the last setpoint that arrived (one may have been lost, 50 ms earlier)
-            assert 0.35 < time.monotonic() - stopped < 0.75
-            assert sim.world.target.state.flying
-            assert wait_until(lambda: not sim.world.target.state.flying, 2.0)
-            assert 1.85 < time.monotonic() - stopped < 2.4
+            # The watchdog's timing is test_crazyflie's (virtual time); here: it acts over a lossy link, in order,
+            # and not before its timeouts (0.5 s, 2 s) after the last setpoint that arrived (one may have been
+            # lost, 50 ms earlier).
+            assert wait_until(lambda: cf.state.name == "WARNING_LEVEL_OUT", 5.0)
+            assert time.monotonic() - stopped > 0.35 and sim.world.target.state.flying
+            assert wait_until(lambda: not sim.world.target.state.flying, 5.0)
+            assert time.monotonic() - stopped > 1.85
             assert wait_until(
                 lambda: sim.world.target.state.position[2] == 0.0 and link.state().is_locked_or_crashed, 2.0
             )

@@ -10,7 +10,7 @@ from cfkit.errors import ConfigError, LinkLost, LinkTimeout
 from cfkit.geometry.transforms import Transform, quat_from_euler, quat_to_matrix
 from cfkit.io.mocap_stream import SimMocap, decode_frame, encode_frame, encode_hello
 from cfkit.io.ports import Mocap
-from cfkit.sim.mocap_server import MocapDropouts, MocapServer
+from cfkit.sim.mocap_server import DropoutSchedule, MocapDropouts, MocapServer
 
 
 class CountingPoses:
@@ -29,11 +29,8 @@ class CountingPoses:
         return {"target": Transform(quat_to_matrix(q), [k, 0.5, 1.0]), "observer": ([-k, 0.0, 1.0], [0, 0, 0, 1])}
 
 
-def collect(mocap, seconds):
-    frames, end = [], time.monotonic() + seconds
-    while time.monotonic() < end:
-        frames.append(mocap.read(1.0))
-    return frames
+def read_frames(mocap, count):
+    return [mocap.read(1.0) for _ in range(count)]
 
 
 def frame_index(frame):
@@ -41,12 +38,20 @@ def frame_index(frame):
     return abs(round(body.position[0]))
 
 
+def schedule_run(dropouts, seconds, rate_hz=200.0):
+    """What a `DropoutSchedule` tracks frame by frame over `seconds` of virtual time: a list of name lists (None:
+    the frame is lost)."""
+    schedule = DropoutSchedule(dropouts, 0.0)
+    names = {"target": None, "observer": None}
+    return [schedule.tracked(k / rate_hz, names) for k in range(round(seconds * rate_hz))]
+
+
 def test_streams_both_drones_at_the_configured_rate():
     source = CountingPoses()
     with MocapServer(source, rate_hz=200) as server, SimMocap(server.uri) as mocap:
         assert isinstance(mocap, Mocap) and mocap.rate_hz == 200
-        frames = collect(mocap, 0.5)
-    assert len(frames) >= 80 and mocap.missing_frames == 0
+        frames = read_frames(mocap, 40)
+    assert mocap.missing_frames == 0
     for f in frames:
         k = frame_index(f)
         assert set(f.bodies) == {"target", "observer"}
@@ -61,39 +66,44 @@ def test_streams_both_drones_at_the_configured_rate():
     assert ks == list(range(ks[0], ks[0] + len(ks)))
 
 
-def test_body_dropouts_are_gaps_never_invented_poses():
-    source = CountingPoses()
-    dropouts = MocapDropouts(every_s=0.15, duration_s=0.06, seed=1)
-    with MocapServer(source, rate_hz=200, dropouts=dropouts) as server, SimMocap(server.uri) as mocap:
-        frames = collect(mocap, 0.7)
+def test_a_body_dropout_hides_the_same_body_for_its_duration():
+    tracked = schedule_run(MocapDropouts(every_s=0.15, duration_s=0.06, seed=1), 0.7)
+    partial = [k for k, names in enumerate(tracked) if names is not None and len(names) == 1]
+    assert all(names is not None for names in tracked)  # a body dropout loses no whole frame
+    # Four dropouts (at 0.15, 0.30, 0.45, 0.60 s) of 12 frames each (0.06 s at 200 Hz), one body missing in each.
+    runs = [list(g) for _, g in itertools.groupby(partial, key=lambda k: k // 30)]
+    assert [(run[0], len(run)) for run in runs] == [(30, 12), (60, 12), (90, 12), (120, 12)]
+    for run in runs:
+        assert len({tuple(tracked[k]) for k in run}) == 1
+
+
+def test_body_dropouts_reach_the_client_as_gaps_never_invented_poses():
+    dropouts = MocapDropouts(every_s=0.05, duration_s=0.02, seed=1)
+    with MocapServer(CountingPoses(), rate_hz=200, dropouts=dropouts) as server, SimMocap(server.uri) as mocap:
+        frames = read_frames(mocap, 60)
         history = {seq: names for seq, _, names in server.history}
-    partial = [f for f in frames if len(f.bodies) == 1]
-    assert len(partial) >= 10  # ~4 dropouts of ~12 frames each
+    assert sum(len(f.bodies) == 1 for f in frames) >= 6  # ~4 frames of each dropout, every 10 frames
     for f in frames:
         k = frame_index(f)
         assert set(f.bodies) == history[k]  # exactly what was tracked in that frame
         for name, body in f.bodies.items():
             assert body.position[0] == (k if name == "target" else -k)  # that frame's pose, not a held one
-    # Within one dropout the same body stays missing.
-    missing = [next(iter({"target", "observer"} - set(f.bodies))) for f in partial]
-    assert len(set(missing[:5])) == 1
 
 
-def test_whole_frame_dropouts_leave_time_gaps():
-    dropouts = MocapDropouts(every_s=0.2, duration_s=0.05, whole_frames=True)
-    with MocapServer(CountingPoses(), rate_hz=200, dropouts=dropouts) as server, SimMocap(server.uri) as mocap:
-        frames = collect(mocap, 0.7)
-        lost = sum(names is None for _, _, names in server.history)
-    assert all(len(f.bodies) == 2 for f in frames)
-    gaps = np.diff([f.capture_time_ns for f in frames]) / 1e9
-    assert (gaps > 0.04).sum() >= 2
-    assert mocap.missing_frames >= 10 and lost >= mocap.missing_frames
+def test_whole_frame_dropouts_lose_every_frame_of_the_dropout():
+    tracked = schedule_run(MocapDropouts(every_s=0.2, duration_s=0.05, whole_frames=True), 0.7)
+    lost = [k for k, names in enumerate(tracked) if names is None]
+    runs = [list(g) for _, g in itertools.groupby(lost, key=lambda k: k // 40)]
+    # Three dropouts (0.2, 0.4, 0.6 s; the last a frame late from float sums) of 10 frames each (0.05 s).
+    assert [len(run) for run in runs] == [10, 10, 10] and [run[0] for run in runs] in ([40, 80, 120], [40, 80, 121])
+    assert all(names == ["target", "observer"] for names in tracked if names is not None)
 
 
 def test_random_frame_loss_is_counted():
     dropouts = MocapDropouts(frame_loss=0.2, seed=3)
+    assert 0.1 < sum(names is None for names in schedule_run(dropouts, 2.0)) / 400 < 0.3
     with MocapServer(CountingPoses(), rate_hz=200, dropouts=dropouts) as server, SimMocap(server.uri) as mocap:
-        frames = collect(mocap, 0.4)
+        frames = read_frames(mocap, 30)
     ks = [frame_index(f) for f in frames]
     assert mocap.missing_frames == sum(b - a - 1 for a, b in itertools.pairwise(ks)) > 0
 

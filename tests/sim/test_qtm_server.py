@@ -64,9 +64,9 @@ def test_stock_motioncapture_qualisys_backend_reads_the_simulator():
 
 
 def test_a_dropped_body_is_absent_through_the_stock_library():
-    dropouts = MocapDropouts(every_s=0.1, duration_s=0.05, seed=2)
+    dropouts = MocapDropouts(every_s=0.05, duration_s=0.025, seed=2)
     with QtmServer(MovingPoses(), rate_hz=200, dropouts=dropouts) as server, MotionCaptureMocap(server.uri) as mocap:
-        frames = [mocap.read(2.0) for _ in range(120)]
+        frames = [mocap.read(2.0) for _ in range(60)]
     partial = [f for f in frames if len(f.bodies) == 1]
     assert len(partial) >= 10 and all(len(f.bodies) in (1, 2) for f in frames)
 
@@ -124,7 +124,7 @@ def test_protocol_bytes_and_tcp_streaming():
 
 
 def test_untracked_bodies_are_nan_and_lost_frames_are_not_sent():
-    dropouts = MocapDropouts(every_s=0.1, duration_s=0.04, whole_frames=False, seed=0)
+    dropouts = MocapDropouts(every_s=0.05, duration_s=0.02, whole_frames=False, seed=0)
     with QtmServer(lambda: {"a": ([0, 0, 1], [0, 0, 0, 1]), "b": ([1, 0, 1], [0, 0, 0, 1])}, rate_hz=200,
                    dropouts=dropouts) as server:
         client = RawClient(server.address)
@@ -132,17 +132,17 @@ def test_untracked_bodies_are_nan_and_lost_frames_are_not_sent():
         client.command("Version 1.19")
         client.command("GetParameters 6D")
         client.sock.sendall(packet(1, b"StreamFrames AllFrames 6DEuler\0"))
-        frames = [parse_6d_euler(client.receive()[1]) for _ in range(60)]
+        frames = [parse_6d_euler(client.receive()[1]) for _ in range(30)]
         client.sock.close()
     nan_rows = [row for _, _, bodies in frames for row in bodies if math.isnan(row[0])]
     assert nan_rows and all(all(math.isnan(v) for v in row) for row in nan_rows)
     with QtmServer(lambda: {"a": ([0, 0, 1], [0, 0, 0, 1])}, rate_hz=200,
-                   dropouts=MocapDropouts(every_s=0.1, duration_s=0.04, whole_frames=True)) as server:
+                   dropouts=MocapDropouts(every_s=0.05, duration_s=0.02, whole_frames=True)) as server:
         client = RawClient(server.address)
         client.receive()
         client.sock.sendall(packet(1, b"StreamFrames AllFrames 6DEuler\0"))
         start = time.monotonic()
-        numbers = [parse_6d_euler(client.receive()[1])[1] for _ in range(60)]
+        numbers = [parse_6d_euler(client.receive()[1])[1] for _ in range(30)]
         client.sock.close()
     assert time.monotonic() - start < 2
     assert any(b - a > 3 for a, b in itertools.pairwise(numbers))  # frame numbers jump

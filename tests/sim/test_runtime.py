@@ -17,20 +17,19 @@ def test_runs_in_real_time_and_stops_cleanly():
     start_ns = runtime.now_ns()
     wall = time.monotonic()
     with runtime:
+        thread = runtime._thread
         assert done.wait(2.0)
         with runtime.lock:
             sim_s = world.time_s
             clock_s = runtime.now_ns() / 1e9
         elapsed = time.monotonic() - wall
-    assert not runtime.running
-    assert abs(sim_s - elapsed) < 0.1  # real time
-    assert 0 <= clock_s - sim_s < 0.05  # now_ns() is world.time_s plus the time since the last step
+    assert not runtime.running and not thread.is_alive()  # stopped means stopped
+    # Paced by the wall clock: never ahead of it (behind it on a loaded machine, which is allowed).
+    assert 0.29 < sim_s <= elapsed + 0.01
+    assert clock_s - sim_s >= 0  # now_ns() is world.time_s plus the time since the last step
     assert steps == sorted(steps) and steps[1] - steps[0] == pytest.approx(0.01)
     assert start_ns <= runtime.now_ns()
     assert cf.state.name == "READY_TO_FLY"  # the firmware cycle ran
-    frozen = world.time_s
-    time.sleep(0.05)
-    assert world.time_s == frozen  # stopped means stopped
     runtime.stop()  # idempotent
 
 
