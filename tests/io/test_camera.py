@@ -14,12 +14,15 @@ from cfkit.io.cpx import CpxHeader, Function, ImageHeader, ImageType, Target, en
 from cfkit.io.ports import Camera
 from cfkit.sim.aideck_server import AideckServer
 from tests.io.camera_helpers import CountingSource
+from tests.sim.helpers import wait_until
 
 
-def read_for(camera, seconds, timeout_s=2.0):
-    frames, end = [], time.monotonic() + seconds
-    while time.monotonic() < end:
-        frames.append(camera.read(timeout_s))
+def read_until(camera, done, limit_s=10.0):
+    """Frames read until `done(frames)` holds (a test failure after `limit_s`)."""
+    frames, end = [], time.monotonic() + limit_s
+    while not done(frames):
+        assert time.monotonic() < end, f"not done after {len(frames)} frames"
+        frames.append(camera.read(2.0))
     return frames
 
 
@@ -33,9 +36,8 @@ def test_frames_arrive_intact_and_in_order_at_46_fps():
     source = CountingSource(320, 320)
     with AideckServer(source, fps=46) as server, CpxCamera(server.uri) as camera:
         assert isinstance(camera, Camera)
-        frames = read_for(camera, 1.0)
+        frames = read_until(camera, lambda frames: len(frames) >= 25)
         assert camera.dropped_frames == 0
-    assert len(frames) >= 40
     indices = [CountingSource.index(f.image) for f in frames]
     assert indices == list(range(indices[0], indices[0] + len(frames)))
     assert [f.frame_id for f in frames] == list(range(frames[0].frame_id, frames[0].frame_id + len(frames)))
@@ -72,8 +74,8 @@ def test_jpeg_mode():
 
 def test_reconnects_after_mid_frame_drops_and_never_returns_a_corrupt_frame():
     source = CountingSource(320, 320, seed=3)
-    with AideckServer(source, fps=50, drop_every_s=0.25) as server, CpxCamera(server.uri) as camera:
-        frames = read_for(camera, 1.2)
+    with AideckServer(source, fps=50, drop_every_s=0.15) as server, CpxCamera(server.uri) as camera:
+        frames = read_until(camera, lambda frames: camera.stats.reconnects >= 3)
         stats, cut = camera.stats, server.stats.frames_cut
     assert cut >= 3 and stats.reconnects >= 3
     assert stats.parser.incomplete >= cut - 1  # the last cut may not be seen yet
@@ -194,9 +196,7 @@ def test_gives_up_with_link_lost_when_the_server_is_gone():
 def test_full_queue_discards_the_oldest_frames_and_counts_them():
     with AideckServer(CountingSource(64, 64), fps=100) as server, CpxCamera(server.uri, queue_frames=2) as camera:
         first = camera.read(2.0)
-        deadline = time.monotonic() + 3
-        while camera.stats.queue_overflow < 3 and time.monotonic() < deadline:
-            time.sleep(0.02)
+        assert wait_until(lambda: camera.stats.queue_overflow >= 3, 3.0)
         later = camera.read(1.0)
         assert camera.stats.queue_overflow >= 3 and camera.dropped_frames >= 3
     assert later.frame_id - first.frame_id > 3

@@ -75,15 +75,15 @@ def test_blocking_backends_time_out_without_freezing_the_parent_and_leave_no_pro
     mocap = MotionCaptureMocap(f"{kind}://127.0.0.1")
     start = time.monotonic()
     try:
-        with pytest.raises(LinkTimeout, match=rf"{kind}://127.0.0.1 did not answer within 1 s \(no server"):
-            mocap.open(timeout_s=1.0)
+        with pytest.raises(LinkTimeout, match=rf"{kind}://127.0.0.1 did not answer within 0.6 s \(no server"):
+            mocap.open(timeout_s=0.6)
         elapsed = time.monotonic() - start
     finally:
         stop.set()
         ticker.join()
-    assert elapsed < 2.0
+    assert elapsed < 1.6
     # The library blocked its own interpreter, not ours: the parent's thread kept running throughout.
-    assert len(ticks) > 50
+    assert len(ticks) > 30
     assert mocap.pid is None and set(child_pids()) <= before
 
 
