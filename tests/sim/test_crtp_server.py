@@ -111,7 +111,7 @@ def _read_lines(stream, lines: queue.Queue):
         lines.put(line.strip())
 
 
-def test_stock_cflib_against_a_server_in_a_subprocess(tmp_path):
+def test_the_server_in_a_subprocess_answers_and_stops_on_ctrl_c():
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "cfkit.sim.crtp_server", "--base-port", "0", "--seconds", "60"],
@@ -131,8 +131,14 @@ def test_stock_cflib_against_a_server_in_a_subprocess(tmp_path):
             role, _, uri = line.partition(" ")
             endpoints[role] = uri
         assert set(endpoints) == {"observer", "target"} and endpoints["target"].startswith("udp://127.0.0.1:")
-        figures = run_with_deadline(lambda: stock_cflib_flight(endpoints["target"], str(tmp_path)), 20)
-        assert abs(figures["hover_z"] - 0.5) < 0.03
+        # Both drones answer CRTP (stock cflib flying over UDP is the in-thread server's test above).
+        for uri in endpoints.values():
+            host, port = uri.removeprefix("udp://").rsplit(":", 1)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.settimeout(5.0)
+                s.connect((host, int(port)))
+                s.send(b"\xfd\x00")  # link source
+                assert s.recv(64).startswith(b"\xf1Bitcraze Crazyflie")
         proc.send_signal(signal.SIGINT)  # Ctrl-C
         assert proc.wait(10) == 0
         rest = []

@@ -19,7 +19,7 @@ from cfkit.io.camera import CpxCamera
 from cfkit.io.mocap_stream import SimMocap
 from cfkit.io.recording_reader import open_recording
 from cfkit.sim.serve import ServeConfig, serve
-from tests.sim.helpers import CFKIT, run_with_deadline, stock_cflib_flight, wait_until
+from tests.sim.helpers import CFKIT, init_cflib, run_with_deadline, stock_cflib_flight, wait_until
 
 
 @contextmanager
@@ -95,15 +95,15 @@ def test_cfkit_record_against_the_command_at_ten_percent_loss_and_camera_drops_c
 
 
 def test_the_in_process_driver_reaches_the_same_drones(tmp_path):
+    # Stock cflib flying through simlink:// is test_cflib_driver's; the target's LEDs over it, the test below.
     with serve(ServeConfig(base_port=0, camera_port=0, mocap_port=0, env="office", namespace="serve-test")) as sim:
         assert sim.simlink == {"observer": "simlink://serve-test-observer", "target": "simlink://serve-test-target"}
-        figures = run_with_deadline(lambda: stock_cflib_flight(sim.simlink["target"], str(tmp_path), sim.world), 30)
-        assert abs(figures["hover_z"] - 0.5) < 0.03
         observer = sim.firmware["observer"]
         # The observer's camera exposure is a parameter: written over CRTP, it changes the rendered frames.
         from cflib.crazyflie import Crazyflie
         from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
+        init_cflib()
         with SyncCrazyflie(sim.simlink["observer"], cf=Crazyflie(rw_cache=str(tmp_path))) as scf:
             scf.wait_for_params()
             scf.cf.param.set_value("camera.exposure", 0)
