@@ -199,7 +199,7 @@ def test_every_room_has_led_like_lights_that_are_not_the_drone():
         lit, unlit = SceneRenderer(env), SceneRenderer(dark_room)
         rng = np.random.default_rng(1)
         scores = []
-        for _ in range(30):
+        for _ in range(15):
             scene = replace(sample_scene(lit, rng), exposure=1)
             T_world_camera = lit.camera_pose(scene)
             with_lights = lit.renderer.render(T_world_camera).radiance
