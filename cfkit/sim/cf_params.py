@@ -82,7 +82,10 @@ class ParamStore:
     def _misc(self, data: bytes) -> bytes | None:
         cmd = data[0]
         if cmd == MISC_SETBYNAME:
-            group, name, rest = data[1:].split(b"\0", 2)
+            parts = data[1:].split(b"\0", 2)
+            if len(parts) < 3:
+                raise IndexError("set-by-name without a NUL-terminated group and name")
+            group, name, rest = parts
             err = self._set_by_name(group.decode("ascii", "replace"), name.decode("ascii", "replace"), rest)
             return bytes([cmd]) + group + b"\0" + name + b"\0" + bytes([err])
         ident = struct.unpack_from("<H", data, 1)[0]

@@ -395,6 +395,7 @@ COMMANDS = st.one_of(
     st.tuples(st.integers(0, 40), st.binary(min_size=1, max_size=8)).map(
         lambda t: build(2, 2, struct.pack("<H", t[0]) + t[1])
     ),
+    st.binary(max_size=29).map(lambda data: build(2, 3, bytes([0]) + data)),  # set-by-name, NULs or not
     st.sampled_from(
         [
             build(8, 0, struct.pack("<BBff?f", 7, 0, 0.5, 0.0, True, 0.5)),
