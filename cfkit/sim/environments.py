@@ -6,6 +6,8 @@ Rooms are full of what fools a naive drone detector: lamps and screens brighter 
 rings of motion-capture cameras, nets and shelves of fine high-contrast clutter, small dark objects, and
 point lights the size and brightness of a lit Crazyflie LED (status lights, glints, strobes) on the walls, the
 ceiling and the objects, drawn with the LEDs' own glow so that a bright dot does not mean "drone".
+
+Over 400 lines: the three rooms' recipes (a page each) sit beside the types and props they are drawn with.
 """
 
 from __future__ import annotations

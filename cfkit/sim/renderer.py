@@ -6,6 +6,8 @@ applies the lens distortion, so a 3D point lands exactly where `CameraCalibratio
 Light effects of the lens and sensor (LED glow and bloom, motion blur, defocus) are added on top and the
 `Sensor` turns radiance into an 8-bit frame. A lit LED also lights its own drone's parts, and the rooms' point
 lights (status lights, glints, strobes) are drawn with the same glow, so a bright dot does not mean "drone".
+
+Over 400 lines: one `Renderer` whose passes share its canvas, caches and lock; apart, they would pass that around.
 """
 
 from __future__ import annotations
