@@ -292,6 +292,7 @@ class SimCrazyflie:
 
     @property
     def armed(self) -> bool:
+        """The supervisor armed the motors."""
         return self.supervisor.armed
 
     @property
