@@ -10,6 +10,7 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
+from cfkit.deploy.onboard_cores import load_cores
 from cfkit.record.config import RecordConfig
 from cfkit.sim.serve import ServeConfig, SimEndpoints, serve
 from tests.sim.helpers import CFKIT, wait_until
@@ -22,7 +23,7 @@ def simulator(**options):
     """`cfkit sim serve` in this process: the small office room, 15 fps, every port free."""
     settings = {"base_port": 0, "camera_port": 0, "mocap_port": 0, "env": "office", "fps": 15.0,
                 "namespace": f"rec{next(_names)}", **options}
-    with serve(ServeConfig(**settings)) as sim:
+    with serve(ServeConfig(**settings), onboard=load_cores) as sim:
         yield sim
 
 
@@ -59,7 +60,7 @@ def landed(sim: SimEndpoints, role: str) -> bool:
     """Down, and brought down by a landing: not dropped (motors cut in the air), not locked by a watchdog."""
     with sim.runtime.lock:
         firmware = sim.firmware[role]
-        return down(sim, role) and firmware._falling_vz is None and firmware.state.name not in ("LOCKED",
+        return down(sim, role) and not firmware.motors.falling and firmware.state.name not in ("LOCKED",
                                                                                                "EXCEPT_FREE_FALL")
 
 

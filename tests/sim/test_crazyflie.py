@@ -9,18 +9,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cfkit.leds import ALL_ON
-from cfkit.sim.crazyflie import (
+from cfkit.sim.cf_platform import PROTOCOL_VERSION
+from cfkit.sim.cf_supervisor import (
     BIT_ARMED,
     BIT_CAN_FLY,
     BIT_FLYING,
     BIT_HL_DISABLED,
     BIT_HL_FLYING,
     BIT_LOCKED,
-    PROTOCOL_VERSION,
-    SimCrazyflie,
-    SimCrazyflieConfig,
     SupervisorState,
 )
+from cfkit.sim.crazyflie import SimCrazyflie, SimCrazyflieConfig
 from cfkit.sim.crtp import build, parse
 from cfkit.sim.dynamics import DynamicsParams
 from cfkit.sim.world import SimWorld
@@ -396,6 +395,7 @@ COMMANDS = st.one_of(
     st.tuples(st.integers(0, 40), st.binary(min_size=1, max_size=8)).map(
         lambda t: build(2, 2, struct.pack("<H", t[0]) + t[1])
     ),
+    st.binary(max_size=29).map(lambda data: build(2, 3, bytes([0]) + data)),  # set-by-name, NULs or not
     st.sampled_from(
         [
             build(8, 0, struct.pack("<BBff?f", 7, 0, 0.5, 0.0, True, 0.5)),
@@ -429,6 +429,8 @@ def test_random_bytes_never_crash_the_firmware(packets):
 def test_truncated_commands_are_counted_not_raised(port):
     b = Bench()
     before = b.cf.malformed
-    for cmd in range(16):
-        b.cf.receive(build(port, 1 if port in (5, 9) else 0, bytes([cmd])))
-    assert b.cf.malformed >= before
+    replies = {cmd: b.cf.receive(build(port, 1 if port in (5, 9) else 0, bytes([cmd]))) for cmd in range(16)}
+    if port == 5:  # log control answers a command without its block id with ENOENT, as log.c does
+        assert all(parse(r[0]).payload[2] == errno.ENOENT for cmd, r in replies.items() if cmd != 5)
+    else:
+        assert b.cf.malformed > before
