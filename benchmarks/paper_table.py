@@ -42,6 +42,7 @@ import torch
 from cfkit.dataset.build import build_dataset
 from cfkit.dataset.recipe import load_recipe
 from cfkit.errors import CfkitError, ConfigError, Interrupted
+from cfkit.learn.config import TRAINING_MODES, TrainConfig
 from cfkit.learn.evaluate import evaluate
 from cfkit.learn.metrics import (
     confidence_interval_95,
@@ -49,8 +50,8 @@ from cfkit.learn.metrics import (
     paired_comparison,
     relative_improvement,
 )
-from cfkit.learn.run import CONFIG_FILE
-from cfkit.learn.train import TRAINING_MODES, TrainConfig, run_stalled, train
+from cfkit.learn.run import is_run, is_trained, read_eval
+from cfkit.learn.train import run_stalled, train
 from cfkit.sim.generate import GenerateConfig, generate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -142,13 +143,13 @@ def run_task(task: Task) -> dict:
     """Train (or continue, or reuse) and evaluate one run; returns its eval.json with `stalled` added."""
     row = task.row
     out = task.runs / f"{row.slug}-s{task.replica}"
-    if not ((out / "model.pt").is_file() or (out / "dummy.json").is_file()):
+    if not is_trained(out):
         config = TrainConfig(dataset=str(task.dataset), out=str(out), strategy=row.strategy, lam=row.lam,
                              labeled_fraction=row.labeled_fraction, subset_seed=task.subset_seed, mode=task.mode,
                              epochs=row.epochs, seed=task.replica, compile=task.compile_step)
         # A run stopped part way (Ctrl-C) continues from its last finished epoch, as `cfkit train --resume` would;
         # a directory made but not begun holds nothing to keep.
-        resume = (out / CONFIG_FILE).is_file()
+        resume = is_run(out)
         if resume:
             print(f"  continuing {row.name} replica {task.replica} from its checkpoint in {out}", flush=True)
         elif out.exists():
@@ -159,7 +160,7 @@ def run_task(task: Task) -> dict:
         except ConfigError as exc:  # begun with other settings, e.g. by an older version of the profile
             raise ConfigError(f"{exc}, or delete {out} to train it afresh") from exc
         print(f"  trained {row.name} replica {task.replica} in {time.perf_counter() - started:.0f} s", flush=True)
-    result = json.loads((out / "eval.json").read_text()) if (out / "eval.json").is_file() else {}
+    result = read_eval(out) or {}
     if "gross_error_rate" not in result:  # not evaluated yet, or by a version without every figure
         result = evaluate(out, task.dataset)
     result["stalled"] = run_stalled(out)

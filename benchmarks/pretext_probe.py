@@ -28,17 +28,13 @@ import torch
 from cfkit.dataset.format import open_dataset
 from cfkit.errors import CfkitError
 from cfkit.learn.augment import BatchAugmenter
+from cfkit.learn.config import TrainConfig, learning_rate
 from cfkit.learn.evaluate import metrics_of, model_predictions, split_rows
 from cfkit.learn.losses import losses, target_maps
 from cfkit.learn.model import LedPretextFCN
-from cfkit.learn.train import (
-    TrainConfig,
-    TrainingData,
-    learning_rate,
-    position_prior,
-    resolve_precision,
-    training_data,
-)
+from cfkit.learn.runtime import resolve_precision
+from cfkit.learn.train import position_prior
+from cfkit.learn.training_data import TrainingData, training_data
 
 
 def fit(model: LedPretextFCN, data: TrainingData, params: list[torch.nn.Parameter], epochs: int, lam: float,

@@ -80,9 +80,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
 
-    import torch
-
     from cfkit.learn.model import LedPretextFCN
+    from cfkit.learn.run import save_weights, write_config
     from cfkit.sim.generate import GenerateConfig, generate_sequence
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -92,9 +91,8 @@ def main() -> None:
         recording = tmp / "seq-0000.mcap"
         run = tmp / "run"
         run.mkdir()
-        torch.save(LedPretextFCN("reference").state_dict(), run / "model.pt")
-        (run / "config.json").write_text(json.dumps({"variant": "reference", "image_size": [320, 320],
-                                                     "strategy": "LED-P"}))
+        save_weights(run, LedPretextFCN("reference").state_dict())
+        write_config(run, {"variant": "reference", "image_size": [320, 320], "strategy": "LED-P"})
         for label, model in (("without --model", None), ("with --model (reference variant, torch CPU)", run)):
             results = [measure(recording, tmp / "out.rrd", model) for _ in range(args.repeats)]
             rates = [r["frames"] / r["seconds"] for r in results]

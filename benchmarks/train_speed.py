@@ -33,9 +33,11 @@ from torch.utils.data import DataLoader, Dataset
 from cfkit.dataset.build import build_dataset
 from cfkit.dataset.format import open_dataset
 from cfkit.dataset.recipe import SplitConfig
+from cfkit.learn.config import TrainConfig
 from cfkit.learn.model import LedPretextFCN, macs_per_frame
 from cfkit.learn.run import read_metrics
-from cfkit.learn.train import TrainConfig, keep_large_allocations, resolve_precision, train
+from cfkit.learn.runtime import keep_large_allocations, resolve_precision
+from cfkit.learn.train import train
 from cfkit.sim.generate import GenerateConfig, generate
 
 

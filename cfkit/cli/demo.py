@@ -15,7 +15,7 @@ from cfkit.cli.common import prepare_output_dir
 from cfkit.errors import CfkitError, ConfigError, Interrupted
 
 if TYPE_CHECKING:
-    from cfkit.learn.train import TrainConfig  # imports torch: not at CLI start-up
+    from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
 
 
 def register(app: typer.Typer) -> None:
@@ -95,7 +95,7 @@ def learn(out: Path, seed: int) -> Path:
     from cfkit.dataset.build import build_dataset
     from cfkit.dataset.format import open_dataset, summary_lines
     from cfkit.dataset.recipe import SplitConfig
-    from cfkit.learn.train import TrainConfig
+    from cfkit.learn.config import TrainConfig
 
     flight = out / FLIGHT_FILE
     flown = flight.exists()
@@ -185,14 +185,13 @@ def _train_one_thread(config: TrainConfig, send: Connection) -> None:
 
 def summarize(runs: Path) -> None:
     """One line per run: P30 and the median error on the test split, and which runs stalled."""
-    import json
-
+    from cfkit.learn.run import read_eval
     from cfkit.learn.train import run_stalled
 
     typer.echo(f"demo runs on the test split (P30, median error; {DEMO_LABELS} labelled frames but UB, which has them "
                "all):")
     for strategy, labeled, epochs in DEMO_RUNS:
-        figures = json.loads((runs / strategy / "eval.json").read_text())
+        figures = read_eval(runs / strategy)
         every = figures.get("all", figures)
         # Such a run spent part of its epochs on the plateau (its warning says so): not the strategy's reach.
         mark = " (plateau: see its warning above)" if run_stalled(runs / strategy) else ""

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import typer
 
 if TYPE_CHECKING:
-    from cfkit.learn.train import TrainConfig  # imports torch: not at CLI start-up
+    from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
 
 
 def register(app: typer.Typer) -> None:
@@ -53,7 +53,8 @@ def train(
     Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
     model.pt); Ctrl-C leaves a checkpoint that --resume continues."""
     from cfkit.errors import ConfigError
-    from cfkit.learn.train import TrainConfig, describe
+    from cfkit.learn.config import TrainConfig
+    from cfkit.learn.train import describe
 
     if out is None and not dry_run:
         raise ConfigError("--out RUN is required")

@@ -124,22 +124,22 @@ def run(
     position map, the error distribution, and the metrics per epoch."""
     from cfkit.dataset.format import open_dataset
     from cfkit.errors import ConfigError
-    from cfkit.learn.run import load_trained
+    from cfkit.learn.predict import FloatPredictor
+    from cfkit.learn.run import PREDICTIONS_FILE, load_trained
     from cfkit.viz.blueprint import run_blueprint
-    from cfkit.viz.predict import Predictor
     from cfkit.viz.run import default_output, load_predictions, log_run
 
     if count < 1:
         raise ConfigError(f"--count must be at least 1, got {count}")
     trained = load_trained(run_dir)
     data = open_dataset(dataset_dir)
-    Predictor(trained, data.image_size)
+    FloatPredictor(trained, data.image_size)
     load_predictions(run_dir, data)
     if save is None and not serve:
         save = default_output(run_dir)
 
     def describe(stats) -> str:
-        source = "predictions.npz" if stats.from_predictions_file else "the model (no predictions.npz)"
+        source = PREDICTIONS_FILE if stats.from_predictions_file else f"the model (no {PREDICTIONS_FILE})"
         return (f"{stats.run.name}: {stats.shown} worst and best of {stats.test_frames} test frames (median error "
                 f"{stats.median_error_px:.1f} px, from {source}), {stats.epochs} epochs of metrics")
 

@@ -27,12 +27,13 @@ from cfkit.deploy.dataset import SPLIT_LABELED, SPLIT_TEST, SPLIT_UNLABELED, Dat
 from cfkit.deploy.intmodel import IntegerModel, dequantize_logits, run_integer
 from cfkit.deploy.memplan import check_band_rows, memory_plan
 from cfkit.deploy.onnx_export import OPSET, check_onnx, export_onnx
-from cfkit.deploy.quantize import DEFAULT_PERCENTILE, calibrate, fine_tune, images_to_tensor, to_integer
+from cfkit.deploy.quantize import DEFAULT_PERCENTILE, calibrate, fine_tune, to_integer
 from cfkit.errors import ConfigError, InputError
 from cfkit.files import replace_atomic, write_bytes_atomic
 from cfkit.learn.decode import decode_argmax, led_probability
 from cfkit.learn.metrics import localization_metrics, roc_auc
 from cfkit.learn.model import VARIANTS, LedPretextFCN, macs_per_frame, parameter_count
+from cfkit.learn.predict import float_logits
 from cfkit.learn.run import CONFIG_FILE, WEIGHTS_FILE, TrainedModel, load_trained
 
 log = logging.getLogger(__name__)
@@ -175,8 +176,7 @@ def evaluate(model: LedPretextFCN, integer_model: IntegerModel, dataset: Dataset
     float_maps, int_maps = [], []
     for start in range(0, len(indices), batch):
         images = np.asarray(dataset.images[indices[start:start + batch]])
-        with torch.no_grad():
-            float_maps.append(model(images_to_tensor(images)).numpy().astype(np.float64))
+        float_maps.append(float_logits(model, images).astype(np.float64))  # as `cfkit eval` computes them
         int_maps.append(dequantize_logits(run_integer(integer_model, images), integer_model.logit_frac_bits))
     if not float_maps:
         return {"frames": 0}

@@ -191,29 +191,6 @@ def run_integer(model: IntegerModel, images: np.ndarray, batch: int = 8) -> np.n
     return maps[0] if single else maps
 
 
-def camera_input(frame: np.ndarray, in_size: tuple[int, int]) -> np.ndarray:
-    """A camera frame as the network takes it: the frame itself at the network's size, else area-resized.
-
-    An integer shrink factor (a 160 x 160 network on 320 x 320 frames) is a box average, what the HM01B0's
-    2 x 2 binning delivers; `cv2.INTER_AREA` computes it (rounded to the nearest uint8), for the float path and
-    the integer one alike, so that both see the same pixels.
-
-    Raises:
-        ValueError: the frame has another aspect ratio than the network's input.
-    """
-    frame = np.asarray(frame, dtype=np.uint8)
-    height, width = in_size
-    if frame.shape == (height, width):
-        return frame
-    if frame.shape[0] * width != frame.shape[1] * height:
-        raise ValueError(f"a {frame.shape[1]}x{frame.shape[0]} frame cannot be resized onto the network's "
-                         f"{width}x{height} input (another aspect ratio)")
-    import cv2
-
-    shrink = frame.shape[0] > height
-    return cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-
-
 def sigmoid_table() -> np.ndarray:
     """uint16 `round(65535 * sigmoid(x))` at x = -16, -16 + 1/16, ..., 16 (513 entries; the C core's copy
     in `cfk_sigmoid_lut.h` is generated from this)."""

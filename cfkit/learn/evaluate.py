@@ -10,8 +10,6 @@ the LED AUC those with the target in view and a known LED state.
 
 from __future__ import annotations
 
-import io
-import json
 from pathlib import Path
 
 import numpy as np
@@ -19,25 +17,14 @@ import torch
 
 from cfkit.dataset.format import DatasetDir, open_dataset
 from cfkit.errors import ConfigError, InputError
-from cfkit.files import write_bytes_atomic, write_text_atomic
 from cfkit.learn.decode import decode_argmax, decode_barycenter, led_probability, sigmoid
 from cfkit.learn.metrics import localization_metrics, roc_auc
-from cfkit.learn.run import CONFIG_FILE, load_trained, upgrade_run_config
+from cfkit.learn.predict import float_logits
+from cfkit.learn.run import load_trained, read_config, read_dummy, upgrade_run_config, write_evaluation
 
 SPLIT_ALIASES = {"test": "Q", "Q": "Q", "T_l": "T_l", "T_u": "T_u"}
 DECODERS = ("argmax", "barycenter")
-
-
-def predict(model: torch.nn.Module, images: np.ndarray, batch: int = 128) -> tuple[np.ndarray, np.ndarray]:
-    """Position and LED logits `[N, h, w]` each, for uint8 frames `[N, H, W]` (fp32, no gradient)."""
-    position, led = [], []
-    with torch.inference_mode():
-        for start in range(0, len(images), batch):
-            x = torch.from_numpy(np.asarray(images[start:start + batch], dtype=np.float32) / 255.0)[:, None]
-            logits = model(x)
-            position.append(logits[:, 0].float().numpy())
-            led.append(logits[:, 1].float().numpy())
-    return np.concatenate(position), np.concatenate(led)
+EVAL_BATCH = 128  # frames per forward pass
 
 
 def metrics_of(predictions: dict[str, np.ndarray], width: int, exposures: list[str]) -> dict:
@@ -100,7 +87,8 @@ def model_predictions(model: torch.nn.Module, dataset: DatasetDir, rows: np.ndar
                       decode: str = "argmax") -> dict[str, np.ndarray]:
     """The prediction table of a network (in eval mode, on the CPU) for `rows` of a dataset."""
     _check_decoder(decode)
-    position, led_logits = predict(model, dataset.images[rows])
+    logits = float_logits(model, dataset.images[rows], batch=EVAL_BATCH)
+    position, led_logits = logits[:, 0], logits[:, 1]
     u_hat, v_hat = decode_argmax(position) if decode == "argmax" else decode_barycenter(sigmoid(position))
     return prediction_table(dataset, rows, u_hat, v_hat, led_probability(led_logits))
 
@@ -116,9 +104,7 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
     run_dir = Path(run_dir)
     name = split_name(split)
     _check_decoder(decode)
-    if not (run_dir / CONFIG_FILE).is_file():
-        raise InputError(run_dir, f"not a run directory: it has no {CONFIG_FILE}")
-    config = upgrade_run_config(json.loads((run_dir / CONFIG_FILE).read_text()))
+    config = upgrade_run_config(read_config(run_dir))
     dataset = dataset if isinstance(dataset, DatasetDir) else open_dataset(dataset)
     height, width = dataset.image_size
     if list(config["image_size"]) != [height, width]:
@@ -126,17 +112,13 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
                                        f"{config['image_size'][1]}x{config['image_size'][0]}")
     rows = split_rows(dataset, split)
     if config["strategy"] == "dummy":
-        mean = json.loads((run_dir / "dummy.json").read_text())
-        predictions = prediction_table(dataset, rows, np.full(len(rows), mean["u"]), np.full(len(rows), mean["v"]),
+        u, v = read_dummy(run_dir)
+        predictions = prediction_table(dataset, rows, np.full(len(rows), u), np.full(len(rows), v),
                                        np.full(len(rows), 0.5))
     else:
         predictions = model_predictions(load_trained(run_dir).model, dataset, rows, decode)
     result = metrics_of(predictions, width, dataset.manifest.get("exposures", []))
     result.update({"split": name, "decode": decode, "strategy": config["strategy"],
                    "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256})
-    suffix = "" if name == "Q" else f"-{name}"
-    buffer = io.BytesIO()  # np.savez given the temporary path would append .npz to it
-    np.savez(buffer, **predictions)
-    write_bytes_atomic(run_dir / f"predictions{suffix}.npz", buffer.getvalue())
-    write_text_atomic(run_dir / f"eval{suffix}.json", json.dumps(result, indent=2))
+    write_evaluation(run_dir, name, result, predictions)
     return result

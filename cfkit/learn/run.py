@@ -1,11 +1,16 @@
 """The run directory contract: what `cfkit train` writes and every later stage (eval, export, replay,
-fly-track) reads.
+fly-track) reads. This module owns every file name in it and the one reader and writer of each.
 
 A run directory holds:
 - `config.json`: everything needed to reproduce the run; at least `variant` (model variant, a key of
   `cfkit.learn.model.VARIANTS`) and `image_size` (`[height, width]` in pixels the model was trained on).
 - `model.pt`: the model's state dict, loadable with `torch.load(..., weights_only=True)`.
 - `metrics.jsonl`: one JSON object per epoch.
+- `checkpoint.pt`: model, optimizer, last finished epoch and generator states, for `--resume`.
+- `labeled_indices.npy`: the dataset rows of the `T_l` frames the run used.
+- `dummy.json`: DUMMY's constant guess `{"u": ..., "v": ...}` (instead of `model.pt`).
+- `eval.json` / `predictions.npz` after `cfkit eval` on the test split (`eval-<split>.json` and
+  `predictions-<split>.npz` for another split; `cfkit.learn.evaluate` describes their contents).
 
 `config.json`'s `strategies_version` says what its strategy names mean: runs written before it (version 1)
 called `bas` what is now `bas-tl` (the task loss on `T_l` alone); `upgrade_run_config` reads them under
@@ -14,21 +19,40 @@ today's names.
 
 from __future__ import annotations
 
+import io
 import json
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from cfkit.errors import InputError
+from cfkit.files import replace_atomic, write_bytes_atomic, write_text_atomic
 from cfkit.learn.model import VARIANTS, LedPretextFCN
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.pt"
 METRICS_FILE = "metrics.jsonl"
+CHECKPOINT_FILE = "checkpoint.pt"
+LABELED_FILE = "labeled_indices.npy"
+DUMMY_FILE = "dummy.json"
+EVAL_FILE = "eval.json"
+PREDICTIONS_FILE = "predictions.npz"
+TEST_SPLIT = "Q"  # the split whose eval files carry no suffix
 STRATEGIES_VERSION = 2  # 2: `bas` is LED-P's batches with lambda = 0; 1: `bas` was `T_l` alone (now `bas-tl`)
 _RENAMED_IN_2 = {"bas": "bas-tl"}
+
+
+def eval_file(split: str = TEST_SPLIT) -> str:
+    """The name of the eval figures of a split (a dataset split name: `Q`, `T_l`, `T_u`)."""
+    return EVAL_FILE if split == TEST_SPLIT else f"eval-{split}.json"
+
+
+def predictions_file(split: str = TEST_SPLIT) -> str:
+    """The name of the per-frame predictions of a split."""
+    return PREDICTIONS_FILE if split == TEST_SPLIT else f"predictions-{split}.npz"
 
 
 def upgrade_run_config(config: dict) -> dict:
@@ -42,6 +66,72 @@ def upgrade_run_config(config: dict) -> dict:
         if isinstance(config.get("train"), dict):
             upgraded["train"] = dict(config["train"], strategy=_RENAMED_IN_2[strategy])
     return upgraded
+
+
+def is_run(run_dir: Path) -> bool:
+    """Whether `run_dir` holds a run's `config.json` (a run begun, finished or not)."""
+    return (Path(run_dir) / CONFIG_FILE).is_file()
+
+
+def is_trained(run_dir: Path) -> bool:
+    """Whether a run finished training: it has its weights, or DUMMY's guess."""
+    return (Path(run_dir) / WEIGHTS_FILE).is_file() or (Path(run_dir) / DUMMY_FILE).is_file()
+
+
+def read_config(run_dir: Path) -> dict:
+    """A run's `config.json` as written (`upgrade_run_config` gives today's strategy names).
+
+    Raises:
+        InputError: there is no `config.json`, or it is not a JSON object.
+    """
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise InputError(Path(run_dir), f"not a run directory: it has no {CONFIG_FILE}")
+    try:
+        config = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"unreadable run config (JSONDecodeError: {exc})") from exc
+    if not isinstance(config, dict):
+        raise InputError(path, "unreadable run config (not a JSON object)")
+    return config
+
+
+def write_config(run_dir: Path, config: dict) -> None:
+    """Write a run's `config.json`."""
+    write_text_atomic(Path(run_dir) / CONFIG_FILE, json.dumps(config, indent=2))
+
+
+def save_weights(run_dir: Path, state_dict: dict[str, torch.Tensor]) -> None:
+    """Write `model.pt`: the state dict as contiguous CPU tensors, so that any machine loads it."""
+    weights = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
+    replace_atomic(Path(run_dir) / WEIGHTS_FILE, lambda tmp: torch.save(weights, tmp))
+
+
+def save_checkpoint(run_dir: Path, state: dict) -> None:
+    """Write `checkpoint.pt` (what `--resume` continues from)."""
+    replace_atomic(Path(run_dir) / CHECKPOINT_FILE, lambda tmp: torch.save(state, tmp))
+
+
+def load_checkpoint(run_dir: Path, device: torch.device) -> dict | None:
+    """The state `save_checkpoint` wrote, its tensors on `device` (None: no checkpoint)."""
+    path = Path(run_dir) / CHECKPOINT_FILE
+    return torch.load(path, map_location=device, weights_only=True) if path.is_file() else None
+
+
+def write_labeled(run_dir: Path, rows: np.ndarray) -> None:
+    """Write `labeled_indices.npy`: the dataset rows of the `T_l` frames the run used."""
+    np.save(Path(run_dir) / LABELED_FILE, rows)
+
+
+def write_dummy(run_dir: Path, u: float, v: float) -> None:
+    """Write DUMMY's constant guess, px."""
+    write_text_atomic(Path(run_dir) / DUMMY_FILE, json.dumps({"u": u, "v": v}))
+
+
+def read_dummy(run_dir: Path) -> tuple[float, float]:
+    """DUMMY's constant guess `(u, v)`, px."""
+    mean = json.loads((Path(run_dir) / DUMMY_FILE).read_text())
+    return mean["u"], mean["v"]
 
 
 @dataclass(frozen=True)
@@ -74,15 +164,13 @@ def load_trained(run_dir: str | Path) -> TrainedModel:
     weights_path = run_dir / WEIGHTS_FILE
     if not run_dir.is_dir():
         raise InputError(run_dir, "not a run directory (it does not exist)")
-    if not config_path.is_file():
-        raise InputError(run_dir, f"not a run directory: it has no {CONFIG_FILE}")
+    config = read_config(run_dir)
     if not weights_path.is_file():
         raise InputError(run_dir, f"run directory has no {WEIGHTS_FILE} (training did not finish?)")
     try:
-        config = json.loads(config_path.read_text())
         variant = config["variant"]
         image_size = tuple(int(s) for s in config["image_size"])
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError) as exc:
         raise InputError(config_path, f"unreadable run config ({exc.__class__.__name__}: {exc})") from exc
     if variant not in VARIANTS:
         raise InputError(config_path, f"unknown model variant {variant!r}")
@@ -116,3 +204,58 @@ def read_metrics(run_dir: Path) -> list[dict]:
         if isinstance(row, dict):
             rows.append(row)
     return rows
+
+
+def append_metrics(run_dir: Path, row: dict) -> None:
+    """Add one epoch's line to `metrics.jsonl`."""
+    with open(Path(run_dir) / METRICS_FILE, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def truncate_metrics(run_dir: Path, epochs_done: int) -> None:
+    """Keep the lines of `metrics.jsonl` up to epoch `epochs_done` (those a checkpoint covers)."""
+    path = Path(run_dir) / METRICS_FILE
+    if not path.is_file():
+        return
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    kept = [line for line in lines if json.loads(line)["epoch"] <= epochs_done]
+    write_text_atomic(path, "".join(line + "\n" for line in kept))
+
+
+def write_evaluation(run_dir: Path, split: str, figures: dict, predictions: dict[str, np.ndarray]) -> None:
+    """Write a split's `eval.json` and `predictions.npz` (`eval_file`, `predictions_file`)."""
+    buffer = io.BytesIO()  # np.savez given the temporary path would append .npz to it
+    np.savez(buffer, **predictions)
+    write_bytes_atomic(Path(run_dir) / predictions_file(split), buffer.getvalue())
+    write_text_atomic(Path(run_dir) / eval_file(split), json.dumps(figures, indent=2))
+
+
+def read_eval(run_dir: Path, split: str = TEST_SPLIT) -> dict | None:
+    """A split's eval figures (None: the run was not evaluated on it).
+
+    Raises:
+        InputError: the file is not JSON.
+    """
+    path = Path(run_dir) / eval_file(split)
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"not JSON ({exc.msg})") from exc
+
+
+def read_predictions(run_dir: Path, split: str = TEST_SPLIT) -> dict[str, np.ndarray] | None:
+    """A split's per-frame predictions table (None: the run was not evaluated on it).
+
+    Raises:
+        InputError: the file is unreadable.
+    """
+    path = Path(run_dir) / predictions_file(split)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as npz:
+            return {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise InputError(path, f"unreadable predictions ({exc.__class__.__name__})") from exc

@@ -15,7 +15,7 @@
 So a host drives the onboard path only through CRTP, exactly as on hardware: set `cfkservo.*` parameters,
 `cfkservo.enable = 1`, read the `cfkservo` logs.
 
-Frames larger than the network's input are area-resized onto it (`cfkit.deploy.intmodel.camera_input`, the
+Frames larger than the network's input are area-resized onto it (`cfkit.learn.predict.camera_input`, the
 HM01B0's 2 x 2 binning for a 160 x 160 network on 320 x 320 frames); the real GAP8 app crops instead (its
 networks take the full 320 x 320 frame).
 """
@@ -34,8 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.deploy import ccore
-from cfkit.deploy.intmodel import IntegerModel, camera_input, decode_integer, run_integer
+from cfkit.deploy.intmodel import IntegerModel, decode_integer, run_integer
 from cfkit.deploy.message import ResultMessage, encode
+from cfkit.learn.predict import camera_input
 from cfkit.sim.cf_toc import LogVar, ParamVar
 from cfkit.sim.crtp import LOG_FLOAT, LOG_UINT8, LOG_UINT32, PARAM_FLOAT, PARAM_UINT8, PARAM_UINT32
 

@@ -1,11 +1,11 @@
-"""The network on the observer's frames, for the ground-mode tracking loop: float (PyTorch) or the int8
-reference (`cfkit.deploy.intmodel`, bit-exact with the GAP8 core), both answering with what the GAP8 sends.
+"""The network on the observer's frames, for the ground-mode tracking loop: tracking's glue over the shared
+float predictor (`cfkit.learn.predict`) and the int8 reference (`cfkit.deploy.intmodel`, bit-exact with the
+GAP8 core), both answering with what the GAP8 sends.
 
 A `FramePredictor` takes one uint8 camera frame and returns a `FramePrediction` in the frame's pixels:
 the argmax cell's centre, the confidence (sigmoid of the position map's maximum: the servo's "seen" test),
-and the LED probability (mean of the sigmoid LED map). Frames of another size than the network's input are
-area-resized onto it (`camera_input`) and the point is mapped back with the pixel-centre convention of
-`cv2.resize`, `u = (u' + 0.5) W / w - 0.5`.
+and the LED probability (mean of the sigmoid LED map). Both networks get the frame as the GAP8 does
+(`cfkit.learn.predict.camera_input`) and map the point back with `to_frame`.
 
 torch is imported when a float predictor is built, not with this module.
 """
@@ -19,16 +19,11 @@ from typing import Protocol
 
 import numpy as np
 
-from cfkit.deploy.intmodel import (
-    POSITION_FRAC,
-    Q16_ONE,
-    IntegerModel,
-    camera_input,
-    decode_integer,
-    run_integer,
-    sigmoid_q16,
-)
-from cfkit.errors import ConfigError, InputError
+from cfkit.deploy.intmodel import POSITION_FRAC, Q16_ONE, IntegerModel, decode_integer, run_integer, sigmoid_q16
+from cfkit.errors import ConfigError
+from cfkit.learn.predict import FloatPredictor, camera_input, check_aspect, to_frame
+
+CAMERA_FRAMES = "the camera sends"  # how an aspect-ratio error names the frames
 
 
 @dataclass(frozen=True)
@@ -60,12 +55,8 @@ class FramePredictor(Protocol):
     def __call__(self, frame: np.ndarray) -> FramePrediction: ...
 
 
-def _to_frame(value: float, frame_side: int, model_side: int) -> float:
-    return (value + 0.5) * (frame_side / model_side) - 0.5
-
-
-class FloatPredictor:
-    """The trained PyTorch model (one thread, inference mode).
+class FloatFramePredictor:
+    """The trained PyTorch model (`cfkit.learn.predict.FloatPredictor`) one frame at a time.
 
     Args:
         run_dir: a run directory of `cfkit train`.
@@ -80,31 +71,14 @@ class FloatPredictor:
     def __init__(self, run_dir: str | Path, frame_size: tuple[int, int]):
         from cfkit.learn.run import load_trained
 
-        self.trained = load_trained(run_dir)
-        self.frame_size = (int(frame_size[0]), int(frame_size[1]))
-        self.model_size = self.trained.image_size
-        _check_aspect(run_dir, self.frame_size, self.model_size)
+        self.predictor = FloatPredictor(load_trained(run_dir), frame_size, frames=CAMERA_FRAMES)
 
     def __call__(self, frame: np.ndarray) -> FramePrediction:
-        import torch
-
-        from cfkit.learn.decode import cell_centres, led_probability, sigmoid
-
         began = time.perf_counter()
-        image = camera_input(frame, self.model_size)
-        with torch.inference_mode():
-            x = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32) / np.float32(255.0))[None, None]
-            logits = self.trained.model(x)[0].numpy().astype(np.float64)
-        position = logits[0]
-        row, col = divmod(int(np.argmax(position)), position.shape[1])
-        u_centres, v_centres = cell_centres(*position.shape)
-        (frame_h, frame_w), (model_h, model_w) = self.frame_size, self.model_size
-        return FramePrediction(
-            u_px=_to_frame(float(u_centres[col]), frame_w, model_w), v_px=_to_frame(float(v_centres[row]), frame_h,
-                                                                                    model_h),
-            confidence=float(sigmoid(position[row, col])), led_probability=float(led_probability(logits[1])),
-            inference_s=time.perf_counter() - began, position_prob=sigmoid(position).astype(np.float32),
-        )
+        p = self.predictor(np.asarray(frame)[None])
+        return FramePrediction(u_px=float(p.u[0]), v_px=float(p.v[0]), confidence=float(p.confidence[0]),
+                               led_probability=float(p.led_prob[0]), inference_s=time.perf_counter() - began,
+                               position_prob=p.position_prob[0])
 
 
 class Int8Predictor:
@@ -124,7 +98,7 @@ class Int8Predictor:
         self.model = model
         self.frame_size = (int(frame_size[0]), int(frame_size[1]))
         self.model_size = model.in_size
-        _check_aspect(Path(f"<{model.variant} int8 network>"), self.frame_size, self.model_size)
+        check_aspect(Path(f"<{model.variant} int8 network>"), self.frame_size, self.model_size, CAMERA_FRAMES)
 
     def __call__(self, frame: np.ndarray) -> FramePrediction:
         began = time.perf_counter()
@@ -133,18 +107,11 @@ class Int8Predictor:
         (frame_h, frame_w), (model_h, model_w) = self.frame_size, self.model_size
         prob = sigmoid_q16(maps[0], self.model.logit_frac_bits) / Q16_ONE
         return FramePrediction(
-            u_px=_to_frame(result.u_q4 / POSITION_FRAC, frame_w, model_w),
-            v_px=_to_frame(result.v_q4 / POSITION_FRAC, frame_h, model_h),
+            u_px=to_frame(result.u_q4 / POSITION_FRAC, frame_w, model_w),
+            v_px=to_frame(result.v_q4 / POSITION_FRAC, frame_h, model_h),
             confidence=result.confidence_q16 / Q16_ONE, led_probability=result.led_q16 / Q16_ONE,
             inference_s=time.perf_counter() - began, position_prob=prob.astype(np.float32),
         )
-
-
-def _check_aspect(where: Path | str, frame_size: tuple[int, int], model_size: tuple[int, int]) -> None:
-    (frame_h, frame_w), (model_h, model_w) = frame_size, model_size
-    if frame_h * model_w != frame_w * model_h:
-        raise InputError(Path(where), f"the network takes {model_w}x{model_h} images but the camera sends "
-                                      f"{frame_w}x{frame_h}: another aspect ratio")
 
 
 def make_predictor(run_dir: str | Path | None, frame_size: tuple[int, int], int8: bool = False,
@@ -161,4 +128,4 @@ def make_predictor(run_dir: str | Path | None, frame_size: tuple[int, int], int8
         return Int8Predictor(load_blob(find_blob(run_dir, blob)), frame_size)
     if run_dir is None:
         raise ConfigError("--model RUN is required in ground mode (the network that localizes the target)")
-    return FloatPredictor(run_dir, frame_size)
+    return FloatFramePredictor(run_dir, frame_size)

@@ -26,10 +26,10 @@ from cfkit.errors import InputError
 from cfkit.io import recording as rec_topics
 from cfkit.io.proto.cfkit.setpoint_pb2 import Setpoint
 from cfkit.io.recording_reader import RecordedMessage, Recording, open_recording
+from cfkit.learn.predict import FloatPredictor
 from cfkit.learn.run import TrainedModel
 from cfkit.viz import entities as E
 from cfkit.viz import import_rerun
-from cfkit.viz.predict import Predictor
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +106,7 @@ def check_replayable(path: str | Path, model: TrainedModel | None = None) -> Rec
     if model is not None:
         for message in recording.messages(rec_topics.TOPIC_CALIBRATION):
             calibration = CameraCalibrationMsg.FromString(message.data)
-            Predictor(model, (calibration.height, calibration.width))
+            FloatPredictor(model, (calibration.height, calibration.width))
             break
     return recording
 
@@ -140,7 +140,7 @@ def replay_recording(
     seq = read_sequence(recording.path, images=False, required=(rec_topics.TOPIC_CALIBRATION,), checksum=False,
                         visit={rec_topics.setpoint_topic(d): setpoints.visitor(d) for d in E.DRONES})
     calibration = seq.calibration
-    predictor = Predictor(model, (calibration.height, calibration.width)) if model is not None else None
+    predictor = FloatPredictor(model, (calibration.height, calibration.width)) if model is not None else None
 
     E.log_scene(rec, calibration, seq.T_body_camera, model=predictor is not None)
     _log_info(rec, seq, model)
@@ -180,7 +180,7 @@ def replay_recording(
     return ReplayStats(recording.path, frames, skipped, in_view, seq.truncated, time.perf_counter() - started)
 
 
-def _log_batch(rec, seq: SequenceData, batch: list, first_index: int, predictor: Predictor | None,
+def _log_batch(rec, seq: SequenceData, batch: list, first_index: int, predictor: FloatPredictor | None,
                config: SplitConfig) -> int:
     """Label, predict and log one batch of frames; returns how many had the target in view."""
     rr = import_rerun()

@@ -22,7 +22,6 @@ Layout (timeline `rank`: 0 is the worst frame on `/worst`, the best on `/best`; 
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,10 +30,18 @@ import numpy as np
 
 from cfkit.dataset.format import DatasetDir, open_dataset
 from cfkit.errors import ConfigError, InputError
-from cfkit.learn.run import TrainedModel, load_trained, read_metrics
+from cfkit.learn.predict import FloatPredictor
+from cfkit.learn.run import (
+    EVAL_FILE,
+    PREDICTIONS_FILE,
+    TrainedModel,
+    load_trained,
+    read_eval,
+    read_metrics,
+    read_predictions,
+)
 from cfkit.viz import entities as E
 from cfkit.viz import import_rerun
-from cfkit.viz.predict import Predictor
 
 TIMELINE_RANK = "rank"
 TIMELINE_EPOCH = "epoch"
@@ -47,8 +54,6 @@ METRICS_LOSS = "/metrics/loss"
 METRICS_LR = "/metrics/lr"
 METRICS_EXTRA = "/metrics/extra"
 SUMMARY = "/summary"
-EVAL_FILE = "eval.json"
-PREDICTIONS_FILE = "predictions.npz"
 PREDICTION_KEYS = ("u", "v", "u_hat", "v_hat", "led", "led_prob", "sequence", "index")
 _LOSS_KEYS = {"loss": "total", "loss_task": "task", "loss_pretext": "pretext"}
 
@@ -82,14 +87,10 @@ def load_predictions(run_dir: Path, dataset: DatasetDir) -> dict[str, np.ndarray
     Raises:
         InputError: the file is unreadable, lacks keys, or its frames are not this dataset's.
     """
-    path = run_dir / PREDICTIONS_FILE
-    if not path.is_file():
+    data = read_predictions(run_dir)
+    if data is None:
         return None
-    try:
-        with np.load(path) as npz:
-            data = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise InputError(path, f"unreadable predictions ({exc.__class__.__name__})") from exc
+    path = run_dir / PREDICTIONS_FILE
     missing = [k for k in PREDICTION_KEYS if k not in data]
     if missing:
         raise InputError(path, f"lacks {', '.join(missing)}")
@@ -103,7 +104,7 @@ def load_predictions(run_dir: Path, dataset: DatasetDir) -> dict[str, np.ndarray
     return data
 
 
-def _predict_test_set(predictor: Predictor, dataset: DatasetDir, batch_frames: int) -> dict[str, np.ndarray]:
+def _predict_test_set(predictor: FloatPredictor, dataset: DatasetDir, batch_frames: int) -> dict[str, np.ndarray]:
     """What `predictions.npz` would hold, computed here (argmax decoding) on the test split."""
     index = dataset.indices("Q")
     if len(index) == 0:
@@ -141,7 +142,7 @@ def log_run(run_dir: str | Path, dataset_dir: str | Path, rec, count: int = 16, 
     run_dir = Path(run_dir)
     trained = load_trained(run_dir)
     dataset = open_dataset(dataset_dir)
-    predictor = Predictor(trained, dataset.image_size)
+    predictor = FloatPredictor(trained, dataset.image_size)
     predictions = load_predictions(run_dir, dataset)
     from_file = predictions is not None
     if predictions is None:
@@ -167,7 +168,7 @@ def log_run(run_dir: str | Path, dataset_dir: str | Path, rec, count: int = 16, 
 
 
 def _log_side(rec, side: str, note: str, picks: np.ndarray, predictions: dict, error: np.ndarray,
-              dataset: DatasetDir, predictor: Predictor, batch_frames: int) -> None:
+              dataset: DatasetDir, predictor: FloatPredictor, batch_frames: int) -> None:
     rr = import_rerun()
     sources = dataset.manifest.get("sources", [])
     for start in range(0, len(picks), batch_frames):
@@ -228,19 +229,15 @@ def _log_summary(rec, trained: TrainedModel, run_dir: Path, dataset: DatasetDir,
     lines = [f"# {run_dir.name}", "", f"model {trained.variant}, {trained.image_size[1]}x{trained.image_size[0]}, "
              f"strategy {trained.config.get('strategy', '?')}; dataset {dataset.path.name} "
              f"({len(dataset.indices('Q'))} test frames)", ""]
-    eval_path = run_dir / EVAL_FILE
-    if eval_path.is_file():
-        try:
-            evaluation = json.loads(eval_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(eval_path, f"not JSON ({exc.msg})") from exc
+    evaluation = read_eval(run_dir)
+    if evaluation is not None:
         lines += ["| metric | value |", "|---|---|"]
         for key, value in evaluation.items():
             if isinstance(value, int | float):
                 lines.append(f"| {key} | {value:.4g} |")
     else:
-        lines.append("no eval.json: run `cfkit eval` for the metrics")
-    source = "predictions.npz" if from_file else "the model, run here (no predictions.npz)"
+        lines.append(f"no {EVAL_FILE}: run `cfkit eval` for the metrics")
+    source = PREDICTIONS_FILE if from_file else f"the model, run here (no {PREDICTIONS_FILE})"
     lines += ["", f"Errors from {source}: median {np.median(error):.1f} px, P30 {np.mean(error < 30):.1%}, "
               f"worst {error.max():.1f} px over {len(error)} frames."]
     rec.log(SUMMARY, rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)

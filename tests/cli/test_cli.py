@@ -88,9 +88,8 @@ def test_preview_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, messag
 
 
 def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path):
-    import json
-
     from cfkit.io.recording_reader import open_recording
+    from cfkit.learn.run import read_eval
 
     out_dir = tmp_path / "demo"
     # Short flights: the test's bound.
@@ -104,7 +103,7 @@ def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path)
     assert flight.clean and flight.metadata()["cfkit.flight"]["reason"] == "completed"
     assert "cfkit record --target udp://127.0.0.1:" in out
     assert (out_dir / "data" / "manifest.json").is_file()
-    figures = {s: json.loads((out_dir / "runs" / s / "eval.json").read_text()) for s in ("dummy", "bas", "ledp", "ub")}
+    figures = {s: read_eval(out_dir / "runs" / s) for s in ("dummy", "bas", "ledp", "ub")}
     assert figures["ub"]["p30"] > figures["dummy"]["p30"]  # all labels beat a constant guess
     assert (out_dir / "deploy" / "model_int8.bin").is_file()
     tracking = open_recording(out_dir / "track" / "ground.mcap")
@@ -120,10 +119,11 @@ def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path)
 def test_ctrl_c_while_the_demo_trains_stops_both_trainings_with_one_line(tmp_path):
     import time
 
+    from cfkit.learn.run import METRICS_FILE
     from tests.record.helpers import interrupt_cli
 
     out_dir = tmp_path / "demo"
-    background, foreground = out_dir / "runs" / "ub" / "metrics.jsonl", out_dir / "runs" / "bas" / "metrics.jsonl"
+    background, foreground = out_dir / "runs" / "ub" / METRICS_FILE, out_dir / "runs" / "bas" / METRICS_FILE
     code, _out, err = interrupt_cli(["demo", "--out", str(out_dir), "--flight", "0", "--track", "0"],
                                     lambda: background.is_file() and foreground.is_file(), timeout_s=120)
     assert code == 130, err

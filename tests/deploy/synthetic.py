@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from cfkit.learn.model import LedPretextFCN
+from cfkit.learn.run import save_weights, write_config
 
 
 def synthetic_frames(count: int, size: int, seed: int) -> dict[str, np.ndarray]:
@@ -85,8 +86,8 @@ def train_model(variant: str, size: int, steps: int, seed: int = 0) -> LedPretex
 def write_run(path: Path, model: nn.Module, variant: str, size: int, extra: dict | None = None) -> Path:
     """A run directory in the contract of `cfkit.learn.run` (`config.json`, `model.pt`)."""
     path.mkdir(parents=True)
-    (path / "config.json").write_text(json.dumps({"variant": variant, "image_size": [size, size], **(extra or {})}))
-    torch.save(model.state_dict(), path / "model.pt")
+    write_config(path, {"variant": variant, "image_size": [size, size], **(extra or {})})
+    save_weights(path, model.state_dict())
     return path
 
 

@@ -8,7 +8,8 @@ import pytest
 
 from cfkit.cli.demo import training_in_background
 from cfkit.errors import CfkitError, InputError
-from cfkit.learn.train import TrainConfig
+from cfkit.learn.config import TrainConfig
+from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE
 from tests.sim.helpers import wait_until
 
 
@@ -23,8 +24,8 @@ def test_the_second_process_trains_the_run_and_returns_its_directory(tiny_datase
     before = set(multiprocessing.active_children())
     with training_in_background(config) as trained:
         run = trained()
-    assert run == tmp_path / "run" and (run / "model.pt").is_file()
-    assert (run / "metrics.jsonl").read_text().count("\n") == 2
+    assert run == tmp_path / "run" and (run / WEIGHTS_FILE).is_file()
+    assert (run / METRICS_FILE).read_text().count("\n") == 2
     assert not new_children(before)
 
 
@@ -45,5 +46,5 @@ def test_a_killed_worker_is_an_error_and_leaving_the_block_stops_a_running_one(t
     config = TrainConfig(dataset=str(tiny_dataset), out=str(tmp_path / "b"), strategy="ub", epochs=200, device="cpu")
     with training_in_background(config):
         (worker,) = new_children(before)
-        assert wait_until(lambda: (tmp_path / "b" / "config.json").is_file(), 60, 0.05)  # under way
+        assert wait_until(lambda: (tmp_path / "b" / CONFIG_FILE).is_file(), 60, 0.05)  # under way
     assert not worker.is_alive() and not new_children(before)

@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from cfkit.learn.augment import BatchAugmenter, simplex2d
+from cfkit.learn.config import TrainConfig, learning_rate
 from cfkit.learn.losses import losses, target_maps
-from cfkit.learn.train import TrainConfig, learning_rate
 
 
 def test_target_map_is_a_soft_disk_brought_to_the_grid():

@@ -10,10 +10,12 @@ import torch
 
 from cfkit.dataset.format import open_dataset
 from cfkit.learn.augment import BatchAugmenter
+from cfkit.learn.config import TrainConfig
 from cfkit.learn.evaluate import evaluate
 from cfkit.learn.losses import TARGET_PROFILES, losses, target_maps
-from cfkit.learn.run import upgrade_run_config
-from cfkit.learn.train import TrainConfig, describe, select_labeled, train, training_data
+from cfkit.learn.run import CONFIG_FILE, upgrade_run_config
+from cfkit.learn.train import describe, train
+from cfkit.learn.training_data import select_labeled, training_data
 
 
 def config(dataset, out="-", **kw):
@@ -130,7 +132,7 @@ def test_reference_mode_starts_the_position_maps_at_one_half(tiny_dataset, tmp_p
     reference = first_batches(tiny_dataset, tmp_path / "reference", strategy="bas-tl", mode="reference")
     cfkit = first_batches(tiny_dataset, tmp_path / "cfkit", strategy="bas-tl")
     assert 0.1 < reference[0] < 0.4 and cfkit[0] < reference[0] / 50
-    assert json.loads((tmp_path / "reference" / "config.json").read_text())["train"]["mode"] == "reference"
+    assert json.loads((tmp_path / "reference" / CONFIG_FILE).read_text())["train"]["mode"] == "reference"
     with pytest.raises(Exception, match="unknown training mode"):
         config(tiny_dataset, mode="paper")
 
@@ -138,10 +140,10 @@ def test_reference_mode_starts_the_position_maps_at_one_half(tiny_dataset, tmp_p
 def test_runs_written_before_the_paper_bas_read_as_bas_tl(tiny_dataset, tmp_path):
     run = train(config(tiny_dataset, tmp_path / "new", strategy="bas-tl"))
     old = shutil.copytree(run, tmp_path / "old")
-    written = json.loads((old / "config.json").read_text())
+    written = json.loads((old / CONFIG_FILE).read_text())
     del written["strategies_version"]
     written["strategy"] = written["train"]["strategy"] = "bas"  # as a version-1 run wrote its T_l-only baseline
-    (old / "config.json").write_text(json.dumps(written))
+    (old / CONFIG_FILE).write_text(json.dumps(written))
     assert upgrade_run_config(written)["train"]["strategy"] == "bas-tl"
     assert evaluate(old, tiny_dataset)["strategy"] == "bas-tl"
     # --resume of such a run asks for the strategy under its new name

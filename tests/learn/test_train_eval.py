@@ -8,9 +8,12 @@ import torch
 
 from cfkit.cli import main
 from cfkit.errors import ConfigError, InputError, Interrupted, OutputExists
-from cfkit.learn import train as train_module
+from cfkit.learn import runtime
+from cfkit.learn.config import TrainConfig
 from cfkit.learn.evaluate import evaluate, metrics_of
-from cfkit.learn.train import TrainConfig, native_bf16, resolve_precision, train
+from cfkit.learn.run import CHECKPOINT_FILE, CONFIG_FILE, EVAL_FILE, METRICS_FILE, PREDICTIONS_FILE, WEIGHTS_FILE
+from cfkit.learn.runtime import native_bf16, resolve_precision
+from cfkit.learn.train import train
 
 
 def config(dataset, out, **kw):
@@ -36,7 +39,7 @@ def test_tiny_training_beats_dummy_three_times_over(trained, tiny_dataset):
 
 def test_run_directory_contract(trained):
     run = trained["bas_tl"]
-    config_json = json.loads((run / "config.json").read_text())
+    config_json = json.loads((run / CONFIG_FILE).read_text())
     assert config_json["variant"] == "reference" and config_json["image_size"] == [96, 96]
     assert len(config_json["dataset_manifest_sha256"]) == 64 and config_json["train"]["epochs"] == 60
     assert config_json["strategy"] == "bas-tl" and config_json["strategies_version"] == 2
@@ -44,9 +47,9 @@ def test_run_directory_contract(trained):
     # `auto` is recorded as what it resolved to on this machine
     assert config_json["train"]["precision"] == "auto"
     assert config_json["precision"] == ("bf16" if native_bf16(torch.device("cpu")) else "fp32")
-    state = torch.load(run / "model.pt", weights_only=True)
+    state = torch.load(run / WEIGHTS_FILE, weights_only=True)
     assert "layers.0.weight" in state
-    lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    lines = [json.loads(line) for line in (run / METRICS_FILE).read_text().splitlines()]
     assert [m["epoch"] for m in lines] == list(range(1, 61))
     assert {"loss", "loss_task", "loss_pretext", "lr", "samples_per_s"} <= set(lines[0])
     assert lines[-1]["loss_task"] < lines[0]["loss_task"]
@@ -54,11 +57,11 @@ def test_run_directory_contract(trained):
 
 @pytest.mark.parametrize("native", [True, False])
 def test_precision_auto_is_bf16_only_where_the_hardware_computes_it(native, monkeypatch, caplog):
-    monkeypatch.setattr(train_module, "native_bf16", lambda device: native)
+    monkeypatch.setattr(runtime, "native_bf16", lambda device: native)
     cpu = torch.device("cpu")
     assert resolve_precision("auto", cpu) == ("bf16" if native else "fp32")
     assert resolve_precision("fp32", cpu) == "fp32"
-    with caplog.at_level("WARNING", logger="cfkit.learn.train"):
+    with caplog.at_level("WARNING", logger="cfkit.learn.runtime"):
         assert resolve_precision("bf16", cpu) == "bf16"  # asked for explicitly: kept, but an emulated one is flagged
     assert ("emulated" in caplog.text) is not native
 
@@ -78,22 +81,22 @@ def test_fp32_channels_last_training_computes_what_the_plain_layout_does(tiny_da
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        assert not train_module.channels_last("fp32", torch.device("cpu"))  # channels-last batch norm stops scaling
+        assert not runtime.channels_last("fp32", torch.device("cpu"))  # channels-last batch norm stops scaling
         torch.set_num_threads(1)
-        assert train_module.channels_last("fp32", torch.device("cpu"))
-        assert not train_module.channels_last("bf16", torch.device("cpu"))
+        assert runtime.channels_last("fp32", torch.device("cpu"))
+        assert not runtime.channels_last("bf16", torch.device("cpu"))
         # A run trained channels-last saves plain tensors that load into a fresh model.
         run = train(config(tiny_dataset, tmp_path / "fp32", strategy="bas-tl", epochs=1, precision="fp32"))
     finally:
         torch.set_num_threads(threads)
-    state = torch.load(run / "model.pt", weights_only=True)
+    state = torch.load(run / WEIGHTS_FILE, weights_only=True)
     assert all(t.is_contiguous() for t in state.values())
     LedPretextFCN().load_state_dict(state)
 
 
 def test_eval_figures_equal_those_recomputed_from_predictions(trained, tiny_dataset):
     result = evaluate(trained["bas_tl"], tiny_dataset)
-    with np.load(trained["bas_tl"] / "predictions.npz") as p:
+    with np.load(trained["bas_tl"] / PREDICTIONS_FILE) as p:
         predictions = {k: p[k] for k in p.files}
     assert set(predictions) >= {"u", "v", "u_hat", "v_hat", "led", "led_prob", "sequence", "index"}
     again = metrics_of(predictions, 96, json.loads((tiny_dataset / "manifest.json").read_text())["exposures"])
@@ -103,7 +106,7 @@ def test_eval_figures_equal_those_recomputed_from_predictions(trained, tiny_data
         predictions["visible"]] < 30 * 96 / 320)
     assert result["p30"] == pytest.approx(by_hand)
     assert set(result["subsets"]) >= {"led_on", "led_off"}
-    assert json.loads((trained["bas_tl"] / "eval.json").read_text())["p30"] == result["p30"]
+    assert json.loads((trained["bas_tl"] / EVAL_FILE).read_text())["p30"] == result["p30"]
 
 
 def test_resume_continues_from_the_checkpoint(tiny_dataset, tmp_path):
@@ -118,13 +121,13 @@ def test_resume_continues_from_the_checkpoint(tiny_dataset, tmp_path):
 
     with pytest.raises(Interrupted, match="--resume"):
         train(partial, on_batch=stop_in_epoch_three)
-    assert len((tmp_path / "partial" / "metrics.jsonl").read_text().splitlines()) == 2
+    assert len((tmp_path / "partial" / METRICS_FILE).read_text().splitlines()) == 2
     train(partial, resume=True)
-    a = torch.load(full / "model.pt", weights_only=True)
-    b = torch.load(tmp_path / "partial" / "model.pt", weights_only=True)
+    a = torch.load(full / WEIGHTS_FILE, weights_only=True)
+    b = torch.load(tmp_path / "partial" / WEIGHTS_FILE, weights_only=True)
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)  # the same run as without the stop
-    epochs = [json.loads(x)["epoch"] for x in (tmp_path / "partial" / "metrics.jsonl").read_text().splitlines()]
+    epochs = [json.loads(x)["epoch"] for x in (tmp_path / "partial" / METRICS_FILE).read_text().splitlines()]
     assert epochs == [1, 2, 3, 4]
 
 
@@ -146,15 +149,15 @@ def test_a_stop_while_the_checkpoint_is_written_keeps_the_previous_epoch(tiny_da
     monkeypatch.setattr(torch, "save", real_save)
     run = tmp_path / "partial"
     assert sorted(p.name for p in run.glob("*.tmp")) == []
-    assert torch.load(run / "checkpoint.pt", weights_only=True)["epoch"] == 0
+    assert torch.load(run / CHECKPOINT_FILE, weights_only=True)["epoch"] == 0
     train(partial, resume=True)
-    epochs = [json.loads(x)["epoch"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    epochs = [json.loads(x)["epoch"] for x in (run / METRICS_FILE).read_text().splitlines()]
     assert epochs == [1, 2, 3]
 
 
 def test_resume_keeps_the_precision_the_run_began_in(tiny_dataset, tmp_path, monkeypatch, caplog):
     # Begun where `auto` is bf16 (AMX), resumed where it would be fp32: the run goes on in bf16, flagged as emulated.
-    monkeypatch.setattr(train_module, "native_bf16", lambda device: True)
+    monkeypatch.setattr(runtime, "native_bf16", lambda device: True)
     partial = config(tiny_dataset, tmp_path / "partial", strategy="bas-tl", epochs=2, precision="auto")
 
     def stop_in_epoch_two(batch, per_epoch, figures):
@@ -163,13 +166,13 @@ def test_resume_keeps_the_precision_the_run_began_in(tiny_dataset, tmp_path, mon
 
     with pytest.raises(Interrupted):
         train(partial, on_batch=stop_in_epoch_two)
-    assert json.loads((tmp_path / "partial" / "config.json").read_text())["precision"] == "bf16"
-    monkeypatch.setattr(train_module, "native_bf16", lambda device: False)
+    assert json.loads((tmp_path / "partial" / CONFIG_FILE).read_text())["precision"] == "bf16"
+    monkeypatch.setattr(runtime, "native_bf16", lambda device: False)
     assert resolve_precision("auto", torch.device("cpu")) == "fp32"
-    with caplog.at_level("WARNING", logger="cfkit.learn.train"):
+    with caplog.at_level("WARNING", logger="cfkit.learn.runtime"):
         train(partial, resume=True)
     assert "emulated" in caplog.text
-    assert len((tmp_path / "partial" / "metrics.jsonl").read_text().splitlines()) == 2
+    assert len((tmp_path / "partial" / METRICS_FILE).read_text().splitlines()) == 2
 
 
 def test_bad_inputs(tiny_dataset, tmp_path, trained):
@@ -197,7 +200,7 @@ def test_bad_inputs(tiny_dataset, tmp_path, trained):
         train(config(no_tl, tmp_path / "r3"))
     corrupt = tmp_path / "corrupt"
     shutil.copytree(trained["bas_tl"], corrupt)
-    (corrupt / "model.pt").write_bytes(b"not a checkpoint")
+    (corrupt / WEIGHTS_FILE).write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match="corrupt or incompatible weights"):
         evaluate(corrupt, tiny_dataset)
     if not torch.cuda.is_available():
@@ -231,7 +234,7 @@ def test_cli_train_dry_run_eval_and_errors(capsys, tiny_dataset, tmp_path, train
     assert code == 0 and "21,802 parameters" in out and "M MACs" in out and "36 position-labelled" in out
     assert f"on cpu in {resolve_precision('auto', torch.device('cpu'))} (auto" in out
     code, out, _ = run(capsys, "train", tiny_dataset, "--strategy", "bas", "--epochs", "1", "--out", tmp_path / "cli")
-    assert code == 0 and (tmp_path / "cli" / "model.pt").is_file()
+    assert code == 0 and (tmp_path / "cli" / WEIGHTS_FILE).is_file()
     code, out, _ = run(capsys, "eval", trained["bas_tl"], tiny_dataset)
     assert code == 0 and "P30" in out and "led_on" in out
     for args, message in [
@@ -256,12 +259,12 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
         train(frozen)
     stuck = [r.getMessage() for r in caplog.records if "has not begun to localise" in r.getMessage()]
     assert len(stuck) == 1 and stuck[0].startswith("epoch 2:")
-    lines = [json.loads(line) for line in (tmp_path / "frozen" / "metrics.jsonl").read_text().splitlines()]
+    lines = [json.loads(line) for line in (tmp_path / "frozen" / METRICS_FILE).read_text().splitlines()]
     assert stalled(lines, frozen) is True and stalled(lines[:1], frozen) is None
     # The same read from run directories: the frozen run, a copy whose loss fell 10 % by the drop, none.
     evaluate(tmp_path / "frozen", tiny_dataset)
     moving = shutil.copytree(tmp_path / "frozen", tmp_path / "moving")
-    (moving / "metrics.jsonl").write_text("".join(json.dumps({**line, "loss_task": line["loss_task"] * 0.9 ** e}) + "\n"
+    (moving / METRICS_FILE).write_text("".join(json.dumps({**line, "loss_task": line["loss_task"] * 0.9 ** e}) + "\n"
                                                   for e, line in enumerate(lines)))
     assert run_stalled(tmp_path / "frozen") is True and run_stalled(moving) is False
     assert run_stalled(tmp_path / "missing") is None
@@ -285,7 +288,7 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
 
 def test_compiled_forward_matches_the_eager_model_on_full_batches_only():
     from cfkit.learn.model import LedPretextFCN
-    from cfkit.learn.train import CompiledForward
+    from cfkit.learn.runtime import CompiledForward
 
     torch.manual_seed(0)
     model = LedPretextFCN().eval()  # eval: batch norm uses its running statistics, so both calls see the same ones
@@ -320,15 +323,15 @@ def test_a_failing_compiler_falls_back_to_eager_training(tiny_dataset, tmp_path,
         return call
 
     monkeypatch.setattr(torch, "compile", no_compiler)
-    with caplog.at_level("WARNING", logger="cfkit.learn.train"):
+    with caplog.at_level("WARNING", logger="cfkit.learn.runtime"):
         fallback = train(config(tiny_dataset, tmp_path / "fallback", strategy="bas-tl", epochs=2, compile=True))
     warned = [r.getMessage() for r in caplog.records if "torch.compile failed" in r.getMessage()]
     assert warned == ["torch.compile failed (RuntimeError: InductorError: C++ compiler not found); training in "
                       "eager mode"]
-    a, b = (torch.load(run / "model.pt", weights_only=True) for run in (eager, fallback))
+    a, b = (torch.load(run / WEIGHTS_FILE, weights_only=True) for run in (eager, fallback))
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
-    assert json.loads((fallback / "config.json").read_text())["train"]["compile"] is True
+    assert json.loads((fallback / CONFIG_FILE).read_text())["train"]["compile"] is True
     # How a run executes is not what it computes: it may resume with or without --compile, not with other epochs.
     train(config(tiny_dataset, tmp_path / "fallback", strategy="bas-tl", epochs=2, compile=False), resume=True)
     with pytest.raises(ConfigError, match=r"--resume with other options .*\(epochs 2 there, 3 here\)"):

@@ -33,8 +33,9 @@ def tracking_run(tmp_path_factory) -> Path:
     from cfkit.dataset.format import open_dataset
     from cfkit.deploy.blob import write_blob
     from cfkit.deploy.quantize import calibrate, to_integer
+    from cfkit.learn.config import TrainConfig
     from cfkit.learn.run import load_trained
-    from cfkit.learn.train import TrainConfig, train
+    from cfkit.learn.train import train
     from cfkit.sim.generate import GenerateConfig, generate
 
     root = tmp_path_factory.mktemp("tracking-model")

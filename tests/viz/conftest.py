@@ -7,6 +7,7 @@ import torch
 
 from cfkit.cli import app
 from cfkit.learn.model import LedPretextFCN
+from cfkit.learn.run import METRICS_FILE, save_weights, write_config
 from cfkit.sim.generate import GenerateConfig, generate, generate_sequence
 
 
@@ -46,12 +47,11 @@ def make_run(path: Path, image_size=(320, 320), variant: str = "reference", seed
         mean = model(noise).mean(dim=(0, 2, 3))
         head.weight.mul_(3000.0)
         head.bias.copy_((head.bias - mean) * 3000.0)
-    torch.save(model.state_dict(), path / "model.pt")
-    (path / "config.json").write_text(json.dumps({"variant": variant, "image_size": list(image_size),
-                                                  "strategy": "LED-P"}))
+    save_weights(path, model.state_dict())
+    write_config(path, {"variant": variant, "image_size": list(image_size), "strategy": "LED-P"})
     rows = [{"epoch": e, "loss": 1.0 / (e + 1), "loss_task": 0.5 / (e + 1), "loss_pretext": 0.7 - 0.1 * e,
              "lr": 0.01 / 5 ** (e // 2), "val_p30": 0.1 * e} for e in range(epochs)]
-    (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (path / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows))
     return path
 
 

@@ -8,6 +8,7 @@ import pytest
 from cfkit.cli import main
 from cfkit.dataset.format import open_dataset
 from cfkit.errors import InputError
+from cfkit.learn.run import EVAL_FILE, PREDICTIONS_FILE
 from cfkit.viz import run as R
 from cfkit.viz.blueprint import run_blueprint
 from cfkit.viz.output import ViewerOutput
@@ -21,10 +22,10 @@ def evaluate(run, dataset_dir):
     index = dataset.indices("Q")
     u_hat, v_hat, _, led_prob = model_output(run, np.asarray(dataset.images[index]))
     labels = dataset.labels
-    np.savez(run / "predictions.npz", u=labels["u"][index], v=labels["v"][index], u_hat=u_hat, v_hat=v_hat,
+    np.savez(run / PREDICTIONS_FILE, u=labels["u"][index], v=labels["v"][index], u_hat=u_hat, v_hat=v_hat,
              led=labels["led"][index], led_prob=led_prob, sequence=labels["sequence"][index], index=index)
     error = np.hypot(u_hat - labels["u"][index], v_hat - labels["v"][index])
-    (run / "eval.json").write_text(json.dumps({"rho_u": 0.1, "rho_v": 0.2, "p30": float(np.nanmean(error < 30)),
+    (run / EVAL_FILE).write_text(json.dumps({"rho_u": 0.1, "rho_v": 0.2, "p30": float(np.nanmean(error < 30)),
                                                "median_error_px": float(np.nanmedian(error)), "led_auc": 0.5,
                                                "count": len(index), "subsets": {}}))
     return index, error
@@ -86,10 +87,10 @@ def test_bad_runs_get_one_line_errors(tmp_path, dataset_dir, capsys):
     assert code == 2 and err.count("\n") == 1 and "aspect ratio" in err
     other = make_run(tmp_path / "other")
     evaluate(other, dataset_dir)
-    with np.load(other / "predictions.npz") as npz:
+    with np.load(other / PREDICTIONS_FILE) as npz:
         data = dict(npz)
     data["index"] = data["index"] + 10_000
-    np.savez(other / "predictions.npz", **data)
+    np.savez(other / PREDICTIONS_FILE, **data)
     with pytest.raises(InputError, match="another dataset"):
         R.load_predictions(other, open_dataset(dataset_dir))
     code = main(["viz", "run", str(tmp_path / "missing"), str(dataset_dir)])
