@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 
@@ -16,3 +18,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """A tiny simulated dataset: 4 short sequences in the office with the target 0.2-0.6 m away (at 96 px as
+    wide as sim-mini's), 96x96, 120 frames of T_l."""
+    from cfkit.dataset.build import build_dataset
+    from cfkit.dataset.recipe import SplitConfig
+    from cfkit.sim.generate import GenerateConfig, generate
+
+    root = tmp_path_factory.mktemp("tiny")
+    generate(GenerateConfig(out=root / "rec", sequences=4, duration_s=8.0, fps=10.0, seed=2,
+                            environments=("office",), led_mode="toggle", distance_range_m=(0.2, 0.6)))
+    result = build_dataset([root / "rec"], SplitConfig(name="tiny", labeled=120, size=96, seed=0), root / "ds")
+    return result.path

@@ -38,6 +38,11 @@ def export(
     inputs = open_inputs(cfg)  # bad input fails before the output directory is touched
     prepare_output_dir(out, force)
     result = export_run(cfg, inputs)
+    print_export(result, out)
+
+
+def print_export(result, out: Path) -> None:
+    """What `cfkit export` prints of an `ExportResult`: accuracy, blob, memory plan, GAP8 estimate."""
     r = result.report
     acc, plan, gap8 = r["accuracy"], r["memory_plan"], r["gap8_estimate"]
 

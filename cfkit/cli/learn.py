@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -79,10 +81,19 @@ def train(
 
 def train_with_progress(config: TrainConfig, resume: bool = False) -> Path:
     """`cfkit train` once its options are a config: the run with a progress bar, then its closing line."""
+    from cfkit.learn.train import train as run_training
+
+    with training_progress(config) as on_batch:
+        path = run_training(config, resume=resume, on_batch=on_batch)
+    typer.echo(trained_line(path))
+    return path
+
+
+@contextlib.contextmanager
+def training_progress(config: TrainConfig) -> Iterator[Callable[[int, int, dict], None]]:
+    """A progress bar on stderr for one training (epoch, losses, samples/s); yields `train`'s `on_batch`."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-    from cfkit.learn.train import train as run_training
 
     strategy, epochs = config.strategy, config.epochs
     console = Console(stderr=True)
@@ -96,9 +107,7 @@ def train_with_progress(config: TrainConfig, resume: bool = False) -> Path:
                        figures=f"task {figures['loss_task']:.2e} pretext {figures['loss_pretext']:.3f} "
                                f"{figures['samples_per_s']:.0f} samples/s")
 
-        path = run_training(config, resume=resume, on_batch=on_batch)
-    typer.echo(trained_line(path))
-    return path
+        yield on_batch
 
 
 def trained_line(run: Path) -> str:
@@ -119,12 +128,16 @@ def evaluate(
     decode: str = typer.Option("argmax", "--decode", help="argmax or barycenter."),
 ) -> None:
     """Compute the paper's metrics on a split: writes eval.json and predictions.npz into the run."""
+    from cfkit.learn.evaluate import evaluate as run_eval
+
+    print_evaluation(run, split, decode, run_eval(run, dataset, split, decode))
+
+
+def print_evaluation(run: Path, split: str, decode: str, result: dict) -> None:
+    """What `cfkit eval` prints: a table of the figures, overall and per subset."""
     from rich.console import Console
     from rich.table import Table
 
-    from cfkit.learn.evaluate import evaluate as run_eval
-
-    result = run_eval(run, dataset, split, decode)
     table = Table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median error", "LED AUC",
                   title=f"{run} on {split} ({decode})")
 

@@ -1,4 +1,4 @@
-"""The demo's second training process (`cfkit.cli.demo.training_in_background`)."""
+"""The demo's second training process (`cfkit.pipeline.training_in_background`)."""
 
 import multiprocessing
 import os
@@ -6,10 +6,10 @@ import signal
 
 import pytest
 
-from cfkit.cli.demo import training_in_background
 from cfkit.errors import CfkitError, InputError
 from cfkit.learn.config import TrainConfig
 from cfkit.learn.run import CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE
+from cfkit.pipeline import training_in_background
 from tests.sim.helpers import wait_until
 
 
@@ -48,3 +48,18 @@ def test_a_killed_worker_is_an_error_and_leaving_the_block_stops_a_running_one(t
         (worker,) = new_children(before)
         assert wait_until(lambda: (tmp_path / "b" / CONFIG_FILE).is_file(), 60, 0.05)  # under way
     assert not worker.is_alive() and not new_children(before)
+
+
+def test_the_demo_runs_its_stages_in_order_and_skips_a_flight_of_length_zero(monkeypatch, tmp_path):
+    from cfkit import pipeline
+
+    calls = []
+    for name in ("write_previews", "simulate_recordings", "fly", "learn", "fly_tracking"):
+        monkeypatch.setattr(pipeline, name, lambda *args, _name=name: calls.append((_name, args[0])) or tmp_path / "ub")
+    pipeline.run_demo(tmp_path, 3, 0.0, 6.0, report=None)
+    assert calls == [("write_previews", tmp_path), ("simulate_recordings", tmp_path), ("learn", tmp_path),
+                     ("fly_tracking", tmp_path / pipeline.TRACK_DIR)]
+    calls.clear()
+    pipeline.run_demo(tmp_path, 3, 2.0, 0.0, report=None)
+    assert [name for name, _ in calls] == ["write_previews", "simulate_recordings", "fly", "learn"]
+    assert calls[2][1] == tmp_path / pipeline.FLIGHT_FILE
