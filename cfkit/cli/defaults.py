@@ -1,6 +1,6 @@
 """Command-line options whose defaults are the library's: a config dataclass's field or a function's parameter.
 
-`option("cfkit.learn.train:TrainConfig", "epochs", "--epochs", help=...)` is a `typer.Option` whose default is
+`option("cfkit.learn.config:TrainConfig", "epochs", "--epochs", help=...)` is a `typer.Option` whose default is
 `TrainConfig.epochs`'s, so every default is written once, in the library. Typer builds every command's options
 at start-up, and importing the configs there would load torch, numpy and the simulator for `cfkit --help`; so
 the default is read from the module's source instead: a literal, `field(default=...)`, or a module constant

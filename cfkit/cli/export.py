@@ -35,6 +35,7 @@ def export(
     force: bool = typer.Option(False, "--force", help="Empty an existing output directory first."),
 ) -> None:
     """Quantize a trained run to int8 and write the GAP8 blob, its C header, ONNX and export.json."""
+    from cfkit.cli.results import print_export
     from cfkit.deploy.export import ExportConfig, export_run, open_inputs
 
     cfg = ExportConfig(run_dir=run, out_dir=out, calib=calib, qat_epochs=qat_epochs, calib_frames=calib_frames,
@@ -42,23 +43,4 @@ def export(
     inputs = open_inputs(cfg)  # bad input fails before the output directory is touched
     prepare_output_dir(out, force)
     result = export_run(cfg, inputs)
-    r = result.report
-    acc, plan, gap8 = r["accuracy"], r["memory_plan"], r["gap8_estimate"]
-
-    def pct(value) -> str:
-        return "n/a" if value is None else f"{100 * value:.1f} %"
-
-    rows = [
-        ("variant", f"{r['variant']} {r['image_size'][1]}x{r['image_size'][0]}, {r['macs_per_frame'] / 1e6:.1f} M MAC"),
-        ("P30 float / int8", f"{pct(acc.get('float', {}).get('p30'))} / {pct(acc.get('int8', {}).get('p30'))} "
-                             f"on {acc.get('visible', 0)} visible Q frames"),
-        ("argmax agreement", pct(acc.get("argmax_agreement"))),
-        ("blob", f"{r['blob']['bytes']} B, CRC-32 {r['blob']['crc32']}"),
-        ("GAP8 L2 plan", f"{plan['l2_total_bytes'] / 1024:.0f} of {plan['l2_bytes'] / 1024:.0f} KB "
-                         f"({'fits' if plan['fits_l2'] else 'DOES NOT FIT'}); activations "
-                         f"{plan['activation_bytes'] / 1024:.1f} KB"),
-        ("GAP8 estimate", f"{gap8['fps']:.1f} fps at 175 MHz on 8 cores (paper: {gap8['paper_measured_fps']:g})"),
-    ]
-    for name, value in rows:
-        typer.echo(f"{name:<18} {value}")
-    typer.echo(f"wrote {out}")
+    print_export(result, out)

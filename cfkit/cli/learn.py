@@ -10,9 +10,9 @@ import typer
 from cfkit.cli.defaults import option
 
 if TYPE_CHECKING:
-    from cfkit.learn.train import TrainConfig  # imports torch: not at CLI start-up
+    from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
 
-TRAIN = "cfkit.learn.train:TrainConfig"
+TRAIN = "cfkit.learn.config:TrainConfig"
 EVALUATE = "cfkit.learn.evaluate:evaluate"
 
 
@@ -58,7 +58,8 @@ def train(
     Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
     model.pt); Ctrl-C leaves a checkpoint that --resume continues."""
     from cfkit.errors import ConfigError
-    from cfkit.learn.train import TrainConfig, describe
+    from cfkit.learn.config import TrainConfig
+    from cfkit.learn.train import describe
 
     if out is None and not dry_run:
         raise ConfigError("--out RUN is required")
@@ -83,37 +84,13 @@ def train(
 
 def train_with_progress(config: TrainConfig, resume: bool = False) -> Path:
     """`cfkit train` once its options are a config: the run with a progress bar, then its closing line."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
+    from cfkit.cli.results import trained_line, training_progress
     from cfkit.learn.train import train as run_training
 
-    strategy, epochs = config.strategy, config.epochs
-    console = Console(stderr=True)
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[figures]}"),
-                  TimeRemainingColumn(), console=console, transient=True) as bar:
-        task = bar.add_task(f"{strategy} epoch 1/{epochs}", total=epochs, figures="")
-
-        def on_batch(b: int, per_epoch: int, figures: dict) -> None:
-            bar.update(task, completed=figures["epoch"] - 1 + b / per_epoch,
-                       description=f"{strategy} epoch {figures['epoch']}/{epochs}",
-                       figures=f"task {figures['loss_task']:.2e} pretext {figures['loss_pretext']:.3f} "
-                               f"{figures['samples_per_s']:.0f} samples/s")
-
+    with training_progress(config) as on_batch:
         path = run_training(config, resume=resume, on_batch=on_batch)
     typer.echo(trained_line(path))
     return path
-
-
-def trained_line(run: Path) -> str:
-    """`wrote RUN; last epoch: ...`: the line `cfkit train` ends with."""
-    from cfkit.learn.run import read_metrics
-
-    metrics = read_metrics(run)
-    last = metrics[-1] if metrics else None
-    summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {last['loss_pretext']:.3f}, " \
-              f"{last['samples_per_s']:.0f} samples/s" if last else ""
-    return f"wrote {run}{summary}"
 
 
 def evaluate(
@@ -123,22 +100,7 @@ def evaluate(
     decode: str = option(EVALUATE, "decode", "--decode", help="argmax or barycenter."),
 ) -> None:
     """Compute the paper's metrics on a split: writes eval.json and predictions.npz into the run."""
-    from rich.console import Console
-    from rich.table import Table
-
+    from cfkit.cli.results import print_evaluation
     from cfkit.learn.evaluate import evaluate as run_eval
 
-    result = run_eval(run, dataset, split, decode)
-    table = Table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median error", "LED AUC",
-                  title=f"{run} on {split} ({decode})")
-
-    def row(name: str, r: dict) -> None:
-        table.add_row(f"{name} ({r['count']})", f"{r['rho_u']:.3f}", f"{r['rho_v']:.3f}", f"{r['p10']:.1%}",
-                      f"{r['p20']:.1%}", f"{r['p30']:.1%}", f"{r['gross_error_rate']:.1%}",
-                      f"{r['median_error_px']:.1f} px", f"{r['led_auc']:.3f}")
-
-    row("all", result)
-    for name, sub in result["subsets"].items():
-        if sub["count"]:
-            row(name, sub)
-    Console().print(table)
+    print_evaluation(run, split, decode, run_eval(run, dataset, split, decode))

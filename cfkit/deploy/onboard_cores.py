@@ -23,8 +23,9 @@ import numpy as np
 
 from cfkit.deploy import ccore
 from cfkit.deploy.blob import find_blob, load_blob
-from cfkit.deploy.intmodel import IntegerModel, camera_input, decode_integer, run_integer
+from cfkit.deploy.intmodel import IntegerModel, decode_integer, run_integer
 from cfkit.deploy.message import ResultMessage, encode
+from cfkit.learn.predict import camera_input
 
 
 def cache_dir() -> Path:

@@ -1,0 +1,89 @@
+"""What `cfkit train`, `cfkit eval` and `cfkit export` print, shared by those commands and `cfkit demo`."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import typer
+
+if TYPE_CHECKING:
+    from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
+
+
+@contextlib.contextmanager
+def training_progress(config: TrainConfig) -> Iterator[Callable[[int, int, dict], None]]:
+    """A progress bar on stderr for one training (epoch, losses, samples/s); yields `train`'s `on_batch`."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    strategy, epochs = config.strategy, config.epochs
+    console = Console(stderr=True)
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[figures]}"),
+                  TimeRemainingColumn(), console=console, transient=True) as bar:
+        task = bar.add_task(f"{strategy} epoch 1/{epochs}", total=epochs, figures="")
+
+        def on_batch(b: int, per_epoch: int, figures: dict) -> None:
+            bar.update(task, completed=figures["epoch"] - 1 + b / per_epoch,
+                       description=f"{strategy} epoch {figures['epoch']}/{epochs}",
+                       figures=f"task {figures['loss_task']:.2e} pretext {figures['loss_pretext']:.3f} "
+                               f"{figures['samples_per_s']:.0f} samples/s")
+
+        yield on_batch
+
+
+def trained_line(run: Path) -> str:
+    """`wrote RUN; last epoch: ...`: the line `cfkit train` ends with."""
+    from cfkit.learn.run import read_metrics
+
+    metrics = read_metrics(run)
+    last = metrics[-1] if metrics else None
+    summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {last['loss_pretext']:.3f}, " \
+              f"{last['samples_per_s']:.0f} samples/s" if last else ""
+    return f"wrote {run}{summary}"
+
+
+def print_evaluation(run: Path, split: str, decode: str, result: dict) -> None:
+    """What `cfkit eval` prints: a table of the figures, overall and per subset."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median error", "LED AUC",
+                  title=f"{run} on {split} ({decode})")
+
+    def row(name: str, r: dict) -> None:
+        table.add_row(f"{name} ({r['count']})", f"{r['rho_u']:.3f}", f"{r['rho_v']:.3f}", f"{r['p10']:.1%}",
+                      f"{r['p20']:.1%}", f"{r['p30']:.1%}", f"{r['gross_error_rate']:.1%}",
+                      f"{r['median_error_px']:.1f} px", f"{r['led_auc']:.3f}")
+
+    row("all", result)
+    for name, sub in result["subsets"].items():
+        if sub["count"]:
+            row(name, sub)
+    Console().print(table)
+
+
+def print_export(result, out: Path) -> None:
+    """What `cfkit export` prints of an `ExportResult`: accuracy, blob, memory plan, GAP8 estimate."""
+    r = result.report
+    acc, plan, gap8 = r["accuracy"], r["memory_plan"], r["gap8_estimate"]
+
+    def pct(value) -> str:
+        return "n/a" if value is None else f"{100 * value:.1f} %"
+
+    rows = [
+        ("variant", f"{r['variant']} {r['image_size'][1]}x{r['image_size'][0]}, {r['macs_per_frame'] / 1e6:.1f} M MAC"),
+        ("P30 float / int8", f"{pct(acc.get('float', {}).get('p30'))} / {pct(acc.get('int8', {}).get('p30'))} "
+                             f"on {acc.get('visible', 0)} visible Q frames"),
+        ("argmax agreement", pct(acc.get("argmax_agreement"))),
+        ("blob", f"{r['blob']['bytes']} B, CRC-32 {r['blob']['crc32']}"),
+        ("GAP8 L2 plan", f"{plan['l2_total_bytes'] / 1024:.0f} of {plan['l2_bytes'] / 1024:.0f} KB "
+                         f"({'fits' if plan['fits_l2'] else 'DOES NOT FIT'}); activations "
+                         f"{plan['activation_bytes'] / 1024:.1f} KB"),
+        ("GAP8 estimate", f"{gap8['fps']:.1f} fps at 175 MHz on 8 cores (paper: {gap8['paper_measured_fps']:g})"),
+    ]
+    for name, value in rows:
+        typer.echo(f"{name:<18} {value}")
+    typer.echo(f"wrote {out}")
