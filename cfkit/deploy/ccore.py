@@ -6,6 +6,8 @@ builds them with `-O2`. An ASan-instrumented library only loads into a process t
 runtime, so sanitized libraries run in a child process (`sanitized_executor`) with `LD_PRELOAD` set.
 
 This module imports numpy and ctypes only, so that such a child stays small.
+
+Over 400 lines: one ctypes binding per C core, sharing the build, the cache and the sanitized child process.
 """
 
 from __future__ import annotations

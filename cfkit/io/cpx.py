@@ -18,6 +18,8 @@ reserved bit or version that cannot be CPX, and any chunk that does not fit the 
 that frame and makes the parser hunt for the next image header packet (a regular-expression search, so
 garbage costs no per-byte Python loop). A frame is only yielded when every one of its bytes arrived in the
 streamer's own chunking (raw) or between a JPEG start and end marker (JPEG).
+
+Over 400 lines: the framing, the routing header and the image streamer are one wire format, tested as one.
 """
 
 from __future__ import annotations

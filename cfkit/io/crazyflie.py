@@ -6,6 +6,8 @@ drone never answers), timeouts on parameter writes and on the estimator reset, l
 `LinkLost` on the next call, and a TOC cache in the user's cache directory so that reconnects are fast.
 
 cflib is imported when a link opens, not with this module.
+
+Over 400 lines: one `CflibLink` whose timeouts, link-loss handling and TOC cache all wrap the same cflib object.
 """
 
 from __future__ import annotations

@@ -10,6 +10,8 @@ own time (capture time of a frame, motion-capture time of a pose, send time of a
 
 A cut-off recording (crash, `kill -9`, power loss, full disk) loses at most the last second: the writer
 closes its chunk and flushes (and by default fsyncs) whenever a second of log time has passed.
+
+Over 400 lines: the topics, their schemas and the writer that enforces them are one contract, kept in one file.
 """
 
 from __future__ import annotations

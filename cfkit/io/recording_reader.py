@@ -4,6 +4,8 @@ A clean file (summary and footer present) is read through its index. A cut-off o
 full disk) is read record by record up to the break; `Recording.truncated` says so and the reader logs a
 warning naming the file. Messages come decoded, through the FileDescriptorSets the files carry, so
 reading needs no generated code.
+
+Over 400 lines: the indexed and the record-by-record reading paths share one decoder and one error policy.
 """
 
 from __future__ import annotations
