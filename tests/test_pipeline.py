@@ -56,10 +56,10 @@ def test_the_demo_runs_its_stages_in_order_and_skips_a_flight_of_length_zero(mon
     calls = []
     for name in ("write_previews", "simulate_recordings", "fly", "learn", "fly_tracking"):
         monkeypatch.setattr(pipeline, name, lambda *args, _name=name: calls.append((_name, args[0])) or tmp_path / "ub")
-    pipeline.run_demo(tmp_path, 3, 0.0, 6.0, report=None)
+    pipeline.run_demo(pipeline.DemoConfig(out=tmp_path, seed=3, flight_s=0.0, track_s=6.0), report=None)
     assert calls == [("write_previews", tmp_path), ("simulate_recordings", tmp_path), ("learn", tmp_path),
                      ("fly_tracking", tmp_path / pipeline.TRACK_DIR)]
     calls.clear()
-    pipeline.run_demo(tmp_path, 3, 2.0, 0.0, report=None)
+    pipeline.run_demo(pipeline.DemoConfig(out=tmp_path, seed=3, flight_s=2.0, track_s=0.0), report=None)
     assert [name for name, _ in calls] == ["write_previews", "simulate_recordings", "fly", "learn"]
     assert calls[2][1] == tmp_path / pipeline.FLIGHT_FILE

@@ -5,16 +5,20 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
 
 from cfkit.cli.common import prepare_output_dir
-from cfkit.errors import ConfigError
+from cfkit.cli.defaults import option
 
 if TYPE_CHECKING:
     from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
+
+
+DEMO = "cfkit.pipeline:DemoConfig"
 
 
 def register(app: typer.Typer) -> None:
@@ -22,11 +26,14 @@ def register(app: typer.Typer) -> None:
 
 
 def demo(
-    out: Path = typer.Option(Path("demo"), "--out", help="Directory for everything the demo makes."),
-    seed: int = typer.Option(0, "--seed", help="Random seed."),
+    out: Path = option(DEMO, "out", "--out", help="Directory for everything the demo makes."),
+    seed: int = option(DEMO, "seed", "--seed", help="Random seed."),
     force: bool = typer.Option(False, "--force", help="Replace the contents of an existing --out directory."),
-    flight: float = typer.Option(10.0, "--flight", help="Length of the recording flight's plan, s (0: no flight)."),
-    track: float = typer.Option(20.0, "--track", help="Length of the tracking flight's trajectory, s (0: none)."),
+    flight: float = option(DEMO, "flight_s", "--flight",
+                           help="Length of the recording flight's plan, s (0: no flight)."),
+    track: float = option(DEMO, "track_s", "--track", help="Length of the tracking flight's trajectory, s (0: none)."),
+    epochs: int = option(DEMO, "epochs", "--epochs", help="Epochs of BAS and LED-P; UB trains 1.5 times as many "
+                         "(fewer: a quicker, rougher run)."),
 ) -> None:
     """Run cfkit end to end on the simulator and write every result under --out.
 
@@ -38,11 +45,10 @@ def demo(
     the viz extra); a tracking flight with `cfkit fly-track` and its `cfkit track-report` (track/). About three
     minutes on a laptop; the paper's comparison is benchmarks/paper_table.py.
     """
-    from cfkit.pipeline import run_demo
+    from cfkit.pipeline import DemoConfig, run_demo
 
-    if flight < 0 or track < 0:
-        raise ConfigError(f"--flight and --track must be 0 (none) or a duration in seconds, got {flight} and {track}")
-    run_demo(prepare_output_dir(out, force), seed, flight, track, Printer())
+    config = DemoConfig(out=out, seed=seed, flight_s=flight, track_s=track, epochs=epochs)  # checked before replacing
+    run_demo(replace(config, out=prepare_output_dir(out, force)), Printer())
 
 
 class Printer:

@@ -18,11 +18,7 @@ from cfkit.cli.defaults import DERIVED, library_default
 CLI_OWNED = {
     ("cfkit", "--version"): "prints the version",
     ("cfkit", "--verbose"): "the log level",
-    ("cfkit demo", "--out"): "the demo's directory",
-    ("cfkit demo", "--seed"): "the demo's seed",
     ("cfkit demo", "--force"): "replace the output directory",
-    ("cfkit demo", "--flight"): "the demo's recording flight",
-    ("cfkit demo", "--track"): "the demo's tracking flight",
     ("cfkit record", "--bodies"): "the text form of FlightConfig.bodies (its default a factory): see below",
     ("cfkit record", "--rerun"): "no live view unless asked",
     ("cfkit split", "--recipe"): "no recipe: SplitConfig's defaults",

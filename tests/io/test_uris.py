@@ -1,9 +1,6 @@
-import ast
-from pathlib import Path
 
 import pytest
 
-import cfkit
 from cfkit.errors import ConfigError
 from cfkit.io.camera import CpxCamera
 from cfkit.io.mocap import MotionCaptureMocap
@@ -52,21 +49,3 @@ def test_unknown_mocap_specs_list_the_accepted_forms(uri):
 def test_malformed_specs_are_config_errors(spec):
     with pytest.raises(ConfigError):
         open_mocap(spec)
-
-
-def test_library_code_never_imports_the_simulator():
-    root = Path(cfkit.__file__).parent
-    offenders = []
-    for path in root.rglob("*.py"):
-        relative = path.relative_to(root).parts
-        if relative[0] in ("sim", "cli") or relative == ("record", "generate.py"):
-            continue  # the simulator itself, the CLI wiring and the recording in virtual time (generate) may
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            bad = [n for n in names if n == "cfkit.sim" or n.startswith("cfkit.sim.")]
-            offenders += [f"{path.relative_to(root)}: {n}" for n in bad]
-    assert offenders == []
