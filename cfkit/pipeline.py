@@ -1,6 +1,6 @@
 """The demo's pipeline: cfkit end to end on the simulator, stage by stage through the library (previews,
 simulated recordings, a recording flight, the dataset, four trainings and their evaluation, the int8 export,
-the flight's replay, a tracking flight and its report). It owns the demo's recipe (`DemoConfig.runs` and the
+the flight's replay, a tracking flight and its report). It owns the demo's recipe (`DEMO_RUNS` and the
 rooms, ranges and sizes), the second training process (`training_in_background`) and the thread setting of
 its trainings; what it tells the user goes through a `DemoReport`, which `cfkit demo` prints.
 
@@ -30,10 +30,11 @@ DEMO_DISTANCE_M = (0.2, 0.7)
 TRACK_DISTANCE_M = 0.45
 FLIGHT_FILE = "flight.mcap"  # the recording flight; `cfkit record` makes its stem the sequence id
 TRACK_DIR = "track"
-# With fewer labels LED-P's batches hold too few to leave the early loss plateau.
+# (strategy, labelled frames or None for all, epochs) of each demo training: demo-sized, about two minutes of
+# training in all; with fewer labels LED-P's batches hold too few to leave the early loss plateau, and with fewer
+# epochs the networks stay on it (the tracking flight then loses the target).
 DEMO_LABELS = 120
-# (strategy, labelled frames or None for all, epochs) of each demo training.
-Recipe = tuple[tuple[str, int | None, int], ...]
+DEMO_RUNS = (("dummy", DEMO_LABELS, 1), ("bas", DEMO_LABELS, 40), ("ledp", DEMO_LABELS, 40), ("ub", None, 60))
 BACKGROUND_RUN = "ub"  # the longest training, in a second process while the others train here
 
 
@@ -46,27 +47,17 @@ class DemoConfig:
         seed: random seed of every stage.
         flight_s: length of the recording flight's plan, s (0: no flight).
         track_s: length of the tracking flight's trajectory, s (0: none).
-        epochs: epochs of BAS and LED-P; UB trains 1.5 times as many, DUMMY one.
     """
 
     out: str | Path = "demo"
     seed: int = 0
     flight_s: float = 10.0
     track_s: float = 20.0
-    epochs: int = 40
 
     def __post_init__(self) -> None:
         if self.flight_s < 0 or self.track_s < 0:
             raise ConfigError(f"--flight and --track must be 0 (none) or a duration in seconds, got {self.flight_s:g} "
                               f"and {self.track_s:g}")
-        if self.epochs < 1:
-            raise ConfigError(f"--epochs must be at least 1, got {self.epochs}")
-
-    @property
-    def runs(self) -> Recipe:
-        """`(strategy, labelled frames or None for all, epochs)` of each demo training."""
-        return (("dummy", DEMO_LABELS, 1), ("bas", DEMO_LABELS, self.epochs), ("ledp", DEMO_LABELS, self.epochs),
-                ("ub", None, self.epochs * 3 // 2 or 1))
 
 
 class DemoReport(Protocol):
@@ -110,7 +101,7 @@ def run_demo(config: DemoConfig, report: DemoReport) -> None:
     simulate_recordings(out, seed, report)
     if config.flight_s > 0:
         fly(out / FLIGHT_FILE, seed, config.flight_s, report)
-    tracker = learn(out, seed, config.runs, report)
+    tracker = learn(out, seed, report)
     if config.track_s > 0:
         fly_tracking(out / TRACK_DIR, tracker, seed, config.track_s, report)
 
@@ -172,7 +163,7 @@ def one_thread() -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
-def learn(out: Path, seed: int, recipe: Recipe, report: DemoReport) -> Path:
+def learn(out: Path, seed: int, report: DemoReport) -> Path:
     """Split everything recorded, train and evaluate each strategy briefly, export UB, replay the flight with it;
     returns the UB run (the network the tracking flight uses)."""
     from cfkit.dataset.build import build_dataset
@@ -192,7 +183,7 @@ def learn(out: Path, seed: int, recipe: Recipe, report: DemoReport) -> Path:
         report.line(line)
     runs = out / "runs"
     configs = {strategy: TrainConfig(dataset=str(data), out=str(runs / strategy), strategy=strategy, labeled=labeled,
-                                     epochs=epochs, seed=seed, device="cpu") for strategy, labeled, epochs in recipe}
+                                     epochs=epochs, seed=seed, device="cpu") for strategy, labeled, epochs in DEMO_RUNS}
     background = configs.pop(BACKGROUND_RUN)
     report.line(f"training {background.strategy} ({background.labeled or 'all'} labels, {background.epochs} epochs) "
                 "in a second process meanwhile")
@@ -207,7 +198,7 @@ def learn(out: Path, seed: int, recipe: Recipe, report: DemoReport) -> Path:
         except (Interrupted, KeyboardInterrupt) as exc:  # the trainer's own advice, --resume, is not the demo's
             raise Interrupted(f"stopped while training; the runs finished so far are in {runs}; `cfkit demo --out "
                               f"{out} --force` starts again") from exc
-    for line in summary_lines_of(runs, recipe):
+    for line in summary_lines_of(runs):
         report.line(line)
     export(runs / BACKGROUND_RUN, out / "deploy", data, seed, report)
     replay_flight(out, runs / BACKGROUND_RUN, report)
@@ -275,14 +266,14 @@ def _train_one_thread(config: TrainConfig, send: Connection) -> None:
         send.send(exc)
 
 
-def summary_lines_of(runs: Path, recipe: Recipe) -> list[str]:
+def summary_lines_of(runs: Path) -> list[str]:
     """One line per demo run: P30 and the median error on the test split, and which runs stalled."""
     from cfkit.learn.run import read_eval
     from cfkit.learn.train import run_stalled
 
     lines = [f"demo runs on the test split (P30, median error; {DEMO_LABELS} labelled frames but UB, which has them "
              "all):"]
-    for strategy, labeled, epochs in recipe:
+    for strategy, labeled, epochs in DEMO_RUNS:
         figures = read_eval(runs / strategy)
         every = figures.get("all", figures)
         # Such a run spent part of its epochs on the plateau (its warning says so): not the strategy's reach.

@@ -32,8 +32,6 @@ def demo(
     flight: float = option(DEMO, "flight_s", "--flight",
                            help="Length of the recording flight's plan, s (0: no flight)."),
     track: float = option(DEMO, "track_s", "--track", help="Length of the tracking flight's trajectory, s (0: none)."),
-    epochs: int = option(DEMO, "epochs", "--epochs", help="Epochs of BAS and LED-P; UB trains 1.5 times as many "
-                         "(fewer: a quicker, rougher run)."),
 ) -> None:
     """Run cfkit end to end on the simulator and write every result under --out.
 
@@ -47,7 +45,7 @@ def demo(
     """
     from cfkit.pipeline import DemoConfig, run_demo
 
-    config = DemoConfig(out=out, seed=seed, flight_s=flight, track_s=track, epochs=epochs)  # checked before replacing
+    config = DemoConfig(out=out, seed=seed, flight_s=flight, track_s=track)  # checked before replacing
     run_demo(replace(config, out=prepare_output_dir(out, force)), Printer())
 
 

@@ -92,8 +92,8 @@ def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path)
     from cfkit.learn.run import read_eval
 
     out_dir = tmp_path / "demo"
-    # Short flights and trainings: the test's bound (ranking the strategies is benchmarks/paper_table.py's job).
-    code, out, err = run(capsys, "demo", "--out", str(out_dir), "--flight", "2", "--track", "6", "--epochs", "6")
+    # Short flights: the test's bound.
+    code, out, err = run(capsys, "demo", "--out", str(out_dir), "--flight", "2", "--track", "6")
     assert code == 0, (err, out[-3000:])  # what stopped it, in the failure report
     assert sorted(p.name for p in out_dir.iterdir()) == [
         "data", "deploy", "flight.coverage.png", "flight.mcap", "flight.rrd", "preview-mocap-lab.png",
@@ -105,7 +105,6 @@ def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path)
     assert (out_dir / "data" / "manifest.json").is_file()
     figures = {s: read_eval(out_dir / "runs" / s) for s in ("dummy", "bas", "ledp", "ub")}
     assert figures["ub"]["p30"] > figures["dummy"]["p30"]  # all labels beat a constant guess
-    assert "bas     120 labels,   6 epochs" in out and "ub      all labels,   9 epochs" in out
     assert (out_dir / "deploy" / "model_int8.bin").is_file()
     tracking = open_recording(out_dir / "track" / "ground.mcap")
     assert tracking.clean and tracking.metadata()["cfkit.flight"]["reason"] == "completed"

@@ -251,7 +251,7 @@ def test_cli_train_dry_run_eval_and_errors(capsys, tiny_dataset, tmp_path, train
 
 def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, tmp_path, caplog):
     from cfkit.learn.train import run_stalled, stalled
-    from cfkit.pipeline import DemoConfig, summary_lines_of
+    from cfkit.pipeline import DEMO_RUNS, summary_lines_of
 
     # With a vanishing learning rate the loss stays where it started: warned once, at the first drop (epoch 2 of 8).
     frozen = config(tiny_dataset, tmp_path / "frozen", strategy="bas-tl", epochs=8, lr=1e-9)
@@ -270,10 +270,10 @@ def test_a_run_that_has_not_begun_to_localise_is_flagged(trained, tiny_dataset, 
     assert run_stalled(tmp_path / "missing") is None
     # The demo's summary marks the stalled run, and only it.
     runs = tmp_path / "runs"
-    for strategy, _, _ in DemoConfig().runs:
+    for strategy, _, _ in DEMO_RUNS:
         shutil.copytree(tmp_path / "frozen" if strategy == "ledp" else moving, runs / strategy)
     mark = "(plateau: see its warning above)"
-    marked = [line.split()[0] for line in summary_lines_of(runs, DemoConfig().runs) if line.endswith(mark)]
+    marked = [line.split()[0] for line in summary_lines_of(runs) if line.endswith(mark)]
     assert marked == ["ledp"]
     # A task loss 10 % below epoch 1's at the first drop (epoch 15 of 60): the run has begun to localise; 4 %: not.
     sixty = config(tiny_dataset, "unused", strategy="bas-tl", epochs=60)
