@@ -7,7 +7,6 @@ a lost target are the drivers' logic, tested on fakes in test_observer_drivers.p
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from cfkit.flight.safety import COMPLETED
 from cfkit.io import recording as rec
@@ -17,9 +16,6 @@ from cfkit.track.fly_track import fly_track
 from cfkit.track.report import load_run
 from cfkit.track.servo import Mode
 from tests.record.helpers import interrupt_cli, landed, simulator
-
-# One worker trains `tracking_run` (a minute) and flies every test that uses it.
-pytestmark = pytest.mark.xdist_group("tracking_run")
 
 ROLES = ("target", "observer")
 
