@@ -20,6 +20,8 @@ from cfkit.flight.config import ROLES, FlightConfig
 from cfkit.flight.control import FlightControl
 from cfkit.flight.safety import SafetyLimits, describe_geofence, outside_geofence
 from cfkit.geometry.camera import CameraCalibration
+from cfkit.geometry.frames import camera_extrinsics
+from cfkit.geometry.transforms import Transform
 from cfkit.io.ports import Camera, CrazyflieLink, DroneState, Mocap
 
 log = logging.getLogger(__name__)
@@ -185,6 +187,50 @@ def check_drone(role: str, link: CrazyflieLink, position: np.ndarray, limits: Sa
         raise ConfigError(f"the {role} stands at ({position[0]:.2f}, {position[1]:.2f}) m, outside the geofence "
                           f"{describe_geofence(limits)}")
     return state
+
+
+@dataclass(frozen=True)
+class Surroundings:
+    """What the first checks before flight saw.
+
+    Attributes:
+        calibration: the observer camera's calibration.
+        T_body_camera: its extrinsics.
+        poses: role -> position before takeoff (motion capture), m.
+        limits: geofence and safety limits.
+    """
+
+    calibration: CameraCalibration
+    T_body_camera: Transform
+    poses: dict[str, np.ndarray]
+    limits: SafetyLimits
+
+
+def check_surroundings(ports: FlightPorts, config: FlightConfig, control: FlightControl) -> Surroundings:
+    """The camera's first frame against its calibration (when there is a camera), both bodies tracked, the
+    flight's limits."""
+    calibration = load_calibration(config)
+    if ports.camera is not None:
+        check_camera(ports.camera, calibration, config)
+    poses = first_poses(ports.mocap, config, control)
+    return Surroundings(calibration, camera_extrinsics(), poses, flight_limits(config, ports.mocap))
+
+
+def check_drones(ports: FlightPorts, surroundings: Surroundings, config: FlightConfig,
+                 min_separation_m: float) -> dict[str, DroneState]:
+    """Each drone ready to take off (`check_drone`), and the two at least `min_separation_m` apart."""
+    poses = surroundings.poses
+    states = {role: check_drone(role, ports.link(role), poses[role], surroundings.limits, config) for role in ROLES}
+    apart = float(np.linalg.norm(poses["target"][:2] - poses["observer"][:2]))
+    if apart < min_separation_m:
+        raise ConfigError(f"the drones stand {apart:.2f} m apart; place them at least {min_separation_m:g} m apart")
+    return states
+
+
+def environment_of(config: FlightConfig, mocap: Mocap) -> str:
+    """The room or lab for the metadata: the configured one, else what the motion capture says."""
+    info = getattr(mocap, "info", {}) or {}
+    return config.environment or str(info.get("environment", ""))
 
 
 def set_exposure(observer: CrazyflieLink, exposure: str | None) -> str:

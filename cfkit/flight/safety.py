@@ -185,6 +185,9 @@ def _together_clearance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.n
     return float(np.linalg.norm(d0 + s * dd))
 
 
+MIN_SEPARATION_M = 0.22  # closest the two drones' centres may come, m (the plans and the approach)
+
+
 def plan_approach(
     starts: dict[str, np.ndarray], goals: dict[str, np.ndarray], separation_m: float
 ) -> list[tuple[str, ...]] | None:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cfkit.errors import ConfigError
+from cfkit.flight.safety import MIN_SEPARATION_M
 from cfkit.flight.session import DroneSetpoint
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform, quat_from_euler, quat_to_matrix
@@ -49,7 +50,7 @@ class PlanConfig:
     geofence_min: tuple[float, float, float]
     geofence_max: tuple[float, float, float]
     distance_range_m: tuple[float, float] = (0.2, 2.0)
-    min_separation_m: float = 0.22
+    min_separation_m: float = MIN_SEPARATION_M
     target_max_speed_m_s: float = 0.6
     target_max_accel_m_s2: float = 1.0
     observer_max_speed_m_s: float = 0.15

@@ -7,56 +7,18 @@ keeps them apart, and sets the exposure where the camera has a parameter for it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from cfkit.errors import ConfigError
 from cfkit.flight.config import ROLES
 from cfkit.flight.control import FlightControl
-from cfkit.flight.preflight import (
-    FlightPorts,
-    check_camera,
-    check_drone,
-    first_poses,
-    flight_limits,
-    load_calibration,
-    set_exposure,
-)
-from cfkit.flight.safety import SafetyLimits, plan_approach
+from cfkit.flight.mission import Preflight
+from cfkit.flight.preflight import FlightPorts, check_drones, check_surroundings, environment_of, set_exposure
+from cfkit.flight.safety import plan_approach
 from cfkit.flight.session import DroneSetpoint
-from cfkit.geometry.camera import CameraCalibration
-from cfkit.geometry.frames import camera_extrinsics
-from cfkit.geometry.transforms import Transform
-from cfkit.io.ports import DroneState
 from cfkit.record.config import RecordConfig
 from cfkit.record.plan import FlightPlan
 from cfkit.record.script import SequenceScript, sequence_script
-
-
-@dataclass(frozen=True)
-class RecordSetup:
-    """What the checks established.
-
-    Attributes:
-        calibration: the observer camera's calibration.
-        T_body_camera: its extrinsics.
-        limits: geofence and safety limits.
-        script: the flight plan and LED schedule.
-        exposure: the exposure setting's name (or "unknown").
-        environment: the room or lab.
-        states: role -> state before takeoff.
-        floor: role -> position before takeoff (motion capture), m.
-    """
-
-    calibration: CameraCalibration
-    T_body_camera: Transform
-    limits: SafetyLimits
-    script: SequenceScript
-    exposure: str
-    environment: str
-    states: dict[str, DroneState]
-    floor: dict[str, np.ndarray]
 
 
 def start_positions(plan: FlightPlan) -> dict[str, DroneSetpoint]:
@@ -72,32 +34,24 @@ def approach_stages(plan: FlightPlan, floor: dict[str, np.ndarray]) -> list[tupl
     return plan_approach(lifted, goals, plan.config.min_separation_m)
 
 
-def check(ports: FlightPorts, config: RecordConfig, control: FlightControl) -> RecordSetup:
-    """Everything that must hold before takeoff, on open links.
+def check(ports: FlightPorts, config: RecordConfig, control: FlightControl) -> tuple[Preflight, SequenceScript]:
+    """Everything that must hold before takeoff, on open links; returns what held and the sequence's script.
 
     Raises:
         ConfigError: a check failed (the message says which, and what to do).
         DroneRefused: a drone cannot fly (locked, battery, not on the floor).
         LinkTimeout: the camera or the motion capture sent nothing.
     """
-    calibration = load_calibration(config)
-    T_body_camera = camera_extrinsics()
-    check_camera(ports.camera, calibration, config)
-    poses = first_poses(ports.mocap, config, control)
-    limits = flight_limits(config, ports.mocap)
-    fence_min, fence_max = limits.geofence_min, limits.geofence_max
-    info = getattr(ports.mocap, "info", {}) or {}
-    script = sequence_script(config.seed, 0, config.duration_s, fence_min, fence_max, calibration, T_body_camera,
-                             config.led_mode)
-    states = {role: check_drone(role, ports.link(role), poses[role], limits, config) for role in ROLES}
-    floor = {role: poses[role] for role in ROLES}
+    seen = check_surroundings(ports, config, control)
+    limits = seen.limits
+    script = sequence_script(config.seed, 0, config.duration_s, limits.geofence_min, limits.geofence_max,
+                             seen.calibration, seen.T_body_camera, config.led_mode)
     separation = script.plan.config.min_separation_m
-    apart = float(np.linalg.norm(floor["target"][:2] - floor["observer"][:2]))
-    if apart < separation:
-        raise ConfigError(f"the drones stand {apart:.2f} m apart; place them at least {separation:g} m apart")
-    if approach_stages(script.plan, floor) is None:
+    states = check_drones(ports, seen, config, separation)
+    if approach_stages(script.plan, seen.poses) is None:
         raise ConfigError("the drones' moves from takeoff to the plan's start would bring them closer than "
                           f"{separation:g} m; place them elsewhere or choose another --seed")
     exposure = set_exposure(ports.observer, config.exposure)
-    environment = config.environment or str(info.get("environment", ""))
-    return RecordSetup(calibration, T_body_camera, limits, script, exposure, environment, states, floor)
+    preflight = Preflight(seen.calibration, seen.T_body_camera, limits, states, exposure,
+                          environment_of(config, ports.mocap))
+    return preflight, script

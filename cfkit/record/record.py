@@ -141,10 +141,8 @@ class RecordMission:
 
     def preflight(self, flight: Flight) -> Preflight:
         """`cfkit.record.preflight.check`, keeping the plan and the LED schedule it scripted."""
-        setup = check(flight.ports, self.config, flight.control)
-        self.script = setup.script
-        return Preflight(setup.calibration, setup.T_body_camera, setup.limits, setup.states, setup.exposure,
-                         setup.environment)
+        preflight, self.script = check(flight.ports, self.config, flight.control)
+        return preflight
 
     def fly(self, flight: Flight) -> Abort:
         """Threads, estimators, takeoff, the approach to the plan's start, then the plan."""

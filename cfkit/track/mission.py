@@ -14,22 +14,13 @@ from typing import Protocol
 import numpy as np
 
 from cfkit.errors import ConfigError, LinkLost
-from cfkit.flight.config import ROLES
 from cfkit.flight.flight import Flight
 from cfkit.flight.led_schedule import LedSchedule, make_schedule
 from cfkit.flight.mission import Preflight
 from cfkit.flight.moves import approach, prepare, takeoff
-from cfkit.flight.preflight import (
-    check_camera,
-    check_drone,
-    first_poses,
-    flight_limits,
-    load_calibration,
-    set_exposure,
-)
-from cfkit.flight.safety import COMPLETED, FAILED, Abort, plan_approach
+from cfkit.flight.preflight import check_drones, check_surroundings, environment_of, set_exposure
+from cfkit.flight.safety import COMPLETED, FAILED, MIN_SEPARATION_M, Abort, plan_approach
 from cfkit.flight.session import DroneSetpoint
-from cfkit.geometry.frames import camera_extrinsics
 from cfkit.io import recording as rec
 from cfkit.io.ports import CameraFrame
 from cfkit.track.config import TrackConfig
@@ -41,8 +32,6 @@ from cfkit.track.report import TRACK_METADATA
 from cfkit.track.result import TrackResult, TrackStatus
 from cfkit.track.servo import Mode, ServoParams
 from cfkit.track.trajectories import CameraGeometry
-
-MIN_SEPARATION_M = 0.22  # the drones never come closer than this on the way to their starts (as cfkit record)
 
 
 class ObserverDriver(Protocol):
@@ -121,20 +110,11 @@ class TrackMission:
     def preflight(self, flight: Flight) -> Preflight:
         """The platform's checks, the experiment planned in the room, the network loaded or the app found."""
         config, ports = self.config, flight.ports
-        calibration = load_calibration(config)
-        T_body_camera = camera_extrinsics()
-        if ports.camera is not None:
-            check_camera(ports.camera, calibration, config)
-        poses = first_poses(ports.mocap, config, flight.control)
-        limits = flight_limits(config, ports.mocap)
-        states = {role: check_drone(role, ports.link(role), poses[role], limits, config) for role in ROLES}
-        apart = float(np.linalg.norm(poses["target"][:2] - poses["observer"][:2]))
-        if apart < MIN_SEPARATION_M:
-            raise ConfigError(f"the drones stand {apart:.2f} m apart; place them at least {MIN_SEPARATION_M:g} m "
-                              "apart")
-        c = calibration
+        seen = check_surroundings(ports, config, flight.control)
+        states = check_drones(ports, seen, config, MIN_SEPARATION_M)
+        c, poses, limits = seen.calibration, seen.poses, seen.limits
         self.params = config.servo_params(c.fx, c.fy, c.cx, c.cy)
-        camera = CameraGeometry(c, T_body_camera, (self.params.target_u_px, self.params.target_v_px))
+        camera = CameraGeometry(c, seen.T_body_camera, (self.params.target_u_px, self.params.target_v_px))
         self.plan = plan = plan_track(limits.geofence_min, limits.geofence_max, poses, camera, config.trajectory,
                                       config.duration_s, config.distance_m, config.height_m, config.amplitude_y_m,
                                       config.amplitude_z_m, config.period_s, config.step_s, config.margin_m)
@@ -149,8 +129,7 @@ class TrackMission:
         self.schedule = make_schedule(config.led_mode, config.settle_s + config.duration_s,
                                       np.random.default_rng([config.seed, 7]))
         exposure = set_exposure(ports.observer, config.exposure) if ports.camera is not None else "unknown"
-        info = getattr(ports.mocap, "info", {}) or {}
-        environment = config.environment or str(info.get("environment", ""))
+        environment = environment_of(config, ports.mocap)
         if config.mode == "ground":
             if self.predictor is None:
                 self.predictor = make_predictor(config.model, (c.height, c.width), config.int8, config.blob)
@@ -165,7 +144,7 @@ class TrackMission:
                                   "cfkit servo app (firmware_app/stm32, docs/deploy.md), or start the simulator "
                                   "with --onboard-model") from None
             self.driver = OnboardApp(flight, self.params, plan.plane.yaw_rad, config.servo_log_ms)
-        return Preflight(calibration, T_body_camera, limits, states, exposure, environment,
+        return Preflight(c, seen.T_body_camera, limits, states, exposure, environment,
                          {TRACK_METADATA: self._metadata()})
 
     def _metadata(self) -> dict[str, str]:
