@@ -1,10 +1,27 @@
-"""Writing a file so that a stop (Ctrl-C, a crash, a full disk) never leaves a partial file under its name."""
+"""Writing files: the directory a new file goes into checked first, and whole files written so that a stop (Ctrl-C,
+a crash, a full disk) never leaves a partial file under their name."""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable
 from pathlib import Path
+
+from cfkit.errors import OutputError
+
+
+def check_parent_writable(path: Path) -> Path:
+    """The directory `path` goes into (`.` for a bare name), which must exist and be writable.
+
+    Raises:
+        OutputError: it is missing or read-only.
+    """
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(path, f"directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(path, "permission denied")
+    return parent
 
 
 def replace_atomic(path: Path, write: Callable[[Path], object]) -> None:

@@ -10,7 +10,7 @@ import cfkit
 # What each package may import of the others (module-level or lazy: every import counts).
 BASE = {"errors", "files", "leds", "exposure", "angles", "geometry"}
 ALLOWED = {
-    "errors": set(), "files": set(), "leds": set(), "exposure": {"errors"}, "angles": set(),
+    "errors": set(), "files": {"errors"}, "leds": set(), "exposure": {"errors"}, "angles": set(),
     "geometry": {"errors"},
     "io": BASE,
     "sim": BASE | {"io"},

@@ -29,6 +29,7 @@ def prepare_output_dir(path: Path, force: bool) -> Path:
 
 def check_output_file(path: Path, suffixes: tuple[str, ...], force: bool = True) -> Path:
     """Check that `path` can be written: known suffix, existing writable parent, no clobbering unless `force`."""
+    from cfkit.files import check_parent_writable
     path = Path(path)
     if path.suffix.lower() not in suffixes:
         raise OutputError(path, f"expected a file ending in {' or '.join(suffixes)}")
@@ -36,10 +37,8 @@ def check_output_file(path: Path, suffixes: tuple[str, ...], force: bool = True)
         raise OutputError(path, "it is a directory")
     if path.exists() and not force:
         raise OutputExists(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise OutputError(path, f"directory {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+    check_parent_writable(path)
+    if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(path, "permission denied")
     return path
 

@@ -20,7 +20,6 @@ safety reason. `mission.fly` returns the `Abort` it completed with.
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
@@ -28,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.errors import CfkitError, LinkLost, LinkTimeout, OutputError, OutputExists
+from cfkit.files import check_parent_writable
 from cfkit.flight.config import ROLES, FlightConfig
 from cfkit.flight.control import FlightControl
 from cfkit.flight.mission import Mission
@@ -67,11 +67,7 @@ def check_output(path: Path) -> None:
     """
     if path.exists():
         raise OutputExists(path, "recordings are never overwritten; choose another --out")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise OutputError(path, f"directory {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise OutputError(path, "permission denied")
+    check_parent_writable(path)
 
 
 class Flight:

@@ -8,11 +8,11 @@ where a complete one is expected.
 from __future__ import annotations
 
 import contextlib
-import os
 import uuid
 from pathlib import Path
 
 from cfkit.errors import OutputError
+from cfkit.files import check_parent_writable
 from cfkit.viz import APPLICATION_ID, import_rerun
 from cfkit.viz.server import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, ViewerServer
 
@@ -27,11 +27,7 @@ def check_rrd_path(path: Path) -> Path:
         raise OutputError(path, "expected a file ending in .rrd")
     if path.is_dir():
         raise OutputError(path, "it is a directory")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise OutputError(path, f"directory {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise OutputError(path, "permission denied")
+    check_parent_writable(path)
     return path
 
 
