@@ -35,6 +35,9 @@ def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset
     start = datetime.fromtimestamp(summary.start_ns / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
     state = ("[green]closed cleanly[/green]" if summary.clean
              else "[yellow]cut off (no summary; `cfkit recover` it)[/yellow]")
+    if summary.corrupt_chunks:
+        state += (f", [red]{summary.corrupt_chunks} corrupt chunks skipped ({_lost(summary.messages_lost)}; "
+                  "`cfkit recover` keeps the rest)[/red]")
     console.print(f"[bold]{summary.path}[/bold]  {summary.size_bytes / 1e6:.1f} MB, {state}")
     console.print(f"start {start}, duration {summary.duration_s:.2f} s, {summary.message_count} messages")
     console.print(f"camera: {summary.frames} frames, {summary.dropped_frames} dropped, {summary.late_frames} late "
@@ -57,6 +60,16 @@ def recover(
     """Rewrite a cut-off recording (crash, power loss, full disk) into a valid, indexed MCAP file."""
     from cfkit.io.recording_reader import recover as recover_file
 
-    count, complete = recover_file(source, destination)
-    note = "the input was complete" if complete else "the input was cut off; everything before the break is saved"
-    typer.echo(f"wrote {destination}: {count} messages saved ({note})")
+    result = recover_file(source, destination)
+    notes = ["the input was complete"] if result.complete else []
+    if result.cut_off:
+        notes.append("the input was cut off; everything before the break is saved")
+    if result.corrupt_chunks:
+        notes.append(f"dropped {result.corrupt_chunks} corrupt chunks, {_lost(result.messages_lost)}")
+    elif result.messages_lost:
+        notes.append(_lost(result.messages_lost))
+    typer.echo(f"wrote {destination}: {result.saved} messages saved ({'; '.join(notes)})")
+
+
+def _lost(count: int | None) -> str:
+    return "an unknown number of messages lost" if count is None else f"{count} messages lost"

@@ -43,16 +43,16 @@ def test_truncated_file_is_read_up_to_the_break_and_recovered(generated, tmp_pat
     assert read >= total * fraction - 1.2 * total / 6
     assert recording.metadata()["cfkit.sequence"]["seed"] == "3"
     repaired = tmp_path / "repaired.mcap"
-    saved, complete = recover(cut, repaired)
-    assert saved == read and not complete
+    result = recover(cut, repaired)
+    assert result.saved == read and result.cut_off and not result.complete
     again = open_recording(repaired)
     assert again.clean and count_messages(repaired) == read
     assert again.metadata()["cfkit.sequence"]["seed"] == "3"
 
 
 def test_recover_of_a_clean_file_keeps_everything(generated, tmp_path):
-    saved, complete = recover(generated, tmp_path / "copy.mcap")
-    assert complete and saved == count_messages(generated)
+    result = recover(generated, tmp_path / "copy.mcap")
+    assert result.complete and result.saved == count_messages(generated)
     with pytest.raises(OutputError, match="already exists"):
         recover(generated, tmp_path / "copy.mcap")
 
