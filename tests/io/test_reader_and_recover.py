@@ -137,3 +137,106 @@ def test_a_full_disk_is_a_clear_error_and_keeps_what_was_flushed(tmp_path):
     frames = [m.sequence for m in recording.messages()]
     assert recording.truncated and frames == list(range(len(frames)))
     assert len(frames) >= int(written) - 20  # at most the last second (20 frames) is lost
+
+
+def chunks(path):
+    """The chunk indexes of a clean recording, in file order."""
+    return sorted(open_recording(path).summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+def damaged_copy(source, destination, at, mask=0x01):
+    data = bytearray(source.read_bytes())
+    data[at] ^= mask
+    destination.write_bytes(data)
+    return destination
+
+
+@pytest.mark.parametrize("size", [8, 9, 17, 24, 36])
+def test_a_file_cut_before_its_first_record_is_a_one_line_error(small_recording, tmp_path, size):
+    tiny = tmp_path / "tiny.mcap"
+    tiny.write_bytes(small_recording.read_bytes()[:size])  # the magic and part of the header record
+    with pytest.raises(InputError, match=r"tiny.mcap: cut off or damaged before its first record \(\d+ bytes\)"):
+        open_recording(tiny)
+    with pytest.raises(InputError, match="nothing to read"):
+        recover(tiny, tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
+
+
+@pytest.mark.parametrize("command", [["info"], ["recover", "{out}"], ["track-report"], ["replay", "--save", "{out}"],
+                                     ["split", "{real}", "{real}", "--out", "{out}"]], ids=lambda c: c[0])
+def test_every_reader_command_ends_a_tiny_file_with_one_line(small_recording, tmp_path, capsys, command):
+    from cfkit.cli import main
+
+    tiny = tmp_path / "tiny.mcap"
+    tiny.write_bytes(small_recording.read_bytes()[:24])
+    args = [command[0], str(tiny)] + [a.format(out=tmp_path / "out", real=small_recording) for a in command[1:]]
+    code = main(args)
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]  # split's progress leaves a blank
+    assert code == 2 and len(lines) == 1 and "before its first record" in lines[0] and str(tiny) in lines[0]
+
+
+def test_a_chunk_claiming_a_terabyte_is_skipped_not_allocated(small_recording, tmp_path, caplog):
+    import tracemalloc
+
+    first = chunks(small_recording)[0]
+    data = bytearray(small_recording.read_bytes())
+    data[first.chunk_start_offset + 9 + 16:first.chunk_start_offset + 9 + 24] = (1 << 40).to_bytes(8, "little")
+    for cut in (len(data), first.chunk_start_offset + first.chunk_length + 200):  # through the index; cut off
+        path = tmp_path / f"huge-{cut}.mcap"
+        path.write_bytes(data[:cut])
+        tracemalloc.start()
+        try:
+            info = recording_info(path)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        assert info.corrupt_chunks == 1 and peak < 16 << 20
+        assert "claims 1099511627776 bytes uncompressed" in caplog.text
+
+
+@pytest.mark.parametrize("cut_off", [False, True], ids=["indexed", "cut-off"])
+@pytest.mark.parametrize("where", ["records", "crc"])
+def test_a_flipped_byte_in_a_chunk_is_found_skipped_and_counted(small_recording, tmp_path, caplog, capsys, cut_off,
+                                                                where):
+    import zstandard
+    from mcap.reader import make_reader
+    from mcap.stream_reader import CRCValidationError
+
+    from cfkit.cli import main
+
+    total = count_messages(small_recording)
+    second = chunks(small_recording)[1]
+    at = second.chunk_start_offset + (second.chunk_length // 2 if where == "records" else 9 + 24)
+    path = damaged_copy(small_recording, tmp_path / "flipped.mcap", at)
+    # The mcap library agrees the chunk is bad (a flip in the compressed records may stop zstd before the CRC).
+    with open(path, "rb") as f, pytest.raises((CRCValidationError, zstandard.ZstdError)):
+        for _ in make_reader(f, validate_crcs=True).iter_messages():
+            pass
+    if cut_off:
+        path.write_bytes(path.read_bytes()[:second.chunk_start_offset + second.chunk_length + 2000])
+    info = recording_info(path)
+    lost = info.messages_lost
+    assert info.corrupt_chunks == 1 and info.clean != cut_off and 0 < lost < total
+    assert f"skipped a corrupt chunk at byte {second.chunk_start_offset}" in caplog.text
+    assert f"{lost} messages lost" in caplog.text
+    if not cut_off:
+        assert info.message_count + lost == total
+    assert main(["info", str(path)]) == 0
+    assert "1 corrupt chunks skipped" in capsys.readouterr().out
+    result = recover(path, tmp_path / "repaired.mcap")
+    assert result.saved == info.message_count and result.corrupt_chunks == 1 and not result.complete
+    repaired = open_recording(tmp_path / "repaired.mcap")
+    assert repaired.clean and count_messages(tmp_path / "repaired.mcap") == result.saved
+    assert repaired.metadata()["cfkit.sequence"]["seed"] == "3"
+    assert main(["recover", str(path), str(tmp_path / "again.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert f"dropped 1 corrupt chunks, {lost} messages lost" in out and "complete" not in out
+
+
+def test_a_summary_failing_its_crc_is_not_trusted(small_recording, tmp_path, caplog):
+    last = chunks(small_recording)[-1]
+    summary_start = last.chunk_start_offset + last.chunk_length + last.message_index_length + 9 + 4  # past DataEnd
+    path = damaged_copy(small_recording, tmp_path / "summary.mcap", summary_start + 40)
+    recording = open_recording(path)
+    assert recording.truncated and "summary fails its CRC" in caplog.text
+    assert count_messages(path) == count_messages(small_recording)  # every message is still read, record by record
