@@ -86,8 +86,8 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     return data
 
 
-def _chunk_records(payload: bytes, channel_ids: set[int] | None = None) -> list[object]:
-    """Schema, channel and message records inside one chunk record (messages only of `channel_ids`, if given).
+def _chunk_data(payload: bytes) -> bytes:
+    """The records inside one chunk record, decompressed and checked.
 
     Raises:
         _Damaged: the chunk's sizes do not fit, it does not decompress, or it fails its CRC.
@@ -110,30 +110,36 @@ def _chunk_records(payload: bytes, channel_ids: set[int] | None = None) -> list[
         raise _Damaged(f"it holds {len(data)} bytes, not the {uncompressed_size} it claims")
     if crc and zlib.crc32(data) != crc:
         raise _Damaged("CRC mismatch")
-    try:
-        return list(_records_of(data, channel_ids))
-    except _READ_ERRORS as exc:  # only a chunk written without a CRC gets here damaged
-        raise _Damaged(f"a record inside it is damaged ({exc.__class__.__name__})") from exc
+    return data
 
 
-def _records_of(data: bytes, channel_ids: set[int] | None) -> Iterator[object]:
+def _chunk_records(data: bytes, channel_ids: set[int] | None = None) -> Iterator[object]:
+    """Schema, channel and message records of a chunk's `data` (messages only of `channel_ids`, if given).
+
+    Raises:
+        _Damaged: a record is damaged, which only a chunk written without a CRC can be; the records before it
+            have been yielded by then.
+    """
     view = memoryview(data)
     at, end = 0, len(data)
-    while at < end:
-        opcode, length = _RECORD_HEAD.unpack_from(view, at)
-        at += _RECORD_HEAD.size
-        if at + length > end:
-            raise EOFError
-        if opcode == _OP_MESSAGE:
-            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(view, at)
-            if channel_ids is not None and channel_id not in channel_ids:
-                at += length
-                continue
-            yield Message(channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=publish_time,
-                          data=bytes(view[at + _MESSAGE_HEAD.size:at + length]))
-        elif opcode in _RECORD_TYPES:
-            yield _parse_record(opcode, bytes(view[at:at + length]))
-        at += length
+    try:
+        while at < end:
+            opcode, length = _RECORD_HEAD.unpack_from(view, at)
+            at += _RECORD_HEAD.size
+            if at + length > end:
+                raise EOFError
+            if opcode == _OP_MESSAGE:
+                channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(view, at)
+                if channel_ids is not None and channel_id not in channel_ids:
+                    at += length
+                    continue
+                yield Message(channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=publish_time,
+                              data=bytes(view[at + _MESSAGE_HEAD.size:at + length]))
+            elif opcode in _RECORD_TYPES:
+                yield _parse_record(opcode, bytes(view[at:at + length]))
+            at += length
+    except _READ_ERRORS as exc:
+        raise _Damaged(f"a record inside it is damaged ({exc.__class__.__name__})") from exc
 
 
 def _indexed_messages(data: bytes) -> int | None:
@@ -347,8 +353,8 @@ class Recording:
         with self._open() as f:
             for index in sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
                 try:
-                    records = _chunk_records(self._read_record(f, index.chunk_start_offset, _OP_CHUNK,
-                                                               index.chunk_length), ids)
+                    yield from _chunk_records(_chunk_data(self._read_record(f, index.chunk_start_offset, _OP_CHUNK,
+                                                                            index.chunk_length)), ids)
                 except _Damaged as exc:
                     try:
                         lost = _indexed_messages(self._read_bytes(f, index.chunk_start_offset + index.chunk_length,
@@ -356,8 +362,6 @@ class Recording:
                     except _Damaged:
                         lost = None
                     self._skip_chunk(index.chunk_start_offset, str(exc), lost)
-                    continue
-                yield from records
 
     def _from_records(self, records: Iterator[object], wanted: set[str] | None) -> Iterator[RecordedMessage]:
         schemas: dict[int, Schema] = {}
@@ -413,11 +417,9 @@ class Recording:
                         corrupt, lost = None, None
                     if opcode == _OP_CHUNK:
                         try:
-                            records = _chunk_records(payload)
+                            yield from _chunk_records(_chunk_data(payload))
                         except _Damaged as exc:
                             corrupt = (offset, str(exc))
-                            records = []
-                        yield from records
                     elif opcode in _RECORD_TYPES:
                         yield _parse_record(opcode, payload)
                     elif opcode in (_OP_DATA_END, _OP_FOOTER):  # what follows repeats the data section's records
