@@ -98,7 +98,7 @@ def _chunk_data(payload: bytes) -> bytes:
         compression = bytes(payload[at:at + compression_length])
         at += compression_length
         (records_length,) = struct.unpack_from("<Q", payload, at)  # also fails where compression_length overran
-        compressed = payload[at + 8:at + 8 + records_length]
+        compressed = memoryview(payload)[at + 8:at + 8 + records_length]  # a view: chunks are large
         if len(compressed) != records_length:
             raise _Damaged("its sizes do not fit its record")
         if uncompressed_size > _RECORD_SIZE_LIMIT:
