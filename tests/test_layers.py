@@ -8,9 +8,9 @@ from pathlib import Path
 import cfkit
 
 # What each package may import of the others (module-level or lazy: every import counts).
-BASE = {"errors", "files", "leds", "exposure", "angles", "geometry"}
+BASE = {"errors", "files", "arrays", "leds", "exposure", "angles", "geometry"}
 ALLOWED = {
-    "errors": set(), "files": {"errors"}, "leds": set(), "exposure": {"errors"}, "angles": set(),
+    "errors": set(), "files": {"errors"}, "arrays": {"errors"}, "leds": set(), "exposure": {"errors"}, "angles": set(),
     "geometry": {"errors"},
     "io": BASE,
     "sim": BASE | {"io"},

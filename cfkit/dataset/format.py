@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cfkit.arrays import load_npy, load_npz
 from cfkit.errors import InputError
 from cfkit.geometry.camera import CameraCalibration
 
@@ -124,12 +125,8 @@ def open_dataset(path: str | Path) -> DatasetDir:
     if version != FORMAT_VERSION:
         raise InputError(path, f"dataset format version {version} but this cfkit reads version {FORMAT_VERSION}; "
                                "re-run cfkit split")
-    try:
-        images = np.load(path / IMAGES_FILE, mmap_mode="r")
-        with np.load(path / LABELS_FILE) as npz:
-            labels = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise InputError(path, f"corrupt dataset arrays ({exc})") from exc
+    images = load_npy(path / IMAGES_FILE, mmap=True)
+    labels = load_npz(path / LABELS_FILE)
     missing = [k for k in LABEL_KEYS if k not in labels]
     if missing:
         raise InputError(path / LABELS_FILE, f"lacks {', '.join(missing)}")

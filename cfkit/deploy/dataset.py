@@ -6,12 +6,12 @@
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from cfkit.arrays import load_npy, load_npz
 from cfkit.errors import InputError
 
 SPLIT_LABELED, SPLIT_UNLABELED, SPLIT_TEST = 0, 1, 2
@@ -50,17 +50,10 @@ def open_dataset(path: str | Path) -> Dataset:
     for needed in (images_path, labels_path):
         if not needed.is_file():
             raise InputError(path, f"not a dataset directory: it has no {needed.name}")
-    try:
-        images = np.load(images_path, mmap_mode="r")
-    except (ValueError, OSError) as exc:
-        raise InputError(images_path, f"unreadable ({exc})") from exc
+    images = load_npy(images_path, mmap=True)
     if images.dtype != np.uint8 or images.ndim != 3:
         raise InputError(images_path, f"expected uint8 [N, H, W] images, got {images.dtype} {list(images.shape)}")
-    try:
-        with np.load(labels_path, allow_pickle=False) as npz:
-            labels = {name: npz[name] for name in npz.files}
-    except (ValueError, OSError, zipfile.BadZipFile) as exc:
-        raise InputError(labels_path, f"unreadable ({exc})") from exc
+    labels = load_npz(labels_path)
     missing = [name for name in REQUIRED_LABELS if name not in labels]
     if missing:
         raise InputError(labels_path, f"missing label arrays: {', '.join(missing)}")

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cfkit.arrays import load_npz
 from cfkit.errors import InputError
 from cfkit.files import replace_atomic, write_bytes_atomic, write_text_atomic
 from cfkit.learn.model import VARIANTS, LedPretextFCN
@@ -254,8 +255,4 @@ def read_predictions(run_dir: Path, split: str = TEST_SPLIT) -> dict[str, np.nda
     path = Path(run_dir) / predictions_file(split)
     if not path.is_file():
         return None
-    try:
-        with np.load(path) as npz:
-            return {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise InputError(path, f"unreadable predictions ({exc.__class__.__name__})") from exc
+    return load_npz(path)
