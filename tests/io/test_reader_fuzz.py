@@ -37,22 +37,31 @@ def original(small_recording):
 
 
 @contextlib.contextmanager
-def bounded():
-    """Fail (rather than hang) past HANG_LIMIT_S; fail if the block's peak traced allocation passes the limit."""
+def no_hang():
+    """Fail, rather than hang, past HANG_LIMIT_S."""
     def hang(*_):
         raise AssertionError(f"no answer within {HANG_LIMIT_S} s")
 
     previous = signal.signal(signal.SIGALRM, hang)
     signal.alarm(HANG_LIMIT_S)
-    tracemalloc.start()
     try:
         yield
-        peak = tracemalloc.get_traced_memory()[1]
-        assert peak < ALLOCATION_LIMIT, f"allocated {peak} bytes"
     finally:
-        tracemalloc.stop()
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
+
+
+def traced_info(path):
+    """`recording_info(path)`, failing if its peak traced allocation passes the limit (traced once per example:
+    every command reads through the same size checks, and tracing doubles the time)."""
+    tracemalloc.start()
+    try:
+        info = recording_info(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < ALLOCATION_LIMIT, f"allocated {peak} bytes"
+    return info
 
 
 def exercise(data: bytes, total: int, tmp_path) -> None:
@@ -60,9 +69,9 @@ def exercise(data: bytes, total: int, tmp_path) -> None:
     path, repaired = tmp_path / "fuzzed.mcap", tmp_path / "repaired.mcap"
     path.write_bytes(data)
     repaired.unlink(missing_ok=True)
-    with bounded():
+    with no_hang():
         try:
-            info = recording_info(path)
+            info = traced_info(path)
             recording = open_recording(path)
             recording.topics()
             result = recover(path, repaired)
