@@ -496,28 +496,38 @@ def recover(source: str | Path, destination: str | Path) -> Recovered:
         out = open(destination, "xb")  # noqa: SIM115 - closed below
     except OSError as exc:
         raise OutputError(destination, exc.strerror or str(exc)) from exc
-    count = 0
-    with out:
-        writer = Writer(out)
-        writer.start(profile="cfkit", library="cfkit recover")
-        for name, values in metadata.items():
-            writer.add_metadata(name, values)
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        for message in recording.messages():
-            channel, schema = message._channel, message._schema
-            if channel.id not in channel_ids:
-                if schema is not None and schema.id not in schema_ids:
-                    schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-                channel_ids[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0),
-                    dict(channel.metadata))
-            writer.add_message(channel_ids[channel.id], message.log_time_ns, message.data, message.publish_time_ns,
-                               message.sequence)
-            count += 1
-        writer.finish()
+    try:
+        with out:
+            count = _copy(recording, metadata, Writer(out))
+    except BaseException as exc:
+        destination.unlink(missing_ok=True)  # half a copy repairs nothing: leave no file under the name
+        if isinstance(exc, OSError):
+            raise OutputError(destination, f"{exc.strerror or exc} (nothing written)") from exc
+        raise
     return Recovered(count, recording.break_offset is not None or recording.truncated, len(recording.corrupt_chunks),
                      recording.messages_lost)
+
+
+def _copy(recording: Recording, metadata: dict[str, dict[str, str]], writer: Writer) -> int:
+    """Write `metadata` and every message the reader yields of `recording`; returns the messages written."""
+    count = 0
+    writer.start(profile="cfkit", library="cfkit recover")
+    for name, values in metadata.items():
+        writer.add_metadata(name, values)
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    for message in recording.messages():
+        channel, schema = message._channel, message._schema
+        if channel.id not in channel_ids:
+            if schema is not None and schema.id not in schema_ids:
+                schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            channel_ids[channel.id] = writer.register_channel(
+                channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), dict(channel.metadata))
+        writer.add_message(channel_ids[channel.id], message.log_time_ns, message.data, message.publish_time_ns,
+                           message.sequence)
+        count += 1
+    writer.finish()
+    return count
 
 
 @dataclass

@@ -240,3 +240,25 @@ def test_a_summary_failing_its_crc_is_not_trusted(small_recording, tmp_path, cap
     recording = open_recording(path)
     assert recording.truncated and "summary fails its CRC" in caplog.text
     assert count_messages(path) == count_messages(small_recording)  # every message is still read, record by record
+
+
+RECOVER_TO_A_FULL_DISK = textwrap.dedent("""
+    import resource, signal, sys
+    from cfkit.errors import OutputError
+    from cfkit.io.recording_reader import recover
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))  # the kernel refuses writes past 100 kB
+    try:
+        recover(sys.argv[1], sys.argv[2])
+    except OutputError as exc:
+        print("ERROR", exc)
+""")
+
+
+def test_recover_onto_a_full_disk_is_one_line_and_leaves_no_partial_copy(small_recording, tmp_path):
+    destination = tmp_path / "repaired.mcap"
+    done = subprocess.run([sys.executable, "-c", RECOVER_TO_A_FULL_DISK, str(small_recording), str(destination)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(f"ERROR cannot write {destination}: File too large (nothing written)")
+    assert not destination.exists()
