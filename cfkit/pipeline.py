@@ -1,8 +1,8 @@
 """The demo's pipeline: cfkit end to end on the simulator, stage by stage through the library (previews,
-simulated recordings, a recording flight, the dataset, four trainings and their evaluation, the int8 export,
-the flight's replay, a tracking flight and its report). It owns the demo's recipe (`DEMO_RUNS` and the
-rooms, ranges and sizes), the second training process (`training_in_background`) and the thread setting of
-its trainings; what it tells the user goes through a `DemoReport`, which `cfkit demo` prints.
+simulated recordings, a recording flight, the dataset of the simulated recordings, four trainings and their
+evaluation, the int8 export, the flight's replay, a tracking flight and its report). It owns the demo's recipe
+(`DEMO_RUNS` and the rooms, ranges and sizes), the second training process (`training_in_background`) and the
+thread setting of its trainings; what it tells the user goes through a `DemoReport`, which `cfkit demo` prints.
 
 Heavy modules (torch, cv2, the simulator) are imported by the stages that use them, not with this module.
 """
@@ -30,6 +30,9 @@ DEMO_DISTANCE_M = (0.2, 0.7)
 TRACK_DISTANCE_M = 0.45
 FLIGHT_FILE = "flight.mcap"  # the recording flight; `cfkit record` makes its stem the sequence id
 TRACK_DIR = "track"
+# The dataset is split from the generated recordings alone, which the seed fixes frame for frame (the flight, timed
+# by the live link, differs from run to run): the same seed gives the same trainings' figures on the same machine.
+DEMO_SEQUENCES = 12
 # (strategy, labelled frames or None for all, epochs) of each demo training: demo-sized, about two minutes of
 # training in all; with fewer labels LED-P's batches hold too few to leave the early loss plateau, and with fewer
 # epochs the networks stay on it (the tracking flight then loses the target).
@@ -121,10 +124,11 @@ def write_previews(out: Path, seed: int, report: DemoReport) -> None:
 
 
 def simulate_recordings(out: Path, seed: int, report: DemoReport) -> None:
-    """Six short simulated recordings in the tracking room with their coverage reports (`recordings/`)."""
+    """`DEMO_SEQUENCES` short simulated recordings in the tracking room with their coverage reports
+    (`recordings/`)."""
     from cfkit.record.generate import GenerateConfig, generate
 
-    config = GenerateConfig(out=out / "recordings", sequences=6, duration_s=10.0, fps=8.0, seed=seed,
+    config = GenerateConfig(out=out / "recordings", sequences=DEMO_SEQUENCES, duration_s=10.0, fps=8.0, seed=seed,
                             environments=(TRACK_ROOM,), distance_range_m=DEMO_DISTANCE_M, led_interval_s=(0.5, 2.0),
                             workers=2)
     with report.progress(f"recording {config.sequences} simulated sequences") as on_progress:
@@ -164,21 +168,16 @@ def one_thread() -> Iterator[None]:
 
 
 def learn(out: Path, seed: int, report: DemoReport) -> Path:
-    """Split everything recorded, train and evaluate each strategy briefly, export UB, replay the flight with it;
-    returns the UB run (the network the tracking flight uses)."""
+    """Split the simulated recordings, train and evaluate each strategy briefly, export UB, replay the flight with
+    it; returns the UB run (the network the tracking flight uses)."""
     from cfkit.dataset.build import build_dataset
     from cfkit.dataset.format import open_dataset, summary_lines
     from cfkit.dataset.recipe import SplitConfig
     from cfkit.learn.config import TrainConfig
 
-    flight = out / FLIGHT_FILE
-    flown = flight.exists()
-    inputs = [out / "recordings"] + ([flight] if flown else [])
     data = out / "data"
-    # The flight holds about as many frames as the six sequences together: it trains, so that the test split
-    # cannot take a third of the frames from the networks.
-    build_dataset(inputs, SplitConfig(name="demo", labeled=240, size=96, test_fraction=0.25, seed=seed,
-                                      train_sequences=(flight.stem,) if flown else ()), data)
+    build_dataset([out / "recordings"], SplitConfig(name="demo", labeled=240, size=96, test_fraction=0.25, seed=seed),
+                  data)
     for line in summary_lines(open_dataset(data)):
         report.line(line)
     runs = out / "runs"
@@ -271,8 +270,8 @@ def summary_lines_of(runs: Path) -> list[str]:
     from cfkit.learn.run import read_eval
     from cfkit.learn.train import run_stalled
 
-    lines = [f"demo runs on the test split (P30, median error; {DEMO_LABELS} labelled frames but UB, which has them "
-             "all):"]
+    lines = [f"demo runs on the test split Q (P30, median error; {DEMO_LABELS} labelled frames but UB, which has "
+             "them all):"]
     for strategy, labeled, epochs in DEMO_RUNS:
         figures = read_eval(runs / strategy)
         every = figures.get("all", figures)
@@ -280,8 +279,10 @@ def summary_lines_of(runs: Path) -> list[str]:
         mark = " (plateau: see its warning above)" if run_stalled(runs / strategy) else ""
         lines.append(f"  {strategy:<6} {labeled or 'all'!s:>4} labels, {epochs:>3} epochs: P30 {every['p30']:.1%}, "
                      f"median error {every['median_error_px']:.1f} px{mark}")
-    lines.append("  (bas is the paper's BAS: LED-P's batches with lambda = 0; one seed on a few hundred frames is a "
-                 "smoke run, the paper's comparison is benchmarks/paper_table.py)")
+    lines += ["  A smoke run of every stage, not a comparison: one seed, a few hundred frames, brief trainings.",
+              "  The same seed gives the same figures on the same machine. bas is the paper's BAS (LED-P's batches",
+              "  with lambda = 0). The comparison, paired over ten replicas with confidence intervals, is",
+              "  benchmarks/paper_table.py; its measured result is in datasets/sim-mini.md."]
     return lines
 
 

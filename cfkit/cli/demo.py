@@ -35,13 +35,15 @@ def demo(
 ) -> None:
     """Run cfkit end to end on the simulator and write every result under --out.
 
-    In order: a contact sheet of simulated AI-deck frames per room (preview-*.png); six short simulated
+    In order: a contact sheet of simulated AI-deck frames per room (preview-*.png); twelve short simulated
     recordings in the mocap lab with their coverage reports (recordings/); a recording flight with `cfkit record`
-    against `cfkit sim serve` running in the background (flight.mcap); the dataset split, 96 x 96 (data/);
-    DUMMY, BAS and LED-P on 120 labelled frames and UB on all of them, trained briefly and evaluated (runs/); the
-    int8 export of the UB network (deploy/); the flight replayed in Rerun with its predictions (flight.rrd, with
-    the viz extra); a tracking flight with `cfkit fly-track` and its `cfkit track-report` (track/). About three
-    minutes on a laptop; the paper's comparison is benchmarks/paper_table.py.
+    against `cfkit sim serve` running in the background (flight.mcap); the dataset split from the simulated
+    recordings, 96 x 96 (data/); DUMMY, BAS (the paper's: LED-P's batches with lambda = 0) and LED-P on 120
+    labelled frames and UB on all of them, trained briefly and evaluated (runs/); the int8 export of the UB network
+    (deploy/); the flight replayed in Rerun with its predictions (flight.rrd, with the viz extra); a tracking
+    flight with `cfkit fly-track` and its `cfkit track-report` (track/). About four minutes on a 2-core AMD EPYC.
+    The trainings are a smoke run (the same seed gives the same figures); the paper's comparison is
+    benchmarks/paper_table.py.
     """
     from cfkit.pipeline import DemoConfig, run_demo
 

@@ -88,8 +88,10 @@ def test_preview_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, messag
 
 
 def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path):
+    from cfkit.dataset.format import open_dataset
     from cfkit.io.recording_reader import open_recording
     from cfkit.learn.run import read_eval
+    from cfkit.pipeline import DEMO_SEQUENCES
 
     out_dir = tmp_path / "demo"
     # Short flights: the test's bound.
@@ -98,11 +100,13 @@ def test_demo_runs_the_whole_pipeline_and_refuses_to_overwrite(capsys, tmp_path)
     assert sorted(p.name for p in out_dir.iterdir()) == [
         "data", "deploy", "flight.coverage.png", "flight.mcap", "flight.rrd", "preview-mocap-lab.png",
         "preview-office.png", "preview-warehouse.png", "recordings", "runs", "track"]
-    assert len(list((out_dir / "recordings").glob("seq-*.mcap"))) == 6
+    assert len(list((out_dir / "recordings").glob("seq-*.mcap"))) == DEMO_SEQUENCES
     flight = open_recording(out_dir / "flight.mcap")
     assert flight.clean and flight.metadata()["cfkit.flight"]["reason"] == "completed"
     assert "cfkit record --target udp://127.0.0.1:" in out
-    assert (out_dir / "data" / "manifest.json").is_file()
+    # The dataset holds the generated recordings alone (the seed fixes them), not the live flight.
+    assert len(open_dataset(out_dir / "data").manifest["sources"]) == DEMO_SEQUENCES
+    assert "A smoke run of every stage, not a comparison" in out and "the paper's BAS" in out
     figures = {s: read_eval(out_dir / "runs" / s) for s in ("dummy", "bas", "ledp", "ub")}
     assert figures["ub"]["p30"] > figures["dummy"]["p30"]  # all labels beat a constant guess
     assert (out_dir / "deploy" / "model_int8.bin").is_file()
