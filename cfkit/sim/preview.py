@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import zlib
 
 import cv2
 import numpy as np
@@ -14,13 +15,14 @@ _LABEL_H = 18
 
 
 def render_previews(environment: str, seed: int, count: int) -> tuple[list[np.ndarray], list[dict]]:
-    """Render `count` random scenes of one environment.
+    """Render `count` random scenes of one environment, drawn from `seed` and the environment's name.
 
     Returns:
         The frames and, per frame, its annotation (`u`, `v`, `visible`, `distance_m`, `led_on`, `exposure`).
     """
     scene_renderer = SceneRenderer(environment)
-    rng = np.random.default_rng(seed)
+    # Each room its own draws at one seed, the same on every run: CRC-32 of the name, not the salted hash().
+    rng = np.random.default_rng([seed, zlib.crc32(environment.encode())])
     frames, notes = [], []
     for _ in range(count):
         scene = sample_scene(scene_renderer, rng)
