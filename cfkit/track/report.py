@@ -58,10 +58,11 @@ class TrackRun:
 
     @property
     def label(self) -> str:
-        """`name (network, mode)`."""
-        network = self.info.get("network", "?")
+        """`name (model, network, mode)`, leaving out what the name already says (`ground (ub, float)`)."""
         model = Path(self.info.get("model", "")).name
-        return f"{self.name} ({model + ', ' if model else ''}{network}, {self.info.get('mode', '?')})"
+        parts = [p for p in (model, self.info.get("network", "?"), self.info.get("mode", "?")) if p and p != self.name]
+        parts = list(dict.fromkeys(parts))  # a run named by its mode or model says it once
+        return f"{self.name} ({', '.join(parts)})" if parts else self.name
 
     def summary(self) -> dict:
         """The figures of this run (NaN where there are no samples)."""
@@ -160,6 +161,15 @@ def format_table(runs: list[TrackRun]) -> str:
     return "\n".join(lines)
 
 
+def plot_title(runs: list[TrackRun]) -> str:
+    """The tracking plot's title: the trajectory, and with one run its label and figures."""
+    title = runs[0].info.get("trajectory", "") + " trajectory: observer measured vs ideal"
+    if len(runs) == 1:
+        s = runs[0].summary()
+        title += f"\n{runs[0].label}: error mean {_cm(s['error_mean_m'])} cm, std {_cm(s['error_std_m'])} cm"
+    return title
+
+
 def plot(runs: list[TrackRun], out: str | Path) -> Path:
     """Measured vs ideal `y` and `z` of the observer over time (Fig. 7), one colour per run; a PNG."""
     import matplotlib
@@ -181,11 +191,7 @@ def plot(runs: list[TrackRun], out: str | Path) -> Path:
     axes[0].set_ylabel("y (m, lateral)")
     axes[1].set_ylabel("z (m)")
     axes[1].set_xlabel("time (s)")
-    title = runs[0].info.get("trajectory", "") + " trajectory: observer measured vs ideal"
-    if len(runs) == 1:
-        s = runs[0].summary()
-        title += f"\n{runs[0].label}: error mean {_cm(s['error_mean_m'])} cm, std {_cm(s['error_std_m'])} cm"
-    axes[0].set_title(title, fontsize=10)
+    axes[0].set_title(plot_title(runs), fontsize=10)
     for axis in axes:
         axis.grid(alpha=0.3)
     axes[0].legend(fontsize=7, loc="best")

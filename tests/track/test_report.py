@@ -14,19 +14,20 @@ from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.io import recording as rec
 from cfkit.io.recording import RecordingWriter, SequenceMetadata
-from cfkit.track.report import load_run, track_report
+from cfkit.track.report import load_run, plot_title, track_report
 from cfkit.track.servo import Mode, SetpointKind
 
 T0 = 1_800_000_000_000_000_000
 
 
-def craft(path, errors_y, errors_z, latencies_s=(), confidences=(), network="float", settle_samples=3):
+def craft(path, errors_y, errors_z, latencies_s=(), confidences=(), network="float", settle_samples=3,
+          model="runs/led-p-30"):
     """A fly-track-like recording: `settle_samples` error samples before the trajectory (negative trajectory
     time, excluded from the figures), then one per given error, 20 Hz; servo and prediction messages."""
     meta = SequenceMetadata("crafted", "normal", "on", 0, True, CameraCalibration.aideck(), camera_extrinsics())
     with RecordingWriter(path, meta, fsync=False) as writer:
         writer.add_metadata("cfkit.track", {"trajectory": "sweep", "mode": "ground", "network": network,
-                                            "model": "runs/led-p-30", "min_confidence": "0.2"})
+                                            "model": model, "min_confidence": "0.2"})
         samples = [(0.5, 0.5)] * settle_samples + list(zip(errors_y, errors_z, strict=True))
         for i, (dy, dz) in enumerate(samples):
             t = (i - settle_samples) * 0.05
@@ -80,6 +81,16 @@ def test_cli_prints_each_run_a_comparison_table_a_plot_and_json(tmp_path, capsys
     written = json.loads(figures.read_text())
     assert [r["run"] for r in written] == ["led-p-30", "bas-30"]
     assert written[1]["error_mean_m"] == pytest.approx(0.12) and written[0]["latency_median_ms"] is None
+
+
+def test_the_plot_title_names_a_run_once_when_its_name_is_its_mode_or_model(tmp_path):
+    # The demo's tracking flight: ground.mcap, flown by runs/ub in ground mode.
+    ground = load_run(craft(tmp_path / "ground.mcap", [0.03] * 3, [0.04] * 3, model="runs/ub"))
+    assert plot_title([ground]).splitlines()[1] == "ground (ub, float): error mean 5.0 cm, std 0.0 cm"
+    named = load_run(craft(tmp_path / "ub.mcap", [0.03] * 3, [0.04] * 3, model="runs/ub", network="ub"))
+    assert named.label == "ub (ground)"
+    plain = load_run(craft(tmp_path / "first.mcap", [0.03] * 3, [0.04] * 3))
+    assert plain.label == "first (led-p-30, float, ground)"
 
 
 def test_a_recording_that_is_not_a_tracking_flight_is_named(tmp_path, capsys):
