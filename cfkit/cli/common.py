@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import datetime
 import os
 import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TextIO
 
 from cfkit.errors import OutputError, OutputExists
 
@@ -43,19 +49,116 @@ def check_output_file(path: Path, suffixes: tuple[str, ...], force: bool = True)
     return path
 
 
-def progress():
-    """A rich progress bar on stderr with the columns cfkit's long commands use."""
+def progress(*, figures: bool = False, interval_s: float = 10.0, stream: TextIO | None = None,
+             clock: Callable[[], float] = time.monotonic):
+    """Progress of a long command on stderr: a rich bar on a terminal, plain lines elsewhere.
+
+    A rich bar prints nothing where stderr is not a terminal (`nohup`, CI, a pipe) until the command ends; there
+    the progress is a line every `interval_s` and one when a task completes, as training frameworks log.
+
+    Args:
+        figures: the tasks carry a `figures` field (training's losses and speed), shown instead of done/total.
+        interval_s: seconds between two plain lines of one task.
+        stream: where to write (default: stderr).
+        clock: seconds, monotonic (a fake one in tests).
+
+    Returns:
+        A context manager with `add_task(description, total=None, **fields)` and
+        `update(task, completed=, total=, description=, **fields)`, as `rich.progress.Progress` has.
+    """
+    stream = sys.stderr if stream is None else stream
+    isatty = getattr(stream, "isatty", None)
+    if not (callable(isatty) and isatty()):
+        return LineProgress(stream, interval_s, clock, figures)
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     return Progress(
         TextColumn("[progress.description]{task.description}"),
         BarColumn(),
-        MofNCompleteColumn(),
+        TextColumn("{task.fields[figures]}") if figures else MofNCompleteColumn(),
         TimeRemainingColumn(),
-        console=Console(stderr=True),
+        console=Console(file=stream),
         transient=True,  # the bar vanishes when done: what stays is the summary, or the one-line error
     )
+
+
+@dataclass
+class _LineTask:
+    description: str
+    total: float | None
+    fields: dict[str, Any]
+    started: float
+    printed: float
+    completed: float = 0.0
+    finished: bool = False
+
+
+class LineProgress:
+    """Progress as plain lines, for a stream that is not a terminal: `rich.progress.Progress`'s task interface.
+
+    Each task prints its line (see `line`) at most every `interval_s`, and once when it completes; `figures`:
+    as `progress`'s.
+    """
+
+    def __init__(self, stream: TextIO, interval_s: float, clock: Callable[[], float], figures: bool = False) -> None:
+        self._stream, self._interval_s, self._clock, self._figures = stream, interval_s, clock, figures
+        self._tasks: list[_LineTask] = []
+
+    def __enter__(self) -> LineProgress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def add_task(self, description: str, total: float | None = None, **fields: Any) -> int:
+        """Start a task; returns its id."""
+        now = self._clock()
+        self._tasks.append(_LineTask(description, total, fields, started=now, printed=now))
+        return len(self._tasks) - 1
+
+    def update(self, task_id: int, *, completed: float | None = None, total: float | None = None,
+               advance: float | None = None, description: str | None = None, **fields: Any) -> None:
+        """Record a task's progress; print its line if `interval_s` has passed since the last or it completed."""
+        task = self._tasks[task_id]
+        if total is not None:
+            task.total = total
+        if completed is not None:
+            task.completed = completed
+        if advance is not None:
+            task.completed += advance
+        if description is not None:
+            task.description = description
+        task.fields.update(fields)
+        now = self._clock()
+        finished = task.total is not None and task.completed >= task.total
+        if (finished and not task.finished) or now - task.printed >= self._interval_s:
+            task.finished, task.printed = finished, now
+            self._stream.write(self.line(task, now) + "\n")
+            self._stream.flush()
+
+    def line(self, task: _LineTask, now: float) -> str:
+        """`description: done/total, rate/s, ETA h:mm:ss`; with figures `description: figures, percent, ETA ...`;
+        `done in h:mm:ss` instead of the ETA once complete."""
+        elapsed = now - task.started
+        if self._figures:
+            parts = [str(task.fields["figures"])] if task.fields.get("figures") else []
+            if task.total:
+                parts.append(f"{task.completed / task.total:.0%}")
+        else:  # items: how many and how fast
+            parts = [f"{task.completed:g}/{task.total:g}" if task.total is not None else f"{task.completed:g}"]
+            if elapsed > 0:
+                parts.append(f"{task.completed / elapsed:.3g}/s")
+        if task.total is not None and task.completed >= task.total:
+            parts.append(f"done in {_clock_text(elapsed)}")
+        elif task.total is not None and task.completed > 0 and elapsed > 0:
+            parts.append(f"ETA {_clock_text((task.total - task.completed) * elapsed / task.completed)}")
+        return f"{task.description}: {', '.join(parts)}"
+
+
+def _clock_text(seconds: float) -> str:
+    """`h:mm:ss`, as rich's time columns show it."""
+    return str(datetime.timedelta(seconds=round(seconds)))
 
 
 def dataset_lines(path: Path) -> list[str]:

@@ -15,14 +15,14 @@ if TYPE_CHECKING:
 
 @contextlib.contextmanager
 def training_progress(config: TrainConfig) -> Iterator[Callable[[int, int, dict], None]]:
-    """A progress bar on stderr for one training (epoch, losses, samples/s); yields `train`'s `on_batch`."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    """Progress on stderr for one training (epoch, losses, samples/s, ETA); yields `train`'s `on_batch`.
+
+    A bar on a terminal; elsewhere a line every 10 s (see `cfkit.cli.common.progress`).
+    """
+    from cfkit.cli.common import progress
 
     strategy, epochs = config.strategy, config.epochs
-    console = Console(stderr=True)
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[figures]}"),
-                  TimeRemainingColumn(), console=console, transient=True) as bar:
+    with progress(figures=True) as bar:
         task = bar.add_task(f"{strategy} epoch 1/{epochs}", total=epochs, figures="")
 
         def on_batch(b: int, per_epoch: int, figures: dict) -> None:
