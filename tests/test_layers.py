@@ -8,7 +8,7 @@ from pathlib import Path
 import cfkit
 
 # What each package may import of the others (module-level or lazy: every import counts).
-BASE = {"errors", "files", "leds", "exposure", "angles", "geometry"}
+BASE = {"errors", "files", "leds", "exposure", "angles", "geometry", "text"}
 ALLOWED = {
     "errors": set(), "files": {"errors"}, "leds": set(), "exposure": {"errors"}, "angles": set(),
     "geometry": {"errors"},
@@ -22,6 +22,7 @@ ALLOWED = {
     "viz": BASE | {"io", "dataset", "learn"},
     "track": BASE | {"io", "flight", "learn", "deploy"},
     "pipeline": BASE | {"io", "sim", "flight", "dataset", "record", "learn", "deploy", "viz", "track"},
+    "text": set(),  # a base module, listed last: counts and figures in printed text
 }
 ROOT = Path(cfkit.__file__).parent
 

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 from collections.abc import Callable, Iterator
 
 import typer
 
 from cfkit.errors import FlightAborted, Interrupted
+from cfkit.text import number
 
 
 @contextlib.contextmanager
@@ -48,11 +48,6 @@ def quiet_cflib() -> Iterator[None]:
         yield
     finally:
         logger.setLevel(previous)
-
-
-def number(value: float | None, fmt: str, unit: str = "") -> str:
-    """`value` formatted with `fmt` and `unit`, or `-` for a figure not known yet (None or NaN)."""
-    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:{fmt}}{unit}"
 
 
 def recording_table(status, command: str = "cfkit record"):

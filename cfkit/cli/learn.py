@@ -60,6 +60,7 @@ def train(
     from cfkit.errors import ConfigError
     from cfkit.learn.config import TrainConfig
     from cfkit.learn.train import describe
+    from cfkit.text import plural
 
     if out is None and not dry_run:
         raise ConfigError("--out RUN is required")
@@ -73,7 +74,8 @@ def train(
                    f"{info['macs_per_frame'] / 1e6:.1f} M MACs per {info['image_size'][1]}x{info['image_size'][0]} "
                    f"frame, output {info['output_size'][1]}x{info['output_size'][0]}")
         typer.echo(f"{strategy}: {info['training_frames']} training frames ({info['labelled_frames']} position-"
-                   f"labelled), {info['batches_per_epoch']} batches x {info['epochs']} epochs, "
+                   f"labelled), {plural(info['batches_per_epoch'], 'batch', 'batches')} x "
+                   f"{plural(info['epochs'], 'epoch')}, "
                    f"lambda {info['lambda']}, {info['mode']} mode, "
                    f"learning rates {', '.join(f'{lr:g}' for lr in info['learning_rates'])}")
         typer.echo(f"on {info['device']} in {info['precision']}"

@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING
 
 import typer
 
+from cfkit.text import known, number
+
 if TYPE_CHECKING:
     from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
 
@@ -28,7 +30,7 @@ def training_progress(config: TrainConfig) -> Iterator[Callable[[int, int, dict]
         def on_batch(b: int, per_epoch: int, figures: dict) -> None:
             bar.update(task, completed=figures["epoch"] - 1 + b / per_epoch,
                        description=f"{strategy} epoch {figures['epoch']}/{epochs}",
-                       figures=f"task {figures['loss_task']:.2e} pretext {figures['loss_pretext']:.3f} "
+                       figures=f"task {figures['loss_task']:.2e} pretext {number(figures['loss_pretext'], '.3f')} "
                                f"{figures['samples_per_s']:.0f} samples/s")
 
         yield on_batch
@@ -40,7 +42,7 @@ def trained_line(run: Path) -> str:
 
     metrics = read_metrics(run)
     last = metrics[-1] if metrics else None
-    summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {last['loss_pretext']:.3f}, " \
+    summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {number(last['loss_pretext'], '.3f')}, " \
               f"{last['samples_per_s']:.0f} samples/s" if last else ""
     return f"wrote {run}{summary}"
 
@@ -52,16 +54,17 @@ def print_evaluation(run: Path, split: str, decode: str, result: dict) -> None:
 
     table = Table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median error", "LED AUC",
                   title=f"{run} on {split} ({decode})")
-
-    def row(name: str, r: dict) -> None:
-        table.add_row(f"{name} ({r['count']})", f"{r['rho_u']:.3f}", f"{r['rho_v']:.3f}", f"{r['p10']:.1%}",
-                      f"{r['p20']:.1%}", f"{r['p30']:.1%}", f"{r['gross_error_rate']:.1%}",
-                      f"{r['median_error_px']:.1f} px", f"{r['led_auc']:.3f}")
-
-    row("all", result)
-    for name, sub in result["subsets"].items():
-        if sub["count"]:
-            row(name, sub)
+    rows = [("all", result), *((name, sub) for name, sub in result["subsets"].items() if sub["count"])]
+    for name, r in rows:
+        table.add_row(f"{name} ({r['count']})", number(r["rho_u"], ".3f"), number(r["rho_v"], ".3f"),
+                      number(r["p10"], ".1%"), number(r["p20"], ".1%"), number(r["p30"], ".1%"),
+                      number(r["gross_error_rate"], ".1%"), number(r["median_error_px"], ".1f", " px"),
+                      number(r["led_auc"], ".3f"))
+    reasons = {"rho needs predictions that vary (DUMMY's are constant)": ("rho_u", "rho_v"),
+               "the LED AUC needs frames of both LED states": ("led_auc",)}
+    missing = [why for why, keys in reasons.items() if any(not known(r[k]) for _, r in rows for k in keys)]
+    if missing:  # say why a figure is missing rather than print nan
+        table.caption = "-: not defined: " + "; ".join(missing)
     Console().print(table)
 
 

@@ -45,6 +45,7 @@ def preview(
 
     from cfkit.sim.environments import environment_names
     from cfkit.sim.preview import contact_sheet, render_previews
+    from cfkit.text import plural
 
     if env not in environment_names():
         raise ConfigError(f"unknown environment {env!r}; choose from {', '.join(environment_names())}")
@@ -55,7 +56,7 @@ def preview(
     sheet = contact_sheet(frames, notes if annotate else None)
     if not cv2.imwrite(str(out), sheet):
         raise OutputError(out, "OpenCV could not write the image")
-    typer.echo(f"wrote {out} ({count} frames of {env}, seed {seed})")
+    typer.echo(f"wrote {out} ({plural(count, 'frame')} of {env}, seed {seed})")
 
 
 @app.command(epilog="Example: cfkit sim generate --out recordings --sequences 6 --duration 30 --fps 15 --seed 1")
@@ -85,6 +86,7 @@ def generate(
     from cfkit.record.generate import GenerateConfig
     from cfkit.record.generate import generate as run_generate
     from cfkit.sim.environments import environment_names
+    from cfkit.text import plural
 
     config = GenerateConfig(out=out, sequences=sequences, duration_s=duration, fps=fps, seed=seed,
                             environments=tuple(env) if env else tuple(environment_names()), led_mode=led_mode,
@@ -92,7 +94,7 @@ def generate(
                             distance_range_m=_pair(distance_range, "--distance-range"), workers=workers)
     prepare_output_dir(out, force)
     with progress() as bar:
-        task = bar.add_task(f"generating {sequences} sequences", total=None)
+        task = bar.add_task(f"generating {plural(sequences, 'sequence')}", total=None)
         reports = run_generate(config, lambda done, total: bar.update(task, completed=done, total=total))
     table = Table("sequence", "room", "exposure", "frames", "in view", "image cells", "distance [m]", "LED on/off")
     for report in reports:
@@ -101,7 +103,7 @@ def generate(
         table.add_row(report.path.name, report.environment, report.exposure, str(report.frames), str(c["visible"]),
                       f"{c['cells_covered']:.0%}", distance, f"{c['led']['on']}/{c['led']['off']}")
     Console().print(table)
-    typer.echo(f"wrote {len(reports)} recordings and coverage PNGs to {out}")
+    typer.echo(f"wrote {plural(len(reports), 'recording')} and coverage PNGs to {out}")
 
 
 @app.command(epilog="Example: cfkit sim serve --env office --fps 46 --loss 0.1 --latency 5 --camera-drop-every 20")

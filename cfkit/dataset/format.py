@@ -22,6 +22,7 @@ import numpy as np
 
 from cfkit.errors import InputError
 from cfkit.geometry.camera import CameraCalibration
+from cfkit.text import plural
 
 FORMAT_VERSION = 1
 IMAGES_FILE = "images.npy"
@@ -166,13 +167,13 @@ def summary_lines(dataset: DatasetDir) -> list[str]:
     """The counts `cfkit split --summary` and `cfkit info DIR` print."""
     m = dataset.manifest
     lines = [f"{dataset.path}: {m['name']} (format {m['format_version']}), {m['frames']} frames of "
-             f"{m['image_size'][1]}x{m['image_size'][0]}, {len(m['sources'])} sequences, seed {m['seed']}"]
+             f"{m['image_size'][1]}x{m['image_size'][0]}, {plural(len(m['sources']), 'sequence')}, seed {m['seed']}"]
     if m.get("description"):
         lines.append(m["description"])
     for name, c in m["counts"].items():
         exposures = ", ".join(f"{k} {v}" for k, v in c["by_exposure"].items())
         lines.append(f"  {name:4s} {c['frames']:6d} frames ({c['visible']} with the target in view) in "
-                     f"{len(c['sequences'])} sequences; LEDs on {c['led_on']}, off {c['led_off']}, unknown "
+                     f"{plural(len(c['sequences']), 'sequence')}; LEDs on {c['led_on']}, off {c['led_off']}, unknown "
                      f"{c['led_unknown']}; exposure {exposures}")
     excluded = sum(sum(v.values()) for v in m["excluded"].values())
     lines.append(f"  excluded {excluded} frames" + (
@@ -180,6 +181,8 @@ def summary_lines(dataset: DatasetDir) -> list[str]:
                         for k, v in m["excluded"].items()) if excluded else ""))
     check = m.get("ground_truth_check")
     if check and check["median_error_px"] is not None:
+        agreement = check["min_led_agreement"]  # the worst sequence's; floored: 99.996% is not "100.00%"
+        leds = "all agree" if agreement >= 1 else f"agree on at least {int(agreement * 1e4) / 100:.2f}%"
         lines.append(f"  labels vs simulator ground truth: median {check['median_error_px']:.3f} px, worst p99 "
-                     f"{check['worst_p99_error_px']:.3f} px, LED agreement >= {check['min_led_agreement']:.3%}")
+                     f"{check['worst_p99_error_px']:.3f} px, LED states {leds}")
     return lines

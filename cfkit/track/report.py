@@ -22,6 +22,7 @@ from cfkit.errors import InputError
 from cfkit.flight.flight import FLIGHT_METADATA
 from cfkit.io import recording as rec
 from cfkit.io.recording_reader import open_recording
+from cfkit.text import number, plural
 
 TRACK_METADATA = "cfkit.track"  # the metadata record `cfkit.track.mission` writes
 
@@ -114,11 +115,8 @@ def load_run(path: str | Path) -> TrackRun:
 
 
 def _cm(value: float) -> str:
-    return "-" if not math.isfinite(value) else f"{100 * value:.1f}"
-
-
-def _ms(value: float) -> str:
-    return "-" if not math.isfinite(value) else f"{value:.1f}"
+    """Metres as centimetres, `-` where there are no samples."""
+    return number(100 * value, ".1f")
 
 
 def describe(run: TrackRun) -> str:
@@ -126,12 +124,12 @@ def describe(run: TrackRun) -> str:
     s = run.summary()
     line = (f"{run.name}: {s['trajectory']}, {s['mode']} ({s['network']}), {s['tracked_s']:.1f} s tracked: position "
             f"error on the plane mean {_cm(s['error_mean_m'])} cm, std {_cm(s['error_std_m'])} cm "
-            f"({s['samples']} samples)")
+            f"({plural(s['samples'], 'sample')})")
     if s["latency_count"]:
-        line += f"; latency capture -> setpoint median {_ms(s['latency_median_ms'])} ms, p95 " \
-                f"{_ms(s['latency_p95_ms'])} ms"
+        line += f"; latency capture -> setpoint median {number(s['latency_median_ms'], '.1f')} ms, " \
+                f"p95 {number(s['latency_p95_ms'], '.1f')} ms"
     if s["predictions"]:
-        line += f"; {s['confident'] / s['predictions']:.0%} of {s['predictions']} predictions confident"
+        line += f"; {s['confident'] / s['predictions']:.0%} of {plural(s['predictions'], 'prediction')} confident"
     return line + f"; {s['reason']}"
 
 
@@ -146,8 +144,8 @@ def comparison_rows(runs: list[TrackRun]) -> list[list[str]]:
         s = run.summary()
         model = Path(s["model"]).name
         rows.append([s["run"], f"{model} ({s['network']})" if model else s["network"], s["mode"], s["trajectory"],
-                     _cm(s["error_mean_m"]), _cm(s["error_std_m"]), _ms(s["latency_median_ms"]),
-                     _ms(s["latency_p95_ms"]),
+                     _cm(s["error_mean_m"]), _cm(s["error_std_m"]), number(s["latency_median_ms"], ".1f"),
+                     number(s["latency_p95_ms"], ".1f"),
                      f"{s['confident'] / s['predictions']:.0%}" if s["predictions"] else "-", s["reason"]])
     return rows
 
