@@ -161,6 +161,21 @@ def _clock_text(seconds: float) -> str:
     return str(datetime.timedelta(seconds=round(seconds)))
 
 
+def table(*columns: str, title: str | None = None):
+    """A rich table of figures that never cuts a value: on a narrow terminal a cell wraps (folds), never `…`.
+
+    Light borders, so that it fits 80 columns where it can; a header of two short lines (`"in\\nview"`) keeps a
+    column as narrow as its figures.
+    """
+    from rich import box
+    from rich.table import Table
+
+    result = Table(title=title, box=box.SIMPLE_HEAD, header_style="bold", show_edge=False, padding=(0, 1, 0, 0))
+    for column in columns:
+        result.add_column(column, overflow="fold")
+    return result
+
+
 def dataset_lines(path: Path) -> list[str]:
     """What `cfkit split` and `cfkit info DIR` print of a dataset directory: its counts and the LED gauges of `Q`."""
     from cfkit.dataset.format import open_dataset, summary_lines

@@ -50,10 +50,11 @@ def trained_line(run: Path) -> str:
 def print_evaluation(run: Path, split: str, decode: str, result: dict) -> None:
     """What `cfkit eval` prints: a table of the figures, overall and per subset."""
     from rich.console import Console
-    from rich.table import Table
 
-    table = Table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median error", "LED AUC",
-                  title=f"{run} on {split} ({decode})")
+    from cfkit.cli.common import table as figures_table
+
+    table = figures_table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median\nerror", "LED\nAUC",
+                          title=f"{run} on {split} ({decode})")
     rows = [("all", result), *((name, sub) for name, sub in result["subsets"].items() if sub["count"])]
     for name, r in rows:
         table.add_row(f"{name} ({r['count']})", number(r["rho_u"], ".3f"), number(r["rho_v"], ".3f"),

@@ -80,7 +80,6 @@ def generate(
     Simulate recording sequences in virtual time (as fast as it renders) and write them as MCAP, with the
     simulator's ground truth and a coverage report (table and PNG) per sequence."""
     from rich.console import Console
-    from rich.table import Table
 
     from cfkit.cli.common import prepare_output_dir, progress
     from cfkit.record.generate import GenerateConfig
@@ -96,14 +95,22 @@ def generate(
     with progress() as bar:
         task = bar.add_task(f"generating {plural(sequences, 'sequence')}", total=None)
         reports = run_generate(config, lambda done, total: bar.update(task, completed=done, total=total))
-    table = Table("sequence", "room", "exposure", "frames", "in view", "image cells", "distance [m]", "LED on/off")
+    Console().print(coverage_table(reports))
+    typer.echo(f"wrote {plural(len(reports), 'recording')} and coverage PNGs to {out}")
+
+
+def coverage_table(reports: list):
+    """`cfkit sim generate`'s summary: one row per `SequenceReport`."""
+    from cfkit.cli.common import table
+
+    result = table("sequence", "room", "exposure", "frames", "in\nview", "image\ncells", "distance\n\\[m]",
+                   "LED\non/off")
     for report in reports:
         c = report.coverage
         distance = f"{c['distance_m'][0]:.2f}-{c['distance_m'][1]:.2f}" if c["distance_m"] else "-"
-        table.add_row(report.path.name, report.environment, report.exposure, str(report.frames), str(c["visible"]),
-                      f"{c['cells_covered']:.0%}", distance, f"{c['led']['on']}/{c['led']['off']}")
-    Console().print(table)
-    typer.echo(f"wrote {plural(len(reports), 'recording')} and coverage PNGs to {out}")
+        result.add_row(report.path.name, report.environment, report.exposure, str(report.frames), str(c["visible"]),
+                       f"{c['cells_covered']:.0%}", distance, f"{c['led']['on']}/{c['led']['off']}")
+    return result
 
 
 @app.command(epilog="Example: cfkit sim serve --env office --fps 46 --loss 0.1 --latency 5 --camera-drop-every 20")
