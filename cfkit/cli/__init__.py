@@ -14,6 +14,7 @@ import threading
 import typer
 
 from cfkit import __version__
+from cfkit.cli.help import ReadableGroup
 from cfkit.errors import CfkitError
 
 app = typer.Typer(
@@ -22,6 +23,7 @@ app = typer.Typer(
     "a simulator stands in for every piece of hardware.",
     epilog="Example: cfkit demo --out demo  (the whole pipeline on the simulator)",
     no_args_is_help=True,
+    cls=ReadableGroup,  # help in metavars a person reads, wrapped to the terminal
     add_completion=False,
     pretty_exceptions_enable=False,
     rich_markup_mode="rich",
