@@ -30,8 +30,9 @@ def training_progress(config: TrainConfig) -> Iterator[Callable[[int, int, dict]
         def on_batch(b: int, per_epoch: int, figures: dict) -> None:
             bar.update(task, completed=figures["epoch"] - 1 + b / per_epoch,
                        description=f"{strategy} epoch {figures['epoch']}/{epochs}",
-                       figures=f"task {figures['loss_task']:.2e} pretext {number(figures['loss_pretext'], '.3f')} "
-                               f"{figures['samples_per_s']:.0f} samples/s")
+                       figures=f"task {number(figures['loss_task'], '.2e')} "
+                               f"pretext {number(figures['loss_pretext'], '.3f')} "
+                               f"{number(figures['samples_per_s'], '.0f')} samples/s")
 
         yield on_batch
 
@@ -41,10 +42,11 @@ def trained_line(run: Path) -> str:
     from cfkit.learn.run import read_metrics
 
     metrics = read_metrics(run)
-    last = metrics[-1] if metrics else None
-    summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {number(last['loss_pretext'], '.3f')}, " \
-              f"{last['samples_per_s']:.0f} samples/s" if last else ""
-    return f"wrote {run}{summary}"
+    if not metrics:
+        return f"wrote {run}"
+    last = metrics[-1]
+    return (f"wrote {run}; last epoch: task loss {number(last['loss_task'], '.2e')}, "
+            f"pretext {number(last['loss_pretext'], '.3f')}, {number(last['samples_per_s'], '.0f')} samples/s")
 
 
 def print_evaluation(run: Path, split: str, decode: str, result: dict) -> None:
@@ -75,7 +77,7 @@ def print_export(result, out: Path) -> None:
     acc, plan, gap8 = r["accuracy"], r["memory_plan"], r["gap8_estimate"]
 
     def pct(value) -> str:
-        return "n/a" if value is None else f"{100 * value:.1f} %"
+        return number(None if value is None else 100 * value, ".1f", " %")
 
     rows = [
         ("variant", f"{r['variant']} {r['image_size'][1]}x{r['image_size'][0]}, {r['macs_per_frame'] / 1e6:.1f} M MAC"),

@@ -131,7 +131,7 @@ def run(
     from cfkit.errors import ConfigError
     from cfkit.learn.predict import FloatPredictor
     from cfkit.learn.run import PREDICTIONS_FILE, load_trained
-    from cfkit.text import plural
+    from cfkit.text import number, plural
     from cfkit.viz.blueprint import run_blueprint
     from cfkit.viz.run import default_output, load_predictions, log_run
 
@@ -147,7 +147,8 @@ def run(
     def describe(stats) -> str:
         source = PREDICTIONS_FILE if stats.from_predictions_file else f"the model (no {PREDICTIONS_FILE})"
         return (f"{stats.run.name}: {stats.shown} worst and best of {stats.test_frames} test frames (median error "
-                f"{stats.median_error_px:.1f} px, from {source}), {plural(stats.epochs, 'epoch')} of metrics")
+                f"{number(stats.median_error_px, '.1f', ' px')}, from {source}), {plural(stats.epochs, 'epoch')} of "
+                "metrics")
 
     _show(save, serve, port, grpc_port, run_blueprint(), lambda rec: log_run(run_dir, dataset_dir, rec, count),
           describe)
