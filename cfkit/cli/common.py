@@ -138,17 +138,18 @@ class LineProgress:
             self._stream.flush()
 
     def line(self, task: _LineTask, now: float) -> str:
-        """`description: done/total, rate/s, ETA h:mm:ss`; with figures `description: figures, percent, ETA ...`;
-        `done in h:mm:ss` instead of the ETA once complete."""
+        """`description: done/total unit, rate unit/s, ETA h:mm:ss`; with figures `description: figures, percent,
+        ETA ...`; `done in h:mm:ss` instead of the ETA once complete."""
         elapsed = now - task.started
         if self._figures:
             parts = [str(task.fields["figures"])] if task.fields.get("figures") else []
             if task.total:
                 parts.append(f"{task.completed / task.total:.0%}")
-        else:  # items: how many and how fast
-            parts = [f"{task.completed:g}/{task.total:g}" if task.total is not None else f"{task.completed:g}"]
+        else:  # items: how many and how fast, in the task's `unit` field if it has one
+            unit = f" {task.fields['unit']}" if task.fields.get("unit") else ""
+            parts = [(f"{task.completed:g}/{task.total:g}" if task.total is not None else f"{task.completed:g}") + unit]
             if elapsed > 0:
-                parts.append(f"{task.completed / elapsed:.3g}/s")
+                parts.append(f"{task.completed / elapsed:.3g}{unit}/s")
         if task.total is not None and task.completed >= task.total:
             parts.append(f"done in {_clock_text(elapsed)}")
         elif task.total is not None and task.completed > 0 and elapsed > 0:

@@ -93,7 +93,7 @@ def generate(
                             distance_range_m=_pair(distance_range, "--distance-range"), workers=workers)
     prepare_output_dir(out, force)
     with progress() as bar:
-        task = bar.add_task(f"generating {plural(sequences, 'sequence')}", total=None)
+        task = bar.add_task(f"generating {plural(sequences, 'sequence')}", total=None, unit="frames")
         reports = run_generate(config, lambda done, total: bar.update(task, completed=done, total=total))
     Console().print(coverage_table(reports))
     typer.echo(f"wrote {plural(len(reports), 'recording')} and coverage PNGs to {out}")

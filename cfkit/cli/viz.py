@@ -78,7 +78,7 @@ def replay(
 
     def log(rec):
         with progress() as bar:
-            task = bar.add_task(f"replaying {recording.name}", total=None)
+            task = bar.add_task(f"replaying {recording.name}", total=None, unit="frames")
             return replay_recording(recording, rec, model=trained, batch_frames=batch,
                                     on_progress=lambda done, total: bar.update(task, completed=done, total=total))
 

@@ -26,6 +26,15 @@ def test_items_print_a_line_each_interval_and_one_when_done():
     ]
 
 
+def test_a_unit_names_what_is_counted():
+    stream, clock = io.StringIO(), FakeClock()
+    with progress(stream=stream, clock=clock) as bar:
+        task = bar.add_task("generating 2 sequences", total=40, unit="frames")
+        clock.now += 4.0
+        bar.update(task, completed=40)
+    assert stream.getvalue() == "generating 2 sequences: 40/40 frames, 10 frames/s, done in 0:00:04\n"
+
+
 def test_training_lines_carry_the_epoch_losses_and_an_eta():
     stream, clock = io.StringIO(), FakeClock()
     with progress(figures=True, interval_s=5.0, stream=stream, clock=clock) as bar:
