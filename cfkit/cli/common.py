@@ -1,4 +1,4 @@
-"""Helpers shared by the commands: output paths, progress bars."""
+"""Helpers shared by the commands: output paths, progress, summary tables."""
 
 from __future__ import annotations
 
@@ -85,6 +85,8 @@ def progress(*, figures: bool = False, interval_s: float = 10.0, stream: TextIO 
 
 @dataclass
 class _LineTask:
+    """One task of a `LineProgress`: what it shows and when it last printed."""
+
     description: str
     total: float | None
     fields: dict[str, Any]
@@ -118,15 +120,13 @@ class LineProgress:
         return len(self._tasks) - 1
 
     def update(self, task_id: int, *, completed: float | None = None, total: float | None = None,
-               advance: float | None = None, description: str | None = None, **fields: Any) -> None:
+               description: str | None = None, **fields: Any) -> None:
         """Record a task's progress; print its line if `interval_s` has passed since the last or it completed."""
         task = self._tasks[task_id]
         if total is not None:
             task.total = total
         if completed is not None:
             task.completed = completed
-        if advance is not None:
-            task.completed += advance
         if description is not None:
             task.description = description
         task.fields.update(fields)
