@@ -162,7 +162,7 @@ def _clock_text(seconds: float) -> str:
     return str(datetime.timedelta(seconds=round(seconds)))
 
 
-def table(*columns: str, title: str | None = None):
+def summary_table(*columns: str, title: str | None = None):
     """A rich table of figures that never cuts a value: on a narrow terminal a cell wraps (folds), never `…`.
 
     Light borders, so that it fits 80 columns where it can; a header of two short lines (`"in\\nview"`) keeps a

@@ -20,7 +20,7 @@ def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset
     metadata, whether the file was closed cleanly) or a dataset directory (counts per split)."""
     from rich.console import Console
 
-    from cfkit.cli.common import table as figures_table
+    from cfkit.cli.common import summary_table
     from cfkit.io.recording_reader import recording_info
 
     if path.is_dir():
@@ -39,12 +39,12 @@ def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset
     console.print(f"start {start}, duration {summary.duration_s:.2f} s, {summary.message_count} messages")
     console.print(f"camera: {summary.frames} frames, {summary.dropped_frames} dropped, {summary.late_frames} late "
                   "(> 100 ms after capture)")
-    table = figures_table("topic", "schema", "count", "rate [Hz]")
+    table = summary_table("topic", "schema", "count", "rate [Hz]")
     for topic in summary.topics:
         table.add_row(topic.topic, topic.schema, str(topic.count), f"{topic.rate_hz:.1f}")
     console.print(table)
     for name, values in summary.metadata.items():
-        meta = figures_table("key", "value", title=f"metadata {name}")
+        meta = summary_table("key", "value", title=f"metadata {name}")
         for key, value in values.items():
             meta.add_row(key, value if len(value) < 100 else value[:97] + "...")
         console.print(meta)

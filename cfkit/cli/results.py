@@ -53,9 +53,9 @@ def print_evaluation(run: Path, split: str, decode: str, result: dict) -> None:
     """What `cfkit eval` prints: a table of the figures, overall and per subset."""
     from rich.console import Console
 
-    from cfkit.cli.common import table as figures_table
+    from cfkit.cli.common import summary_table
 
-    table = figures_table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median\nerror", "LED\nAUC",
+    table = summary_table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median\nerror", "LED\nAUC",
                           title=f"{run} on {split} ({decode})")
     rows = [("all", result), *((name, sub) for name, sub in result["subsets"].items() if sub["count"])]
     for name, r in rows:

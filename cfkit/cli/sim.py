@@ -101,10 +101,10 @@ def generate(
 
 def coverage_table(reports: list):
     """`cfkit sim generate`'s summary: one row per `SequenceReport`."""
-    from cfkit.cli.common import table
+    from cfkit.cli.common import summary_table
 
-    result = table("sequence", "room", "exposure", "frames", "in\nview", "image\ncells", "distance\n\\[m]",
-                   "LED\non/off")
+    result = summary_table("sequence", "room", "exposure", "frames", "in\nview", "image\ncells",
+                           "distance\n\\[m]", "LED\non/off")
     for report in reports:
         c = report.coverage
         distance = f"{c['distance_m'][0]:.2f}-{c['distance_m'][1]:.2f}" if c["distance_m"] else "-"
