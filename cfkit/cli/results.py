@@ -9,27 +9,30 @@ from typing import TYPE_CHECKING
 
 import typer
 
+from cfkit.text import known, number
+
 if TYPE_CHECKING:
     from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
 
 
 @contextlib.contextmanager
 def training_progress(config: TrainConfig) -> Iterator[Callable[[int, int, dict], None]]:
-    """A progress bar on stderr for one training (epoch, losses, samples/s); yields `train`'s `on_batch`."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    """Progress on stderr for one training (epoch, losses, samples/s, ETA); yields `train`'s `on_batch`.
+
+    A bar on a terminal; elsewhere a line every 10 s (see `cfkit.cli.common.progress`).
+    """
+    from cfkit.cli.common import progress
 
     strategy, epochs = config.strategy, config.epochs
-    console = Console(stderr=True)
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[figures]}"),
-                  TimeRemainingColumn(), console=console, transient=True) as bar:
+    with progress(figures=True) as bar:
         task = bar.add_task(f"{strategy} epoch 1/{epochs}", total=epochs, figures="")
 
         def on_batch(b: int, per_epoch: int, figures: dict) -> None:
             bar.update(task, completed=figures["epoch"] - 1 + b / per_epoch,
                        description=f"{strategy} epoch {figures['epoch']}/{epochs}",
-                       figures=f"task {figures['loss_task']:.2e} pretext {figures['loss_pretext']:.3f} "
-                               f"{figures['samples_per_s']:.0f} samples/s")
+                       figures=f"task {number(figures['loss_task'], '.2e')} "
+                               f"pretext {number(figures['loss_pretext'], '.3f')} "
+                               f"{number(figures['samples_per_s'], '.0f')} samples/s")
 
         yield on_batch
 
@@ -39,29 +42,32 @@ def trained_line(run: Path) -> str:
     from cfkit.learn.run import read_metrics
 
     metrics = read_metrics(run)
-    last = metrics[-1] if metrics else None
-    summary = f"; last epoch: task loss {last['loss_task']:.2e}, pretext {last['loss_pretext']:.3f}, " \
-              f"{last['samples_per_s']:.0f} samples/s" if last else ""
-    return f"wrote {run}{summary}"
+    if not metrics:
+        return f"wrote {run}"
+    last = metrics[-1]
+    return (f"wrote {run}; last epoch: task loss {number(last['loss_task'], '.2e')}, "
+            f"pretext {number(last['loss_pretext'], '.3f')}, {number(last['samples_per_s'], '.0f')} samples/s")
 
 
 def print_evaluation(run: Path, split: str, decode: str, result: dict) -> None:
     """What `cfkit eval` prints: a table of the figures, overall and per subset."""
     from rich.console import Console
-    from rich.table import Table
 
-    table = Table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median error", "LED AUC",
-                  title=f"{run} on {split} ({decode})")
+    from cfkit.cli.common import summary_table
 
-    def row(name: str, r: dict) -> None:
-        table.add_row(f"{name} ({r['count']})", f"{r['rho_u']:.3f}", f"{r['rho_v']:.3f}", f"{r['p10']:.1%}",
-                      f"{r['p20']:.1%}", f"{r['p30']:.1%}", f"{r['gross_error_rate']:.1%}",
-                      f"{r['median_error_px']:.1f} px", f"{r['led_auc']:.3f}")
-
-    row("all", result)
-    for name, sub in result["subsets"].items():
-        if sub["count"]:
-            row(name, sub)
+    table = summary_table("frames", "rho_u", "rho_v", "P10", "P20", "P30", "gross", "median\nerror", "LED\nAUC",
+                          title=f"{run} on {split} ({decode})")
+    rows = [("all", result), *((name, sub) for name, sub in result["subsets"].items() if sub["count"])]
+    for name, r in rows:
+        table.add_row(f"{name} ({r['count']})", number(r["rho_u"], ".3f"), number(r["rho_v"], ".3f"),
+                      number(r["p10"], ".1%"), number(r["p20"], ".1%"), number(r["p30"], ".1%"),
+                      number(r["gross_error_rate"], ".1%"), number(r["median_error_px"], ".1f", " px"),
+                      number(r["led_auc"], ".3f"))
+    reasons = {"rho needs predictions that vary (DUMMY's are constant)": ("rho_u", "rho_v"),
+               "the LED AUC needs frames of both LED states": ("led_auc",)}
+    missing = [why for why, keys in reasons.items() if any(not known(r[k]) for _, r in rows for k in keys)]
+    if missing:  # say why a figure is missing rather than print nan
+        table.caption = "-: not defined: " + "; ".join(missing)
     Console().print(table)
 
 
@@ -71,7 +77,7 @@ def print_export(result, out: Path) -> None:
     acc, plan, gap8 = r["accuracy"], r["memory_plan"], r["gap8_estimate"]
 
     def pct(value) -> str:
-        return "n/a" if value is None else f"{100 * value:.1f} %"
+        return number(None if value is None else 100 * value, ".1f", " %")
 
     rows = [
         ("variant", f"{r['variant']} {r['image_size'][1]}x{r['image_size'][0]}, {r['macs_per_frame'] / 1e6:.1f} M MAC"),

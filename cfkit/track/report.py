@@ -22,6 +22,7 @@ from cfkit.errors import InputError
 from cfkit.flight.flight import FLIGHT_METADATA
 from cfkit.io import recording as rec
 from cfkit.io.recording_reader import open_recording
+from cfkit.text import number, plural
 
 TRACK_METADATA = "cfkit.track"  # the metadata record `cfkit.track.mission` writes
 
@@ -58,10 +59,11 @@ class TrackRun:
 
     @property
     def label(self) -> str:
-        """`name (network, mode)`."""
-        network = self.info.get("network", "?")
+        """`name (model, network, mode)`, leaving out what the name already says (`ground (ub, float)`)."""
         model = Path(self.info.get("model", "")).name
-        return f"{self.name} ({model + ', ' if model else ''}{network}, {self.info.get('mode', '?')})"
+        parts = [p for p in (model, self.info.get("network", "?"), self.info.get("mode", "?")) if p and p != self.name]
+        parts = list(dict.fromkeys(parts))  # a run named by its mode or model says it once
+        return f"{self.name} ({', '.join(parts)})" if parts else self.name
 
     def summary(self) -> dict:
         """The figures of this run (NaN where there are no samples)."""
@@ -113,11 +115,8 @@ def load_run(path: str | Path) -> TrackRun:
 
 
 def _cm(value: float) -> str:
-    return "-" if not math.isfinite(value) else f"{100 * value:.1f}"
-
-
-def _ms(value: float) -> str:
-    return "-" if not math.isfinite(value) else f"{value:.1f}"
+    """Metres as centimetres, `-` where there are no samples."""
+    return number(100 * value, ".1f")
 
 
 def describe(run: TrackRun) -> str:
@@ -125,12 +124,12 @@ def describe(run: TrackRun) -> str:
     s = run.summary()
     line = (f"{run.name}: {s['trajectory']}, {s['mode']} ({s['network']}), {s['tracked_s']:.1f} s tracked: position "
             f"error on the plane mean {_cm(s['error_mean_m'])} cm, std {_cm(s['error_std_m'])} cm "
-            f"({s['samples']} samples)")
+            f"({plural(s['samples'], 'sample')})")
     if s["latency_count"]:
-        line += f"; latency capture -> setpoint median {_ms(s['latency_median_ms'])} ms, p95 " \
-                f"{_ms(s['latency_p95_ms'])} ms"
+        line += f"; latency capture -> setpoint median {number(s['latency_median_ms'], '.1f')} ms, " \
+                f"p95 {number(s['latency_p95_ms'], '.1f')} ms"
     if s["predictions"]:
-        line += f"; {s['confident'] / s['predictions']:.0%} of {s['predictions']} predictions confident"
+        line += f"; {s['confident'] / s['predictions']:.0%} of {plural(s['predictions'], 'prediction')} confident"
     return line + f"; {s['reason']}"
 
 
@@ -145,8 +144,8 @@ def comparison_rows(runs: list[TrackRun]) -> list[list[str]]:
         s = run.summary()
         model = Path(s["model"]).name
         rows.append([s["run"], f"{model} ({s['network']})" if model else s["network"], s["mode"], s["trajectory"],
-                     _cm(s["error_mean_m"]), _cm(s["error_std_m"]), _ms(s["latency_median_ms"]),
-                     _ms(s["latency_p95_ms"]),
+                     _cm(s["error_mean_m"]), _cm(s["error_std_m"]), number(s["latency_median_ms"], ".1f"),
+                     number(s["latency_p95_ms"], ".1f"),
                      f"{s['confident'] / s['predictions']:.0%}" if s["predictions"] else "-", s["reason"]])
     return rows
 
@@ -158,6 +157,15 @@ def format_table(runs: list[TrackRun]) -> str:
     lines = ["| " + " | ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)) + " |" for row in rows]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
     return "\n".join(lines)
+
+
+def plot_title(runs: list[TrackRun]) -> str:
+    """The tracking plot's title: the trajectory, and with one run its label and figures."""
+    title = runs[0].info.get("trajectory", "") + " trajectory: observer measured vs ideal"
+    if len(runs) == 1:
+        s = runs[0].summary()
+        title += f"\n{runs[0].label}: error mean {_cm(s['error_mean_m'])} cm, std {_cm(s['error_std_m'])} cm"
+    return title
 
 
 def plot(runs: list[TrackRun], out: str | Path) -> Path:
@@ -181,11 +189,7 @@ def plot(runs: list[TrackRun], out: str | Path) -> Path:
     axes[0].set_ylabel("y (m, lateral)")
     axes[1].set_ylabel("z (m)")
     axes[1].set_xlabel("time (s)")
-    title = runs[0].info.get("trajectory", "") + " trajectory: observer measured vs ideal"
-    if len(runs) == 1:
-        s = runs[0].summary()
-        title += f"\n{runs[0].label}: error mean {_cm(s['error_mean_m'])} cm, std {_cm(s['error_std_m'])} cm"
-    axes[0].set_title(title, fontsize=10)
+    axes[0].set_title(plot_title(runs), fontsize=10)
     for axis in axes:
         axis.grid(alpha=0.3)
     axes[0].legend(fontsize=7, loc="best")
