@@ -41,6 +41,17 @@ def option(reference: str, name: str, *flags: str, format: Callable[[Any], Any] 
     return info
 
 
+def library_constant(reference: str) -> Any:
+    """A module constant (`module:NAME`), read from source as the defaults are: a help text that quotes the
+    library's own words (`cfkit.dataset.splits:SPLITS_HELP`) without importing the library at start-up.
+
+    Raises:
+        LookupError: no such module or constant, or its value is not a literal.
+    """
+    module, _, name = reference.partition(":")
+    return _evaluate(module, ast.Name(name), reference, name)
+
+
 def pair_text(pair: tuple[float, float]) -> str:
     """`(1.0, 4.0)` -> `1,4`: a MIN,MAX option's text."""
     return ",".join(f"{value:g}" for value in pair)

@@ -7,13 +7,14 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from cfkit.cli.defaults import option
+from cfkit.cli.defaults import library_constant, option
 
 if TYPE_CHECKING:
     from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
 
 TRAIN = "cfkit.learn.config:TrainConfig"
 EVALUATE = "cfkit.learn.evaluate:evaluate"
+SPLITS_HELP = library_constant("cfkit.dataset.splits:SPLITS_HELP")
 
 
 def register(app: typer.Typer) -> None:
@@ -96,7 +97,7 @@ def train_with_progress(config: TrainConfig, resume: bool = False) -> Path:
 def evaluate(
     run: Path = typer.Argument(..., help="Run directory (from cfkit train)."),
     dataset: Path = typer.Argument(..., help="Dataset directory."),
-    split: str = option(EVALUATE, "split", "--split", help="test (Q), T_l or T_u."),
+    split: str = option(EVALUATE, "split", "--split", help=f"{SPLITS_HELP}."),
     decode: str = option(EVALUATE, "decode", "--decode", help="argmax or barycenter."),
 ) -> None:
     """Compute the paper's metrics on a split: writes eval.json and predictions.npz into the run."""

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from cfkit.cli.defaults import option
+from cfkit.cli.defaults import library_constant, option
 
 viz_app = typer.Typer(
     help="Look at datasets and training runs in Rerun (saved as .rrd, or served on 127.0.0.1).",
@@ -23,6 +23,7 @@ def register(app: typer.Typer) -> None:
 
 
 OUTPUT = "cfkit.viz.output:ViewerOutput"
+SPLITS_HELP = library_constant("cfkit.dataset.splits:SPLITS_HELP")
 _SAVE_HELP = "Write the Rerun recording to this .rrd file (default: {} next to the input)."
 _SERVE_HELP = "Host Rerun's web viewer on 127.0.0.1, print its URL and serve until Ctrl-C."
 _PORT_HELP = "Web-viewer port with --serve (0: any free port)."
@@ -88,7 +89,7 @@ def replay(
 @viz_app.command(epilog="Example: cfkit viz dataset data/sim-mini --split T_l --save t_l.rrd")
 def dataset(
     directory: Path = typer.Argument(..., help="A dataset directory (written by cfkit split)."),
-    split: str = option("cfkit.viz.dataset:log_dataset", "split", "--split", help="Only this split: T_l, T_u or Q."),
+    split: str = option("cfkit.viz.dataset:log_dataset", "split", "--split", help=f"Only this split: {SPLITS_HELP}."),
     save: Path = typer.Option(None, "--save", help=_SAVE_HELP.format("DIR.rrd")),
     serve: bool = option(OUTPUT, "serve", "--serve", help=_SERVE_HELP),
     port: int = option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
@@ -98,13 +99,12 @@ def dataset(
 
     Show a dataset: every frame with its label, LED state, exposure and split (browsable by sequence), the
     label-position scatter and histograms."""
-    from cfkit.dataset.format import SPLIT_CODES, open_dataset
-    from cfkit.errors import ConfigError
+    from cfkit.dataset.format import open_dataset
+    from cfkit.dataset.splits import split_name
     from cfkit.viz.blueprint import dataset_blueprint
     from cfkit.viz.dataset import default_output, log_dataset
 
-    if split is not None and split not in SPLIT_CODES:
-        raise ConfigError(f"unknown split {split!r}; choose from {', '.join(SPLIT_CODES)}")
+    split = split_name(split) if split is not None else None
     open_dataset(directory)
     if save is None and not serve:
         save = default_output(directory, split)

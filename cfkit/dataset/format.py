@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cfkit.dataset.splits import SPLITS, split_name
 from cfkit.errors import InputError
 from cfkit.geometry.camera import CameraCalibration
 
@@ -27,7 +28,7 @@ FORMAT_VERSION = 1
 IMAGES_FILE = "images.npy"
 LABELS_FILE = "labels.npz"
 MANIFEST_FILE = "manifest.json"
-SPLIT_CODES = {"T_l": 0, "T_u": 1, "Q": 2}
+SPLIT_CODES = {name: code for code, name in enumerate(SPLITS)}
 LABEL_KEYS = ("u", "v", "visible", "led", "split", "sequence", "exposure", "distance", "pose", "timestamp",
               "frame_id")
 
@@ -93,8 +94,12 @@ class DatasetDir:
         return CameraCalibration.from_dict(self.manifest["calibration"])
 
     def indices(self, split: str) -> np.ndarray:
-        """Frame indices of `T_l`, `T_u` or `Q`."""
-        return np.flatnonzero(self.labels["split"] == SPLIT_CODES[split])
+        """Frame indices of `T_l`, `T_u` or `Q` (or `test`, for `Q`).
+
+        Raises:
+            ConfigError: an unknown split name.
+        """
+        return np.flatnonzero(self.labels["split"] == SPLIT_CODES[split_name(split)])
 
     @property
     def sha256(self) -> str:

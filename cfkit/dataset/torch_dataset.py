@@ -9,6 +9,7 @@ import torch
 from torch.utils.data import Dataset
 
 from cfkit.dataset.format import SPLIT_CODES, DatasetDir, open_dataset
+from cfkit.dataset.splits import split_name
 
 
 class FrameDataset(Dataset):
@@ -19,12 +20,12 @@ class FrameDataset(Dataset):
 
     Args:
         dataset: a dataset directory (path or opened).
-        splits: which of `T_l`, `T_u`, `Q` to include.
+        splits: which of `T_l`, `T_u`, `Q` (or `test`) to include.
     """
 
     def __init__(self, dataset: str | Path | DatasetDir, splits: tuple[str, ...] = ("T_l", "T_u")):
         self.dataset = dataset if isinstance(dataset, DatasetDir) else open_dataset(dataset)
-        codes = [SPLIT_CODES[s] for s in splits]
+        codes = [SPLIT_CODES[split_name(s)] for s in splits]
         self.rows = np.flatnonzero(np.isin(self.dataset.labels["split"], codes))
 
     def __len__(self) -> int:

@@ -16,13 +16,13 @@ import numpy as np
 import torch
 
 from cfkit.dataset.format import DatasetDir, open_dataset
+from cfkit.dataset.splits import split_name
 from cfkit.errors import ConfigError, InputError
 from cfkit.learn.decode import decode_argmax, decode_barycenter, led_probability, sigmoid
 from cfkit.learn.metrics import localization_metrics, roc_auc
 from cfkit.learn.predict import float_logits
 from cfkit.learn.run import load_trained, read_config, read_dummy, upgrade_run_config, write_evaluation
 
-SPLIT_ALIASES = {"test": "Q", "Q": "Q", "T_l": "T_l", "T_u": "T_u"}
 DECODERS = ("argmax", "barycenter")
 EVAL_BATCH = 128  # frames per forward pass
 
@@ -45,26 +45,19 @@ def metrics_of(predictions: dict[str, np.ndarray], width: int, exposures: list[s
     return result
 
 
-def split_name(split: str) -> str:
-    """The dataset's name of a split given as `test`, `Q`, `T_l` or `T_u`; ConfigError otherwise."""
-    if split not in SPLIT_ALIASES:
-        raise ConfigError(f"unknown split {split!r}; choose from test, Q, T_l, T_u")
-    return SPLIT_ALIASES[split]
-
-
 def _check_decoder(decode: str) -> None:
     if decode not in DECODERS:
         raise ConfigError(f"unknown decoder {decode!r}; choose from {', '.join(DECODERS)}")
 
 
 def split_rows(dataset: DatasetDir, split: str) -> np.ndarray:
-    """The dataset rows of a split (`test`/`Q`, `T_l`, `T_u`).
+    """The dataset rows of a split (`T_l`, `T_u`, `Q`; `test` for `Q`).
 
     Raises:
         ConfigError: unknown split.
         InputError: the split is empty.
     """
-    rows = dataset.indices(split_name(split))
+    rows = dataset.indices(split)
     if len(rows) == 0:
         raise InputError(dataset.path, f"split {split} is empty")
     return rows
@@ -93,7 +86,7 @@ def model_predictions(model: torch.nn.Module, dataset: DatasetDir, rows: np.ndar
     return prediction_table(dataset, rows, u_hat, v_hat, led_probability(led_logits))
 
 
-def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str = "test",
+def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str = "Q",
              decode: str = "argmax") -> dict:
     """Evaluate a run on a split; writes eval.json and predictions.npz into the run directory.
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.dataset.format import SPLIT_CODES, DatasetDir, open_dataset, summary_lines
-from cfkit.errors import ConfigError
+from cfkit.dataset.splits import split_name
 from cfkit.viz import import_rerun
 
 TIMELINE_INDEX = "index"
@@ -81,8 +81,7 @@ def log_dataset(
         ConfigError: an unknown split name.
     """
     started = time.perf_counter()
-    if split is not None and split not in SPLIT_CODES:
-        raise ConfigError(f"unknown split {split!r}; choose from {', '.join(SPLIT_CODES)}")
+    split = split_name(split) if split is not None else None
     dataset = open_dataset(path)
     rows = dataset.indices(split) if split is not None else np.arange(len(dataset.images))
     rr = import_rerun()
