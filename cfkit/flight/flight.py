@@ -70,6 +70,22 @@ def check_output(path: Path) -> None:
     check_parent_writable(path)
 
 
+def check_local_inputs(config: FlightConfig) -> CameraCalibration:
+    """Every local input of a flight, checked before any link opens: the output file and the calibration file.
+
+    A mission checks its own (`cfkit fly-track`'s network) before connecting too: a typo in a path fails at
+    once, never after the drones answered. Returns the calibration the flight will use (the nominal AI-deck
+    one without a file).
+
+    Raises:
+        OutputExists: the output file exists.
+        OutputError: its directory is missing or not writable.
+        InputError: the calibration file is unreadable or not a calibration.
+    """
+    check_output(config.out)
+    return CameraCalibration.load(config.calibration) if config.calibration is not None else CameraCalibration.aideck()
+
+
 class Flight:
     """One flight of a target and an observer: its links, threads and state machine (`run` is the whole of it).
 

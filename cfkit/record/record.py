@@ -7,8 +7,9 @@ as a mission on the two-drone platform (`cfkit.flight.flight.Flight`).
 
 What `record(config)` does, in order:
 
-1. Connects every link (target, observer, camera, motion capture), each with a deadline: the first that fails
-   ends the command with an error naming it. Nothing is written and nothing flies until all answer.
+1. Checks the local inputs (the output file, the calibration file), then connects every link (target,
+   observer, camera, motion capture), each with a deadline: the first that fails ends the command with an
+   error naming it. Nothing is written and nothing flies until all answer.
 2. Checks before flight: a camera frame of the calibration's size, both rigid bodies tracked, both drones on
    the floor inside the geofence, not locked, batteries above `min_takeoff_battery_v`, and an approach that
    keeps the drones apart. Sets the exposure where the camera has a `camera.exposure` parameter.
@@ -41,7 +42,7 @@ import numpy as np
 from cfkit.errors import LinkLost
 from cfkit.flight.config import ROLES
 from cfkit.flight.control import FlightControl, handle_interrupts
-from cfkit.flight.flight import Flight, check_output
+from cfkit.flight.flight import Flight, check_local_inputs
 from cfkit.flight.mission import Preflight
 from cfkit.flight.moves import approach, prepare, takeoff
 from cfkit.flight.preflight import FlightPorts, make_ports
@@ -114,9 +115,10 @@ def record(
         LinkTimeout: a link did not answer (the message names which).
         DroneRefused: a drone refused to fly (locked, battery too low, already flying).
         OutputExists: `config.out` exists.
+        InputError: the calibration file is unreadable (checked before any link opens).
         Interrupted: Ctrl-C before anything flew.
     """
-    check_output(config.out)
+    check_local_inputs(config)
     ports = ports or make_ports(config)
     control = control or FlightControl()
     with handle_interrupts(control):

@@ -9,10 +9,11 @@ landing path. The ground loop is `cfkit.track.ground`, the onboard app's driver 
 
 What `fly_track(config)` does, in order:
 
-1. Connects every link (target, observer, camera, motion capture; onboard mode may go without a camera).
+1. Checks every local input (the output file, the calibration, ground mode's network), then connects every
+   link (target, observer, camera, motion capture; onboard mode may go without a camera).
 2. Checks before flight as `cfkit record` does (frames of the calibration's size, both bodies tracked, both
    drones on the floor inside the geofence, unlocked, charged, apart), plans the experiment in the room
-   (`cfkit.track.plan`), loads the network (ground mode) or finds the servo app's parameters (onboard).
+   (`cfkit.track.plan`), warms the network up (ground mode) or finds the servo app's parameters (onboard).
 3. Opens the file, starts the threads, resets the estimators from the motion capture.
 4. Takes off both drones and moves them to their starts: the observer on its plane at the plan's yaw, the
    target `distance_m` ahead of its camera, on the servo's target pixel.
@@ -37,11 +38,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from cfkit.flight.control import FlightControl, handle_interrupts
-from cfkit.flight.flight import Flight, check_output
+from cfkit.flight.flight import Flight, check_local_inputs
 from cfkit.flight.preflight import FlightPorts, make_ports
 from cfkit.flight.status import FlightListener, FlightStatus
 from cfkit.track.config import TrackConfig
-from cfkit.track.inference import FramePredictor
+from cfkit.track.inference import FramePredictor, make_predictor
 from cfkit.track.listener import TrackListener
 from cfkit.track.mission import TrackMission
 from cfkit.track.result import TrackResult
@@ -61,7 +62,8 @@ def fly_track(
     Args:
         config: the flight.
         ports: the links, built but not opened (default: `make_ports(config)`); always closed on return.
-        predictor: ground mode: the network on the frames (default: `make_predictor` from `config.model`).
+        predictor: ground mode: the network on the frames (default: `make_predictor` from `config.model`, loaded
+            before any link opens).
         listener: gets every frame (with the prediction), pose, LED command, setpoint and the tracking figures
             as they are recorded (a live viewer).
         on_status: gets `TrackStatus` figures a few times a second, from the flight's control thread.
@@ -74,13 +76,15 @@ def fly_track(
 
     Raises:
         ConfigError: bad configuration or a failed check before flight.
-        InputError: the network cannot be loaded.
+        InputError: the network or the calibration cannot be loaded (checked before any link opens).
         LinkTimeout: a link did not answer.
         DroneRefused: a drone refused to fly.
         OutputExists: `config.out` exists.
         Interrupted: Ctrl-C before anything flew.
     """
-    check_output(config.out)
+    calibration = check_local_inputs(config)
+    if config.mode == "ground" and predictor is None:  # a bad --model fails here, before any link opens
+        predictor = make_predictor(config.model, (calibration.height, calibration.width), config.int8, config.blob)
     ports = ports or make_ports(config)
     control = control or FlightControl()
     view = TrackListener(listener, config.mode == "ground") if listener is not None else None
