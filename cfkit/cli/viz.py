@@ -24,7 +24,8 @@ def register(app: typer.Typer) -> None:
 
 OUTPUT = "cfkit.viz.output:ViewerOutput"
 SPLITS_HELP = library_constant("cfkit.dataset.splits:SPLITS_HELP")
-_SAVE_HELP = "Write the Rerun recording to this .rrd file (default: {} next to the input)."
+_SAVE_HELP = ("Write the Rerun recording to this .rrd file (it takes the file name; with neither --save nor "
+              "--serve the recording goes to {} next to the input).")
 _SERVE_HELP = "Host Rerun's web viewer on 127.0.0.1, print its URL and serve until Ctrl-C."
 _PORT_HELP = "Web-viewer port with --serve (0: any free port)."
 _GRPC_HELP = "gRPC port with --serve, which the browser also needs (0: any free port)."
