@@ -40,6 +40,11 @@ from cfkit.io.recording_reader import open_recording
 
 log = logging.getLogger(__name__)
 
+# A simulated recording's labels are the motion-capture poses interpolated to each frame's capture time, so
+# frames between two 100 Hz samples carry the interpolation error: on sim-mini (2026-12-24) at most 0.18 px at
+# p99 in a file, at the recorded 320x320. Beyond this the labelling, the timestamps or the poses are off.
+GROUND_TRUTH_P99_PX = 0.25
+
 
 def find_recordings(inputs: list[str | Path]) -> list[Path]:
     """Recordings named directly or found in directories (sorted, each once).
@@ -168,6 +173,7 @@ def _build(files: list[Path], config: SplitConfig, out: Path, on_progress) -> di
             exclusions[str(path)] = excluded
         if seq.ground_truth:
             checks.append(_check_against_ground_truth(seq, labels, config))
+            _warn_if_off(checks[-1])
         sources.append({
             "path": str(path), "sha256": seq.sha256, "sequence": index, "frames": len(seq.images),
             "kept": n, "truncated": seq.truncated, "sequence_id": _sequence_id(path, seq.metadata),
@@ -263,6 +269,14 @@ def _check_against_ground_truth(seq, labels, config: SplitConfig) -> dict:
         "p99_error_px": float(np.percentile(errors, 99)) if errors.size else None,
         "led_agreement": led_agree / led_total if led_total else None,
     }
+
+
+def _warn_if_off(check: dict) -> None:
+    """Warn when a file's labels stray from the simulator's ground truth by more than `GROUND_TRUTH_P99_PX`."""
+    if check["p99_error_px"] is not None and check["p99_error_px"] > GROUND_TRUTH_P99_PX:
+        log.warning("%s: labels differ from the simulator's ground truth by %.3f px at p99 (expected below %g px); "
+                    "check the motion-capture rate and the timestamps", Path(check["path"]).name,
+                    check["p99_error_px"], GROUND_TRUTH_P99_PX)
 
 
 def _manifest(config, sources, exclusions, checks, arrays, calibration, exposures) -> dict:

@@ -168,12 +168,11 @@ def coverage_png(labels: dict[str, np.ndarray], calibration: CameraCalibration, 
 
 
 def summary_lines(dataset: DatasetDir) -> list[str]:
-    """The counts `cfkit split --summary` and `cfkit info DIR` print."""
+    """The counts `cfkit split --summary` and `cfkit info DIR` print: what was built, never the recipe's description
+    (options and the recordings given may have changed what it says; it stays in manifest.json)."""
     m = dataset.manifest
     lines = [f"{dataset.path}: {m['name']} (format {m['format_version']}), {m['frames']} frames of "
              f"{m['image_size'][1]}x{m['image_size'][0]}, {len(m['sources'])} sequences, seed {m['seed']}"]
-    if m.get("description"):
-        lines.append(m["description"])
     for name, c in m["counts"].items():
         exposures = ", ".join(f"{k} {v}" for k, v in c["by_exposure"].items())
         lines.append(f"  {name:4s} {c['frames']:6d} frames ({c['visible']} with the target in view) in "

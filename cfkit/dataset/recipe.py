@@ -4,7 +4,7 @@ Keys (all optional except `name`); command-line options override them:
 
 ```yaml
 name: sim-mini               # dataset name
-description: one line        # shown by `cfkit info DIR`
+description: one line        # what the recipe is for (kept in manifest.json)
 test_fraction: 0.5           # share of sequences that go to the test set Q
 labeled: 1000                # frames with position labels in T_l (drawn from the training sequences)
 size: 160                    # resize frames to size x size (null: keep the recorded size)

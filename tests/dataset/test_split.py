@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from cfkit.cli import main
-from cfkit.dataset.build import build_dataset
+from cfkit.dataset.build import GROUND_TRUTH_P99_PX, build_dataset
 from cfkit.dataset.format import SPLIT_CODES, open_dataset
 from cfkit.dataset.labels import Poses, interpolate, read_sequence
 from cfkit.dataset.recipe import SplitConfig, load_recipe
@@ -34,7 +34,7 @@ def test_interpolation_is_linear_in_position_and_slerp_in_orientation():
 
 def test_labels_equal_the_simulator_ground_truth(dataset):
     check = dataset.manifest["ground_truth_check"]
-    assert check["median_error_px"] < 0.5 and check["worst_p99_error_px"] < 2.0
+    assert check["median_error_px"] < 0.5 and check["worst_p99_error_px"] < GROUND_TRUTH_P99_PX
     assert check["min_led_agreement"] > 0.99
     assert all(c["frames"] > 50 for c in check["per_file"])
 
@@ -128,6 +128,29 @@ def test_summary_and_info_print_the_counts(capsys, dataset):
     assert "T_l" in out and "60 frames" in out and "ground truth" in out
     assert main(["info", str(dataset.path)]) == 0
     assert "T_u" in capsys.readouterr().out
+
+
+def test_split_prints_what_it_built_not_the_recipes_description(capsys, recordings, tmp_path):
+    code = main(["split", str(recordings), "--recipe", "datasets/sim-mini.yaml", "--labeled", "60", "--out",
+                 str(tmp_path / "ds")])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "24 sequences" not in out and "1000 labelled" not in out  # the recipe's description
+    assert "4 sequences" in out and "T_l      60 frames" in out
+
+
+def test_labels_that_stray_from_the_ground_truth_are_warned_about(recordings, tmp_path, caplog):
+    # Motion capture at 25 Hz instead of 100: frames between samples carry four times the interpolation gap.
+    slow = tmp_path / "slow"
+    slow.mkdir()
+    for path in sorted(recordings.glob("*.mcap"))[:2]:
+        rewrite(path, slow / path.name, lambda topic, t: not (topic.startswith("/mocap") and (t // 10_000_000) % 4))
+    with caplog.at_level("WARNING", logger="cfkit.dataset.build"):
+        result = build_dataset([slow], SplitConfig(name="slow", labeled=20, seed=1), tmp_path / "ds")
+    worst = result.manifest["ground_truth_check"]["worst_p99_error_px"]
+    assert worst > GROUND_TRUTH_P99_PX
+    warned = [r.getMessage() for r in caplog.records if "simulator's ground truth" in r.getMessage()]
+    assert warned and all(f"expected below {GROUND_TRUTH_P99_PX:g} px" in line for line in warned)
 
 
 def run(capsys, *args):
