@@ -10,7 +10,7 @@ from cfkit.cli.common import prepare_output_dir
 from cfkit.cli.defaults import option
 
 EXPORT = "cfkit.deploy.export:ExportConfig"
-EPILOG = ("Example: cfkit export runs/train/led-p-30 --out deploy/led-p-30 --calib datasets/sim-mini "
+EPILOG = ("Example: cfkit export runs/led-p-30 --out deploy/led-p-30 --calib data/sim-mini "
           "--qat-epochs 2  (then build firmware_app/gap8 with deploy/led-p-30/model_int8.h)")
 
 

@@ -19,8 +19,8 @@ SPLITS_HELP = library_constant("cfkit.dataset.splits:SPLITS_HELP")
 
 def register(app: typer.Typer) -> None:
     app.command(epilog="Example: cfkit train data/sim-mini --strategy ledp --labeled-fraction 0.3 --epochs 40 "
-                       "--out runs/ledp-30")(train)
-    app.command("eval", epilog="Example: cfkit eval runs/ledp-30 data/sim-mini")(evaluate)
+                       "--out runs/led-p-30")(train)
+    app.command("eval", epilog="Example: cfkit eval runs/led-p-30 data/sim-mini")(evaluate)
 
 
 def train(

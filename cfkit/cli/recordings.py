@@ -9,7 +9,7 @@ import typer
 
 
 def register(app: typer.Typer) -> None:
-    app.command(epilog="Example: cfkit info recordings/seq-0000.mcap")(info)
+    app.command(epilog="Example: cfkit info recordings/sim-mini/seq-0000.mcap")(info)
     app.command(epilog="Example: cfkit recover crashed.mcap repaired.mcap")(recover)
 
 

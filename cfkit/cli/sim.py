@@ -58,7 +58,8 @@ def preview(
     typer.echo(f"wrote {out} ({count} frames of {env}, seed {seed})")
 
 
-@app.command(epilog="Example: cfkit sim generate --out recordings --sequences 6 --duration 30 --fps 15 --seed 1")
+@app.command(epilog="Example: cfkit sim generate --out recordings/sim-mini --sequences 24 --duration 20 --fps 8 "
+                     "--led-interval 0.5,2 --distance-range 0.15,0.6 --workers 2  (datasets/sim-mini.md)")
 def generate(
     out: Path = typer.Option(..., "--out", help="Output directory: one seq-NNNN.mcap per sequence."),
     sequences: int = option(GENERATE, "sequences", "--sequences", help="Number of sequences."),

@@ -10,7 +10,8 @@ from cfkit.cli.defaults import option
 
 
 def register(app: typer.Typer) -> None:
-    app.command(epilog="Example: cfkit split recordings/ --recipe datasets/sim-mini.yaml --out data/sim-mini")(split)
+    app.command(epilog="Example: cfkit split recordings/sim-mini --recipe datasets/sim-mini.yaml "
+                       "--out data/sim-mini")(split)
 
 
 def split(

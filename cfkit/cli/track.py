@@ -11,7 +11,7 @@ from cfkit.cli.defaults import option
 TRACK = "cfkit.track.config:TrackConfig"
 REPORT = "cfkit.track.report:track_report"
 FLY_EXAMPLE = ("Example: cfkit fly-track --target udp://127.0.0.1:19851 --observer udp://127.0.0.1:19850 "
-               "--camera tcp://127.0.0.1:5000 --mocap sim://127.0.0.1:19900 --model runs/train/led-p-30 "
+               "--camera tcp://127.0.0.1:5000 --mocap sim://127.0.0.1:19900 --model runs/led-p-30 "
                "--trajectory sweep --duration 30 --out led-p-30.mcap  (against `cfkit sim serve`)")
 REPORT_EXAMPLE = "Example: cfkit track-report led-p-30.mcap bas-30.mcap --plot tracking.png"
 

@@ -18,7 +18,7 @@ viz_app = typer.Typer(
 
 
 def register(app: typer.Typer) -> None:
-    app.command(epilog="Example: cfkit replay recordings/seq-0000.mcap --model runs/led-p-30 --serve")(replay)
+    app.command(epilog="Example: cfkit replay recordings/sim-mini/seq-0000.mcap --model runs/led-p-30 --serve")(replay)
     app.add_typer(viz_app, name="viz")
 
 
