@@ -1,5 +1,6 @@
 # A CPU profile of the paper's comparison on simulated data: built by `cfkit sim generate` + `cfkit split` in
-# about a minute on a 2-core laptop, each model trained in one to two minutes. See sim-mini.md.
+# under a minute of 2-core CPU time, each 40-epoch model trained in 3-5 min (LED-P-30 3.5 min on 2 idle cores;
+# an AMD EPYC, Zen 3). Measured times: sim-mini.md, "Time".
 name: sim-mini
 description: "Simulated CPU profile: 24 sequences of 20 s at 8 fps over three rooms, 96x96, 1000 labelled frames"
 test_fraction: 0.25
