@@ -42,4 +42,4 @@ def test_every_split_option_says_the_same():
     root = typer.main.get_command(app)
     for command in (root.commands["eval"], root.commands["viz"].commands["dataset"]):
         option = next(p for p in command.params if "--split" in p.opts)
-        assert SPLITS_HELP in option.help
+        assert SPLITS_HELP in " ".join(option.help.split())
