@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cfkit.dataset.splits import SPLITS, split_name
 from cfkit.errors import InputError
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.text import plural
@@ -28,7 +29,7 @@ FORMAT_VERSION = 1
 IMAGES_FILE = "images.npy"
 LABELS_FILE = "labels.npz"
 MANIFEST_FILE = "manifest.json"
-SPLIT_CODES = {"T_l": 0, "T_u": 1, "Q": 2}
+SPLIT_CODES = {name: code for code, name in enumerate(SPLITS)}
 LABEL_KEYS = ("u", "v", "visible", "led", "split", "sequence", "exposure", "distance", "pose", "timestamp",
               "frame_id")
 
@@ -94,8 +95,12 @@ class DatasetDir:
         return CameraCalibration.from_dict(self.manifest["calibration"])
 
     def indices(self, split: str) -> np.ndarray:
-        """Frame indices of `T_l`, `T_u` or `Q`."""
-        return np.flatnonzero(self.labels["split"] == SPLIT_CODES[split])
+        """Frame indices of `T_l`, `T_u` or `Q` (or `test`, for `Q`).
+
+        Raises:
+            ConfigError: an unknown split name.
+        """
+        return np.flatnonzero(self.labels["split"] == SPLIT_CODES[split_name(split)])
 
     @property
     def sha256(self) -> str:
@@ -164,12 +169,11 @@ def coverage_png(labels: dict[str, np.ndarray], calibration: CameraCalibration, 
 
 
 def summary_lines(dataset: DatasetDir) -> list[str]:
-    """The counts `cfkit split --summary` and `cfkit info DIR` print."""
+    """The counts `cfkit split --summary` and `cfkit info DIR` print: what was built, never the recipe's description
+    (options and the recordings given may have changed what it says; it stays in manifest.json)."""
     m = dataset.manifest
     lines = [f"{dataset.path}: {m['name']} (format {m['format_version']}), {m['frames']} frames of "
              f"{m['image_size'][1]}x{m['image_size'][0]}, {plural(len(m['sources']), 'sequence')}, seed {m['seed']}"]
-    if m.get("description"):
-        lines.append(m["description"])
     for name, c in m["counts"].items():
         exposures = ", ".join(f"{k} {v}" for k, v in c["by_exposure"].items())
         lines.append(f"  {name:4s} {c['frames']:6d} frames ({c['visible']} with the target in view) in "
