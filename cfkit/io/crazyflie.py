@@ -17,6 +17,7 @@ import logging
 import math
 import os
 import queue
+import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -26,6 +27,7 @@ from typing import Self
 import numpy as np
 
 from cfkit.errors import ConfigError, DroneRefused, LinkLost, LinkTimeout
+from cfkit.io.link_quality import PingLedger
 from cfkit.io.ports import DroneState, LinkStats
 
 logger = logging.getLogger(__name__)
@@ -46,6 +48,14 @@ STATE_VARIABLES = (
     ("supervisor.info", "uint16_t"),
 )
 ARMED_BIT = 1 << 1
+# cflib's link pings (`cflib.crazyflie.link_statistics`): port 15 (link control), channel 0 (echo), a header
+# byte 0 and the send time as a double.
+PING_PORT, PING_CHANNEL = 15, 0
+PING_SIZE = 9
+
+
+def _is_ping(data: bytes) -> bool:
+    return len(data) == PING_SIZE and data[0] == 0
 
 _drivers_lock = threading.Lock()
 
@@ -105,8 +115,8 @@ class CflibLink:
         self._state: DroneState | None = None
         self._state_mono = 0.0
         self._state_cond = threading.Condition()
-        self._latency_ms = float("nan")
-        self._quality = 100.0
+        self._pings = PingLedger()
+        self._radio_quality: float | None = None  # only radio drivers report one
 
     # ------------------------------------------------------------------ connect / close
 
@@ -144,8 +154,12 @@ class CflibLink:
         cf.connection_failed.add_callback(on_failed)
         cf.connection_lost.add_callback(self._on_lost)
         cf.disconnected.add_callback(self._on_disconnected)
-        cf.link_statistics.latency_updated.add_callback(self._on_latency)
         cf.link_statistics.link_quality_updated.add_callback(self._on_quality)
+        # cflib's own link pings, counted both ways: the link's quality on drivers that report none (UDP).
+        cf.packet_sent.add_callback(self._on_packet_sent)
+        cf.add_header_callback(self._on_echo, PING_PORT, PING_CHANNEL)
+        self._pings = PingLedger()
+        self._radio_quality = None
         self._cf = cf
         self._lost = None
         self._closing = False
@@ -311,11 +325,19 @@ class CflibLink:
             with self._state_cond:
                 self._state_cond.notify_all()
 
-    def _on_latency(self, latency_ms: float) -> None:
-        self._latency_ms = float(latency_ms)
-
     def _on_quality(self, quality: float) -> None:
-        self._quality = float(quality)
+        self._radio_quality = float(quality)
+
+    def _on_packet_sent(self, packet) -> None:
+        # On the sending thread, inside cflib's send lock: note the ping and return, nothing more.
+        if packet.port == PING_PORT and packet.channel == PING_CHANNEL and _is_ping(packet.data):
+            self._pings.sent(bytes(packet.data), time.monotonic())
+
+    def _on_echo(self, packet) -> None:
+        data = bytes(packet.data)
+        if _is_ping(data):
+            (sent,) = struct.unpack_from("<d", data, 1)  # cflib's time.time() at sending
+            self._pings.answered(data, time.monotonic(), time.time() - sent)
 
     # ------------------------------------------------------------------ helpers
 
@@ -520,8 +542,12 @@ class CflibLink:
         return state
 
     def stats(self) -> LinkStats:
-        return LinkStats(quality=self._quality, latency_ms=self._latency_ms,
-                         connected=self._cf is not None and self._lost is None)
+        """Link quality (the radio's, else the pings'), the latest ping's round trip, pings sent and lost."""
+        pings = self._pings.figures(time.monotonic())
+        quality = self._radio_quality if self._radio_quality is not None else pings.quality
+        return LinkStats(quality=quality, latency_ms=pings.latency_ms,
+                         connected=self._cf is not None and self._lost is None, pings_sent=pings.sent,
+                         pings_lost=pings.lost)
 
 
 def open_crazyflie(uri: str, timeout_s: float = 10.0, cache_dir: str | Path | None = None, **options) -> CflibLink:

@@ -143,18 +143,23 @@ class DroneState:
 
 @dataclass(frozen=True)
 class LinkStats:
-    """Link health, for the live figures.
+    """Link health, for the live figures and the recorded telemetry.
 
     Attributes:
-        quality: 0-100 % (radio link quality; 100 on links that do not report it).
-        latency_ms: round-trip of cflib's link pings, or NaN before the first.
+        quality: 0-100 % (the radio's link quality where the driver reports one, else the share of link pings
+            answered, `cfkit.io.link_quality`; NaN before the first is known).
+        latency_ms: round trip of the latest answered link ping, or NaN before the first.
         connected: the link is up.
+        pings_sent: link pings sent since connecting.
+        pings_lost: of those, never answered.
     """
 
     quality: float = 100.0
     latency_ms: float = float("nan")
     connected: bool = True
     extra: dict = field(default_factory=dict)
+    pings_sent: int = 0
+    pings_lost: int = 0
 
 
 @runtime_checkable

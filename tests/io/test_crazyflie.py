@@ -14,6 +14,7 @@ from cfkit.io.crazyflie import CflibLink, default_cache_dir, open_crazyflie
 from cfkit.io.ports import CrazyflieLink
 from cfkit.leds import ALL_ON
 from cfkit.sim.crazyflie import SimCrazyflieConfig
+from cfkit.sim.link_faults import LinkFaults
 from tests.sim.helpers import cflib_threads, running_sim, wait_until
 
 
@@ -222,6 +223,22 @@ def test_stale_state_is_a_timeout_and_a_dead_link_is_lost(tmp_path):
         finally:
             link.close()
             link.close()
+
+
+def test_the_link_quality_over_udp_is_the_share_of_pings_answered(tmp_path):
+    # cflib's UDP driver reports no link quality: the figure was 100 % whatever the loss.
+    with running_sim(roles=("target",)) as sim, open_crazyflie(sim.service.endpoints()["target"], 5.0,
+                                                                 tmp_path) as link:
+        assert wait_until(lambda: link.stats().pings_sent >= 20, 10.0)
+        stats = link.stats()
+        # An echo handled before cflib reports its ping sent is still an answer.
+        assert stats.quality == 100.0 and stats.pings_lost == 0 and 0 < stats.latency_ms < 500
+    with running_sim(faults=LinkFaults(loss=0.1, seed=3), roles=("target",)) as sim, open_crazyflie(
+            sim.service.endpoints()["target"], 5.0, tmp_path) as link:
+        assert wait_until(lambda: link.stats().pings_sent >= 40, 10.0)
+        stats = link.stats()
+        # 10 % each way: about 81 % of the round trips come back.
+        assert stats.pings_lost >= 3 and 50 < stats.quality < 100 and stats.connected
 
 
 def _raises(fn, error, meanwhile=()) -> bool:
