@@ -16,8 +16,9 @@ def register(app: typer.Typer) -> None:
 def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset directory.")) -> None:
     """Describe a recording or a dataset directory.
 
-    Describe a recording (duration, topics with schema, count and rate, dropped and late frames,
-    metadata, whether the file was closed cleanly) or a dataset directory (counts per split)."""
+    Describe a recording (duration, topics with schema, count and rate, dropped and late frames, each drone's
+    link quality, latency, battery and supervisor states, metadata, whether the file was closed cleanly) or a
+    dataset directory (counts per split)."""
     from rich.console import Console
     from rich.table import Table
 
@@ -43,11 +44,32 @@ def info(path: Path = typer.Argument(..., help="A recording (.mcap) or a dataset
     for topic in summary.topics:
         table.add_row(topic.topic, topic.schema, str(topic.count), f"{topic.rate_hz:.1f}")
     console.print(table)
+    _print_telemetry(console, summary.telemetry)
     for name, values in summary.metadata.items():
         meta = Table("key", "value", title=f"metadata {name}")
         for key, value in values.items():
             meta.add_row(key, value if len(value) < 100 else value[:97] + "...")
         console.print(meta)
+
+
+def _print_telemetry(console, telemetry: dict) -> None:
+    """A line per drone: its link, battery and supervisor over the recording; or that none was recorded."""
+    from cfkit.cli.flying import number
+    from cfkit.io.telemetry import supervisor_names
+
+    if not telemetry:
+        console.print("telemetry: none recorded (a simulated sequence, or a file from before cfkit recorded it)",
+                      soft_wrap=True)
+        return
+    for t in telemetry.values():
+        down = ", the link down at the end" if t.ended_disconnected else ""
+        states = ", ".join(supervisor_names(bits) for bits in t.supervisor_states) or "-"
+        console.print(f"telemetry {t.drone}: {t.samples} samples, link quality min {number(t.quality_min, '.0f', ' %')}"
+                      f" / median {number(t.quality_median, '.0f', ' %')}, {t.pings_lost} of {t.pings_sent} pings "
+                      f"lost{down}, latency median {number(t.latency_median_ms, '.1f')} / p95 "
+                      f"{number(t.latency_p95_ms, '.1f', ' ms')}, battery {number(t.battery_start_v, '.2f')} -> "
+                      f"{number(t.battery_end_v, '.2f', ' V')}, supervisor states seen: {states}", soft_wrap=True,
+                      highlight=False)
 
 
 def recover(

@@ -19,6 +19,7 @@ safety reason. `mission.fly` returns the `Abort` it completed with.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -49,13 +50,16 @@ from cfkit.flight.streams import Notifier, Streams
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.frames import camera_extrinsics
 from cfkit.geometry.transforms import Transform
-from cfkit.io.ports import CameraFrame, CrazyflieLink, DroneState
+from cfkit.io.ports import CameraFrame, CrazyflieLink, DroneState, LinkStats
 from cfkit.io.recording import RecordingWriter, SequenceMetadata
 
 log = logging.getLogger(__name__)
 
 FLIGHT_METADATA = "cfkit.flight"
 STATUS_PERIOD_S = 0.25
+# Each drone's `/<drone>/telemetry` sample, every control cycle at least this long after the last (less 10 %, so
+# that cycles of 50 ms or 20 ms sample every 100 ms, whatever the rounding of their times).
+TELEMETRY_PERIOD_S = 0.1
 
 
 def check_output(path: Path) -> None:
@@ -114,6 +118,7 @@ class Flight:
         self.plan_started: float | None = None
         self.plan_time = 0.0
         self._last_status = 0.0
+        self._telemetry_at: dict[str, float] = {}  # role -> monotonic time of its last telemetry sample
         self.opened_ns = 0  # when the file opened: frames and poses queued before are not recorded
         # the figures at the end (set by `_finish`)
         self.frames = 0
@@ -227,7 +232,8 @@ class Flight:
             log.warning("lost the link to the %s: %s", role, why)
 
     def poll(self, now: float) -> None:
-        """Read both drones' states (and let the monitor judge them); link losses are noted."""
+        """Read both drones' states (and let the monitor judge them), sample their telemetry; link losses are
+        noted."""
         for role in ROLES:
             if role in self.lost:
                 continue
@@ -235,14 +241,34 @@ class Flight:
                 state = self.links[role].state()
             except LinkLost as exc:
                 self.mark_lost(role, exc.reason or "connection lost")
+                self._telemetry(role, None, now, force=True)  # the loss itself is in the file
                 continue
             except LinkTimeout:
+                state = None
                 abort = self.monitor.state(role, None, now)
             else:
                 self.states[role] = state
                 abort = self.monitor.state(role, state.battery_v, now)
+            self._telemetry(role, state, now)
             if abort is not None:
                 self.report(abort)
+
+    def _telemetry(self, role: str, state: DroneState | None, now: float, force: bool = False) -> None:
+        """Record a drone's link figures and state, every `TELEMETRY_PERIOD_S` once the file is open."""
+        due = self._telemetry_at.get(role, -np.inf) + 0.9 * TELEMETRY_PERIOD_S
+        if self.recorder is None or (not force and now < due):
+            return
+        self._telemetry_at[role] = now
+        # A failed file is reported by the stream that hit it; a telemetry sample must not stop a landing.
+        with contextlib.suppress(OutputError):
+            self.recorder.telemetry(role, self.link_stats(role), state, self.clock.time_ns())
+
+    def link_stats(self, role: str) -> LinkStats:
+        """A drone's link figures (disconnected, NaN, when the link cannot say)."""
+        try:
+            return self.links[role].stats()
+        except (CfkitError, RuntimeError):
+            return LinkStats(quality=float("nan"), connected=False)
 
     def check(self) -> None:
         """Everything that can end the flight, once per control cycle; raises `AbortFlight` with the reason."""
@@ -298,16 +324,11 @@ class Flight:
         drones = {}
         for role in ROLES:
             state = self.states.get(role)
-            link = self.links[role]
-            try:
-                stats = link.stats()
-                quality, latency, connected = stats.quality, stats.latency_ms, stats.connected
-            except (CfkitError, RuntimeError):
-                quality, latency, connected = float("nan"), float("nan"), False
+            stats = self.link_stats(role)
             seen = streams.poses.get(role) if streams is not None else None
             drones[role] = DroneStatus(
-                battery_v=state.battery_v if state else float("nan"), link_quality=quality, latency_ms=latency,
-                connected=connected and role not in self.lost,
+                battery_v=state.battery_v if state else float("nan"), link_quality=stats.quality,
+                latency_ms=stats.latency_ms, connected=stats.connected and role not in self.lost,
                 position=tuple(float(v) for v in state.position) if state else (float("nan"),) * 3,
                 tracked=seen is not None and now - seen[2] <= self.config.tracking_timeout_s,
             )

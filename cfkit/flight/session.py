@@ -12,6 +12,7 @@ import numpy as np
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
 from cfkit.io import recording as rec
+from cfkit.io.ports import DroneState, LinkStats
 from cfkit.io.recording import RecordingWriter
 
 
@@ -63,6 +64,10 @@ class SequenceRecorder:
         self.writer.write(rec.setpoint_topic(drone),
                           rec.setpoint_message(mode, time_ns, setpoint.position, setpoint.velocity, setpoint.yaw),
                           time_ns, time_ns)
+
+    def telemetry(self, drone: str, link: LinkStats, state: DroneState | None, time_ns: int) -> None:
+        """A drone's link figures and latest state, sampled at `time_ns`."""
+        self.writer.write(rec.telemetry_topic(drone), rec.telemetry_message(link, state, time_ns), time_ns, time_ns)
 
     def command(self, drone: str, mode: str, time_ns: int, position: np.ndarray | None = None, yaw: float = 0.0,
                 duration_s: float = 0.0) -> None:

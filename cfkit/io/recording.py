@@ -37,11 +37,13 @@ from cfkit import __version__
 from cfkit.errors import OutputError
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
+from cfkit.io.ports import DroneState, LinkStats
 from cfkit.io.proto.cfkit.ground_truth_pb2 import GroundTruth as GroundTruthMsg
 from cfkit.io.proto.cfkit.led_state_pb2 import LedState
 from cfkit.io.proto.cfkit.prediction_pb2 import Prediction as PredictionMsg
 from cfkit.io.proto.cfkit.servo_state_pb2 import ServoState
 from cfkit.io.proto.cfkit.setpoint_pb2 import Setpoint
+from cfkit.io.proto.cfkit.telemetry_pb2 import Telemetry
 from cfkit.io.proto.cfkit.tracking_error_pb2 import TrackingError
 from cfkit.leds import led_states, shared_state
 
@@ -74,6 +76,11 @@ def setpoint_topic(drone: str) -> str:
     return f"/{drone}/setpoint"
 
 
+def telemetry_topic(drone: str) -> str:
+    """`/<drone>/telemetry` (flights only: link, battery, state estimate, supervisor)."""
+    return f"/{drone}/telemetry"
+
+
 # Topic -> protobuf message type, for every topic of the contract.
 SCHEMAS: dict[str, type[Message]] = {
     TOPIC_IMAGE: RawImage,
@@ -85,6 +92,8 @@ SCHEMAS: dict[str, type[Message]] = {
     TOPIC_LED: LedState,
     setpoint_topic("target"): Setpoint,
     setpoint_topic("observer"): Setpoint,
+    telemetry_topic("target"): Telemetry,
+    telemetry_topic("observer"): Telemetry,
     TOPIC_GROUND_TRUTH: GroundTruthMsg,
     TOPIC_PREDICTION: PredictionMsg,
     TOPIC_SERVO: ServoState,
@@ -275,6 +284,19 @@ def tracking_error_message(time_ns: int, trajectory_time_s: float, target: np.nd
     message.ideal_x, message.ideal_y, message.ideal_z = (float(v) for v in ideal)
     message.observer_plane_y, message.observer_plane_z = (float(v) for v in observer_plane)
     message.ideal_plane_y, message.ideal_plane_z = (float(v) for v in ideal_plane)
+    _timestamp(message, time_ns)
+    return message
+
+
+def telemetry_message(link: LinkStats, state: DroneState | None, time_ns: int) -> Telemetry:
+    """`cfkit.Telemetry` of a drone's link figures and its latest state (None: no fresh state at hand)."""
+    message = Telemetry(connected=bool(link.connected), link_quality=float(link.quality),
+                        latency=float(link.latency_ms) / 1e3, pings_sent=int(link.pings_sent),
+                        pings_lost=int(link.pings_lost), has_state=state is not None)
+    if state is not None:
+        message.x, message.y, message.z = (float(v) for v in state.position)
+        message.yaw, message.battery = float(state.yaw), float(state.battery_v)
+        message.supervisor = int(state.supervisor)
     _timestamp(message, time_ns)
     return message
 

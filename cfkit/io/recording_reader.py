@@ -27,6 +27,7 @@ from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from cfkit.errors import InputError, OutputError
+from cfkit.io.telemetry import TELEMETRY_SCHEMA, DroneTelemetry, summarize
 
 log = logging.getLogger(__name__)
 
@@ -369,16 +370,19 @@ class RecordingInfo:
     dropped_frames: int
     late_frames: int
     message_count: int
+    telemetry: dict[str, DroneTelemetry] = field(default_factory=dict)  # drone -> summary; empty: none recorded
 
 
 LATE_FRAME_NS = 100_000_000  # a frame arriving more than 100 ms after capture is late
 
 
 def recording_info(path: str | Path) -> RecordingInfo:
-    """Duration, topics with schema, count and rate, dropped and late camera frames, metadata, cleanliness.
+    """Duration, topics with schema, count and rate, dropped and late camera frames, each drone's telemetry,
+    metadata, cleanliness.
 
     Dropped frames are gaps in the camera's frame counter (the image messages' MCAP sequence); late frames
-    arrived more than 100 ms after they were captured.
+    arrived more than 100 ms after they were captured. Telemetry is every `cfkit.Telemetry` topic
+    (`/<drone>/telemetry`), summed up by `cfkit.io.telemetry.summarize`.
     """
     from cfkit.io.recording import TOPIC_IMAGE
 
@@ -388,6 +392,7 @@ def recording_info(path: str | Path) -> RecordingInfo:
     first = last = None
     frames = dropped = late = 0
     previous_sequence = None
+    telemetry: dict[str, list] = {}
     for message in recording.messages():
         counts[message.topic] = counts.get(message.topic, 0) + 1
         schemas[message.topic] = message.schema_name
@@ -400,8 +405,11 @@ def recording_info(path: str | Path) -> RecordingInfo:
             previous_sequence = message.sequence
             if message.log_time_ns - message.publish_time_ns > LATE_FRAME_NS:
                 late += 1
+        elif message.schema_name == TELEMETRY_SCHEMA:
+            telemetry.setdefault(message.topic.strip("/").split("/")[0], []).append(message.decode())
     duration = (last - first) / 1e9 if first is not None else 0.0
     topics = [TopicInfo(t, schemas[t], n, n / duration if duration > 0 else float("nan"))
               for t, n in sorted(counts.items())]
     return RecordingInfo(recording.path, recording.size, recording.clean, duration, first or 0, topics,
-                         recording.metadata(), frames, dropped, late, sum(counts.values()))
+                         recording.metadata(), frames, dropped, late, sum(counts.values()),
+                         {drone: summarize(drone, samples) for drone, samples in sorted(telemetry.items())})

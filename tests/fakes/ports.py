@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -89,6 +89,7 @@ class FakeLink:
         silent: `state()` raises `LinkTimeout` (no log packets).
         open_error: raised by `open`.
         frozen: it takes commands but does not move.
+        link: what `stats()` reports (`connected` follows `dead`).
     """
 
     def __init__(self, clock: FakeClock, position: Sequence[float] = (0.0, 0.0, 0.0), uri: str = "fake://cf",
@@ -105,6 +106,7 @@ class FakeLink:
         self.silent = False
         self.open_error: Exception | None = None
         self.frozen = False
+        self.link = LinkStats()
         here = np.asarray(position, float)
         self._move = _Move(here, here, clock.now, 0.0)
         self.logs: dict[str, Callable[[int, dict], None]] = {}
@@ -210,7 +212,7 @@ class FakeLink:
         self.logs[name] = on_data
 
     def stats(self) -> LinkStats:
-        return LinkStats(connected=not self.dead)
+        return replace(self.link, connected=not self.dead)
 
     def __enter__(self) -> FakeLink:
         self.open()
@@ -320,6 +322,7 @@ class FakeRecorder:
     writer: FakeWriter = field(default_factory=FakeWriter)
     commands: list[tuple[str, str, int]] = field(default_factory=list)  # (role, mode, time_ns)
     setpoints: list[tuple[str, object, int]] = field(default_factory=list)
+    telemetry_samples: list[tuple[str, LinkStats, DroneState | None, int]] = field(default_factory=list)
 
     def command(self, drone: str, mode: str, time_ns: int, position=None, yaw: float = 0.0,
                 duration_s: float = 0.0) -> None:
@@ -327,3 +330,6 @@ class FakeRecorder:
 
     def setpoint(self, drone: str, setpoint: object, time_ns: int, mode: str = "POSITION") -> None:
         self.setpoints.append((drone, setpoint, time_ns))
+
+    def telemetry(self, drone: str, link: LinkStats, state: DroneState | None, time_ns: int) -> None:
+        self.telemetry_samples.append((drone, link, state, time_ns))

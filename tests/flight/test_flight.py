@@ -28,6 +28,7 @@ from cfkit.flight.safety import (
     Abort,
     AbortFlight,
 )
+from cfkit.io.ports import LinkStats
 from tests.fakes.flight import fake_flight
 
 ROLES = ("target", "observer")
@@ -203,3 +204,20 @@ def test_the_platform_and_the_tracking_flight_import_nothing_of_record():
             "bad = [m for m in sys.modules if m.startswith('cfkit.record')]\n"
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_landing_samples_each_drones_telemetry_at_10_hz_and_a_lost_link_once_more():
+    flight, target, observer, clock = landing(1.0, land_speed_m_s=0.4)
+    observer.link = LinkStats(quality=81.0, latency_ms=12.0, pings_sent=40, pings_lost=8)
+    clock.at(1.0, lambda: setattr(target, "dead", True))
+    land(flight)
+    samples = {role: [(link, state, t) for r, link, state, t in flight.recorder.telemetry_samples if r == role]
+               for role in ("target", "observer")}
+    times = np.array([t for _, _, t in samples["observer"]]) / 1e9
+    assert len(times) >= 10 * 2.5 and np.allclose(np.diff(times), 0.1)
+    link, state, _ = samples["observer"][-1]
+    assert (link.quality, link.pings_lost, link.connected) == (81.0, 8, True) and state.battery_v == 4.0
+    # The target's link died a second in: its last sample says so, and none follow.
+    link, state, stamp = samples["target"][-1]
+    assert not link.connected and state is None and abs(stamp / 1e9 - times[0] - 1.0) < 0.1
+    assert all(s[0].connected for s in samples["target"][:-1])

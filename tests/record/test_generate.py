@@ -50,6 +50,7 @@ def test_cli_generate_info_recover(capsys, tmp_path):
     code, stdout, _ = run(capsys, "info", str(path))
     assert code == 0 and "closed cleanly" in stdout and "/observer/camera/image" in stdout
     assert "independent" in stdout and "office" in stdout
+    assert "telemetry: none recorded" in stdout  # no links in a simulated sequence
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     code, stdout, _ = run(capsys, "info", str(cut))
