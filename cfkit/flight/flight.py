@@ -15,6 +15,8 @@
 
 A phase ends the flight early by raising `AbortFlight(Abort(reason, detail))`; `check()` raises it for every
 safety reason. `mission.fly` returns the `Abort` it completed with.
+
+Over 400 lines: the runner and what it watches every cycle (links, states, telemetry, live figures) are one object.
 """
 
 from __future__ import annotations

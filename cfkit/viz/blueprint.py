@@ -2,7 +2,7 @@
 
 - Recording (replay and live): the camera image with the true and predicted point and the heat map on the
   left; on the right the 3D scene (drones, trajectories, the camera frustum with the image inside it) above
-  the LED series and, in tabs, setpoints, tracking errors, prediction error and the metadata.
+  the LED series and, in tabs, setpoints, tracking errors, telemetry, prediction error and the metadata.
 - Dataset: the frame with its label on the left; the label scatter, histograms and per-frame series right.
 - Run: the worst and best test frames side by side (scrub the `rank` timeline), the error histogram, the
   metrics per epoch and the evaluation summary.
@@ -27,6 +27,7 @@ def recording_blueprint(model: bool = False):
     tabs = [
         rrb.TimeSeriesView(origin="/setpoint", name="setpoints [m]"),
         rrb.TimeSeriesView(origin="/error", name="tracking error [m]"),
+        rrb.TimeSeriesView(origin=E.TELEMETRY, name="telemetry (link %, ms, V)"),
     ]
     if model:
         tabs.insert(0, rrb.TimeSeriesView(origin="/prediction", name="prediction error [px]"))

@@ -53,6 +53,7 @@ LED_PROBABILITY = "/led/probability"
 PREDICTION_ERROR = "/prediction/error_px"
 COMMANDS = "/log/commands"
 INFO = "/info"
+TELEMETRY = "/telemetry"
 
 DRONES = ("target", "observer")
 DRONE_COLORS = {"target": (255, 150, 0), "observer": (70, 130, 255)}
@@ -82,6 +83,11 @@ def setpoint(drone: str) -> str:
 def tracking_error(drone: str) -> str:
     """`/error/<drone>`."""
     return f"/error/{drone}"
+
+
+def telemetry(drone: str, figure: str) -> str:
+    """`/telemetry/<drone>/<figure>`: a series of the drone's recorded telemetry (`link_quality`, `battery_v`, ...)."""
+    return f"{TELEMETRY}/{drone}/{figure}"
 
 
 def set_frame_time(rec, capture_ns: int, index: int | None = None) -> None:

@@ -1,6 +1,6 @@
 """`cfkit replay`: one recording to Rerun, frame by frame, on the recording's own clock.
 
-Two passes over the file: the first reads only the small topics (poses, LED commands, setpoints,
+Two passes over the file: the first reads only the small topics (poses, LED commands, setpoints, telemetry,
 calibration, extrinsics) through `cfkit.dataset.labels.read_sequence`; the second streams the camera frames
 in batches, labels each batch with the same code `cfkit split` uses (poses interpolated at the frame's
 capture time, projected through the recorded calibration) and, with a model, runs it on the batch. Memory
@@ -25,6 +25,7 @@ from cfkit.dataset.recipe import SplitConfig
 from cfkit.errors import InputError
 from cfkit.io import recording as rec_topics
 from cfkit.io.proto.cfkit.setpoint_pb2 import Setpoint
+from cfkit.io.proto.cfkit.telemetry_pb2 import Telemetry
 from cfkit.io.recording_reader import RecordedMessage, Recording, open_recording
 from cfkit.learn.predict import FloatPredictor
 from cfkit.learn.run import TrainedModel
@@ -90,6 +91,19 @@ class _Setpoints:
         return visit
 
 
+class _Telemetry:
+    """Collects both drones' telemetry during the first pass: `(publish time, message)` per drone."""
+
+    def __init__(self) -> None:
+        self.samples: dict[str, list[tuple[int, Telemetry]]] = {d: [] for d in E.DRONES}
+
+    def visitor(self, drone: str) -> Callable[[RecordedMessage], None]:
+        def visit(message: RecordedMessage) -> None:
+            self.samples[drone].append((message.publish_time_ns, Telemetry.FromString(message.data)))
+
+        return visit
+
+
 def check_replayable(path: str | Path, model: TrainedModel | None = None) -> Recording:
     """Open a recording and check that it can be replayed (with `model`, if given).
 
@@ -136,9 +150,11 @@ def replay_recording(
     started = time.perf_counter()
     labels = labels or SplitConfig(name="replay")
     recording = check_replayable(path)
-    setpoints = _Setpoints()
+    setpoints, telemetry = _Setpoints(), _Telemetry()
+    visit = {rec_topics.setpoint_topic(d): setpoints.visitor(d) for d in E.DRONES}
+    visit.update({rec_topics.telemetry_topic(d): telemetry.visitor(d) for d in E.DRONES})
     seq = read_sequence(recording.path, images=False, required=(rec_topics.TOPIC_CALIBRATION,), checksum=False,
-                        visit={rec_topics.setpoint_topic(d): setpoints.visitor(d) for d in E.DRONES})
+                        visit=visit)
     calibration = seq.calibration
     predictor = FloatPredictor(model, (calibration.height, calibration.width)) if model is not None else None
 
@@ -147,6 +163,7 @@ def replay_recording(
     _log_trajectories(rec, seq)
     _log_leds(rec, seq)
     _log_setpoints(rec, seq, setpoints, labels.max_mocap_gap_s)
+    _log_telemetry(rec, telemetry)
 
     total = _frame_count(recording)
     frames = skipped = in_view = 0
@@ -264,6 +281,25 @@ def _log_setpoints(rec, seq: SequenceData, setpoints: _Setpoints, max_gap_s: flo
     for time_ns, drone, mode in sorted(setpoints.commands):
         E.set_frame_time(rec, time_ns)
         rec.log(E.COMMANDS, rr.TextLog(f"{drone}: {mode}", level="INFO"))
+
+
+def _log_telemetry(rec, telemetry: _Telemetry) -> None:
+    """Each drone's link quality, ping round trip, pings lost, battery and supervisor bits as time series."""
+    for drone, samples in telemetry.samples.items():
+        if not samples:
+            continue
+        times = np.array([t for t, _ in samples], np.int64)
+        messages = [m for _, m in samples]
+        E.send_scalars(rec, E.telemetry(drone, "link_quality"), times, np.array([m.link_quality for m in messages]))
+        E.send_scalars(rec, E.telemetry(drone, "latency_ms"), times, np.array([m.latency * 1e3 for m in messages]))
+        E.send_scalars(rec, E.telemetry(drone, "pings_lost"), times, np.array([m.pings_lost for m in messages],
+                                                                                np.float64))
+        stated = [(t, m) for t, m in samples if m.has_state]
+        if stated:
+            stamps = np.array([t for t, _ in stated], np.int64)
+            E.send_scalars(rec, E.telemetry(drone, "battery_v"), stamps, np.array([m.battery for _, m in stated]))
+            E.send_scalars(rec, E.telemetry(drone, "supervisor"), stamps, np.array([m.supervisor for _, m in stated],
+                                                                                   np.float64))
 
 
 def default_output(path: str | Path) -> Path:

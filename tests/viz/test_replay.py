@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from mcap_protobuf.schema import register_schema
 
 from cfkit.cli import main
 from cfkit.errors import InputError
 from cfkit.io import recording as topics
+from cfkit.io.ports import DroneState, LinkStats
 from cfkit.io.proto.cfkit.setpoint_pb2 import Setpoint
 from cfkit.io.recording_reader import open_recording
 from cfkit.learn.run import load_trained
@@ -114,7 +116,31 @@ def test_poses_trajectories_leds_and_setpoints(recording, plain):
     assert rrd.rows(E.LED_SWITCH) == switches and switches >= 2
     assert set(rrd.scalars(E.LED_LABEL, E.TIMELINE_FRAME).ravel()) <= {-1.0, 0.0, 1.0}
     assert E.PREDICTION not in rrd.entities
+    assert not any(e.startswith(E.TELEMETRY) for e in rrd.entities)  # a simulated sequence has none
     assert "sequence_id" in rrd.static(E.INFO, "TextDocument:text")[0]
+
+
+def test_each_drones_telemetry_is_a_time_series(recording, tmp_path):
+    start = next(open_recording(recording).messages()).log_time_ns
+    samples = []
+    for i in range(30):
+        link = LinkStats(quality=100.0 - i, latency_ms=2.0 + i / 10, pings_sent=10 * i, pings_lost=i // 3,
+                         connected=i < 29)
+        state = DroneState(np.array([0.1, 0.2, 0.3]), 0.5, 4.1 - i / 100, 0b11011, start) if i < 29 else None
+        samples.append((topics.telemetry_topic("target"), topics.telemetry_message(link, state, start + i * 10**8),
+                        start + i * 10**8))
+    flight = tmp_path / "with-telemetry.mcap"
+    _rewritten(recording, flight, add=samples)
+    _, rrd = replay_to(flight, tmp_path / "flight.rrd")
+    series = {name: rrd.scalars(E.telemetry("target", name), E.TIMELINE_TIME).ravel()
+              for name in ("link_quality", "latency_ms", "pings_lost", "battery_v", "supervisor")}
+    np.testing.assert_allclose(series["link_quality"], 100.0 - np.arange(30))
+    np.testing.assert_allclose(series["latency_ms"], 2.0 + np.arange(30) / 10)
+    np.testing.assert_allclose(series["pings_lost"], np.arange(30) // 3)
+    np.testing.assert_allclose(series["battery_v"], 4.1 - np.arange(29) / 100)  # the last sample had no state
+    assert set(series["supervisor"]) == {0b11011}
+    assert rrd.times(E.telemetry("target", "link_quality"), E.TIMELINE_TIME)[0] == start
+    assert not any(e.startswith(E.telemetry("observer", "")) for e in rrd.entities)
 
 
 def test_predicted_point_heat_map_and_led_probability_are_the_models(recording, run_dir, with_model):
@@ -219,14 +245,15 @@ def test_cli_saves_next_to_the_input_by_default(recording, tmp_path, capsys):
     assert code == 0 and Rrd(tmp_path / "other.rrd").rows(E.IMAGE) > 0
 
 
-def _without_topic(source, destination, topic):
+def _rewritten(source, destination, drop=(), add=()):
+    """The recording without the topics in `drop`, then the `(topic, protobuf message, time_ns)` of `add`."""
     with open(source, "rb") as f, open(destination, "wb") as out:
         reader = make_reader(f)
         writer = Writer(out)
         writer.start()
         schemas, channels = {}, {}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
-            if channel.topic == topic:
+            if channel.topic in drop:
                 continue
             if schema.id not in schemas:
                 schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
@@ -235,6 +262,11 @@ def _without_topic(source, destination, topic):
                                                                schemas[schema.id])
             writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
                                message.sequence)
+        added = {}
+        for topic, message, time_ns in add:
+            if topic not in added:
+                added[topic] = writer.register_channel(topic, "protobuf", register_schema(writer, type(message)))
+            writer.add_message(added[topic], time_ns, message.SerializeToString(), time_ns)
         writer.finish()
 
 
@@ -248,7 +280,7 @@ def test_bad_input_gets_one_line_and_a_non_zero_exit(case, recording, tmp_path, 
         expect = "not an MCAP file"
     elif case == "no-camera":
         bad = tmp_path / "blind.mcap"
-        _without_topic(recording, bad, topics.TOPIC_IMAGE)
+        _rewritten(recording, bad, drop={topics.TOPIC_IMAGE})
         args.append(bad)
         expect = "no camera topic"
     elif case == "wrong-aspect":
@@ -268,7 +300,7 @@ def test_bad_input_gets_one_line_and_a_non_zero_exit(case, recording, tmp_path, 
 
 def test_replay_refuses_a_recording_without_calibration(recording, tmp_path):
     bad = tmp_path / "uncalibrated.mcap"
-    _without_topic(recording, bad, topics.TOPIC_CALIBRATION)
+    _rewritten(recording, bad, drop={topics.TOPIC_CALIBRATION})
     with pytest.raises(InputError, match="calibration"):
         replay_to(bad, tmp_path / "x.rrd")
 
