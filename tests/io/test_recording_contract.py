@@ -19,6 +19,8 @@ CONTRACT = {
     "/observer/setpoint": "cfkit.Setpoint",
     "/sim/ground_truth": "cfkit.GroundTruth",
 }
+# A flight adds each drone's telemetry (and has no ground truth).
+FLIGHT_TOPICS = {"/target/telemetry": "cfkit.Telemetry", "/observer/telemetry": "cfkit.Telemetry"}
 
 
 def read_all(path):
@@ -49,6 +51,30 @@ def test_every_topic_and_schema_decodes_without_cfkit(generated):
     assert sequence["simulated"] == "true" and sequence["seed"] == "3" and sequence["exposure"] == "dark"
     assert json.loads(sequence["calibration"])["fx"] == 184.0
     assert set(json.loads(sequence["T_body_camera"])) == {"translation", "quaternion_xyzw"}
+
+
+def test_a_flights_telemetry_decodes_without_cfkit(tmp_path):
+    from cfkit.io.ports import LinkStats
+    from cfkit.record.config import RecordConfig
+    from cfkit.record.record import RecordMission
+    from tests.fakes.flight import fake_config, fake_ports, run_on_fakes
+    from tests.fakes.ports import FakeClock
+
+    clock = FakeClock()
+    ports = fake_ports(clock, camera=True)
+    ports.link("target").link = LinkStats(quality=81.0, latency_ms=12.0, pings_sent=40, pings_lost=8)
+    config = fake_config(ports, RecordConfig, out=tmp_path / "flight.mcap", duration_s=1.0, coverage_png=False)
+    run_on_fakes(config, RecordMission(config), ports, clock)
+    summary, _, messages = read_all(config.out)
+    topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert FLIGHT_TOPICS.items() <= topics.items() and "/sim/ground_truth" not in topics
+    target = [(m, d) for t, _, m, d in messages if t == "/target/telemetry"]
+    assert len(target) > 10 and all(m.log_time == m.publish_time == d.timestamp.ToNanoseconds() for m, d in target)
+    _, sample = target[-1]
+    assert (sample.connected, sample.link_quality, sample.pings_sent, sample.pings_lost) == (True, 81.0, 40, 8)
+    assert abs(sample.latency - 0.012) < 1e-9  # seconds
+    assert sample.has_state and sample.battery == 4.0 and sample.z < 0.05  # landed
+    assert isinstance(sample.supervisor, int) and isinstance(sample.yaw, float)
 
 
 def test_counts_match_duration_times_rate_and_times_are_monotonic(generated):

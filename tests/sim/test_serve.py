@@ -17,7 +17,7 @@ from cfkit.cli import main
 from cfkit.errors import ConfigError
 from cfkit.io.camera import CpxCamera
 from cfkit.io.mocap_stream import SimMocap
-from cfkit.io.recording_reader import open_recording
+from cfkit.io.recording_reader import open_recording, recording_info
 from cfkit.sim.serve import ServeConfig, serve
 from tests.sim.helpers import CFKIT, init_cflib, run_with_deadline, stock_cflib_flight, wait_until
 
@@ -92,6 +92,11 @@ def test_cfkit_record_against_the_command_at_ten_percent_loss_and_camera_drops_c
     gaps = int(np.sum(np.diff(ids) - 1))
     assert np.all(np.diff(ids) >= 1) and 1 <= gaps <= int(flight["dropped_frames"])
     assert recording.metadata()["cfkit.sequence"]["led_mode"] == "independent"
+    # The loss is in the file: each drone's telemetry counts the link pings it lost.
+    telemetry = recording_info(out).telemetry
+    for role in ("target", "observer"):
+        t = telemetry[role]
+        assert t.samples > 50 and t.pings_lost > 0 and t.quality_min < 100 and t.supervisor_states
 
 
 def test_the_in_process_driver_reaches_the_same_drones(tmp_path):
