@@ -53,8 +53,8 @@ class DroneStatus:
 
     Attributes:
         battery_v: `pm.vbat`, V (NaN before the first state).
-        link_quality: 0-100 %.
-        latency_ms: cflib's ping round trip, ms (NaN before the first).
+        link_quality: 0-100 % (`cfkit.io.ports.LinkStats.quality`: the radio's, else the share of pings answered).
+        latency_ms: the latest link ping's round trip, ms (NaN before the first).
         connected: the link is up.
         position: the state estimate, m (NaN before the first).
         tracked: seen by the motion capture within the tracking timeout.
