@@ -7,19 +7,20 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from cfkit.cli.defaults import option
+from cfkit.cli.defaults import library_constant, option
 
 if TYPE_CHECKING:
     from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
 
 TRAIN = "cfkit.learn.config:TrainConfig"
 EVALUATE = "cfkit.learn.evaluate:evaluate"
+SPLITS_HELP = library_constant("cfkit.dataset.splits:SPLITS_HELP")
 
 
 def register(app: typer.Typer) -> None:
     app.command(epilog="Example: cfkit train data/sim-mini --strategy ledp --labeled-fraction 0.3 --epochs 40 "
-                       "--out runs/ledp-30")(train)
-    app.command("eval", epilog="Example: cfkit eval runs/ledp-30 data/sim-mini")(evaluate)
+                       "--out runs/led-p-30")(train)
+    app.command("eval", epilog="Example: cfkit eval runs/led-p-30 data/sim-mini")(evaluate)
 
 
 def train(
@@ -60,6 +61,7 @@ def train(
     from cfkit.errors import ConfigError
     from cfkit.learn.config import TrainConfig
     from cfkit.learn.train import describe
+    from cfkit.text import plural
 
     if out is None and not dry_run:
         raise ConfigError("--out RUN is required")
@@ -73,7 +75,8 @@ def train(
                    f"{info['macs_per_frame'] / 1e6:.1f} M MACs per {info['image_size'][1]}x{info['image_size'][0]} "
                    f"frame, output {info['output_size'][1]}x{info['output_size'][0]}")
         typer.echo(f"{strategy}: {info['training_frames']} training frames ({info['labelled_frames']} position-"
-                   f"labelled), {info['batches_per_epoch']} batches x {info['epochs']} epochs, "
+                   f"labelled), {plural(info['batches_per_epoch'], 'batch', 'batches')} x "
+                   f"{plural(info['epochs'], 'epoch')}, "
                    f"lambda {info['lambda']}, {info['mode']} mode, "
                    f"learning rates {', '.join(f'{lr:g}' for lr in info['learning_rates'])}")
         typer.echo(f"on {info['device']} in {info['precision']}"
@@ -96,7 +99,7 @@ def train_with_progress(config: TrainConfig, resume: bool = False) -> Path:
 def evaluate(
     run: Path = typer.Argument(..., help="Run directory (from cfkit train)."),
     dataset: Path = typer.Argument(..., help="Dataset directory."),
-    split: str = option(EVALUATE, "split", "--split", help="test (Q), T_l or T_u."),
+    split: str = option(EVALUATE, "split", "--split", help=f"{SPLITS_HELP}."),
     decode: str = option(EVALUATE, "decode", "--decode", help="argmax or barycenter."),
 ) -> None:
     """Compute the paper's metrics on a split: writes eval.json and predictions.npz into the run."""

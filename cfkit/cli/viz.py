@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from cfkit.cli.defaults import option
+from cfkit.cli.defaults import library_constant, option
 
 viz_app = typer.Typer(
     help="Look at datasets and training runs in Rerun (saved as .rrd, or served on 127.0.0.1).",
@@ -18,12 +18,14 @@ viz_app = typer.Typer(
 
 
 def register(app: typer.Typer) -> None:
-    app.command(epilog="Example: cfkit replay recordings/seq-0000.mcap --model runs/led-p-30 --serve")(replay)
+    app.command(epilog="Example: cfkit replay recordings/sim-mini/seq-0000.mcap --model runs/led-p-30 --serve")(replay)
     app.add_typer(viz_app, name="viz")
 
 
 OUTPUT = "cfkit.viz.output:ViewerOutput"
-_SAVE_HELP = "Write the Rerun recording to this .rrd file (default: {} next to the input)."
+SPLITS_HELP = library_constant("cfkit.dataset.splits:SPLITS_HELP")
+_SAVE_HELP = ("Write the Rerun recording to this .rrd file (it takes the file name; with neither --save nor "
+              "--serve the recording goes to {} next to the input).")
 _SERVE_HELP = "Host Rerun's web viewer on 127.0.0.1, print its URL and serve until Ctrl-C."
 _PORT_HELP = "Web-viewer port with --serve (0: any free port)."
 _GRPC_HELP = "gRPC port with --serve, which the browser also needs (0: any free port)."
@@ -78,7 +80,7 @@ def replay(
 
     def log(rec):
         with progress() as bar:
-            task = bar.add_task(f"replaying {recording.name}", total=None)
+            task = bar.add_task(f"replaying {recording.name}", total=None, unit="frames")
             return replay_recording(recording, rec, model=trained, batch_frames=batch,
                                     on_progress=lambda done, total: bar.update(task, completed=done, total=total))
 
@@ -88,7 +90,7 @@ def replay(
 @viz_app.command(epilog="Example: cfkit viz dataset data/sim-mini --split T_l --save t_l.rrd")
 def dataset(
     directory: Path = typer.Argument(..., help="A dataset directory (written by cfkit split)."),
-    split: str = option("cfkit.viz.dataset:log_dataset", "split", "--split", help="Only this split: T_l, T_u or Q."),
+    split: str = option("cfkit.viz.dataset:log_dataset", "split", "--split", help=f"Only this split: {SPLITS_HELP}."),
     save: Path = typer.Option(None, "--save", help=_SAVE_HELP.format("DIR.rrd")),
     serve: bool = option(OUTPUT, "serve", "--serve", help=_SERVE_HELP),
     port: int = option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
@@ -98,13 +100,12 @@ def dataset(
 
     Show a dataset: every frame with its label, LED state, exposure and split (browsable by sequence), the
     label-position scatter and histograms."""
-    from cfkit.dataset.format import SPLIT_CODES, open_dataset
-    from cfkit.errors import ConfigError
+    from cfkit.dataset.format import open_dataset
+    from cfkit.dataset.splits import split_name
     from cfkit.viz.blueprint import dataset_blueprint
     from cfkit.viz.dataset import default_output, log_dataset
 
-    if split is not None and split not in SPLIT_CODES:
-        raise ConfigError(f"unknown split {split!r}; choose from {', '.join(SPLIT_CODES)}")
+    split = split_name(split) if split is not None else None
     open_dataset(directory)
     if save is None and not serve:
         save = default_output(directory, split)
@@ -131,6 +132,7 @@ def run(
     from cfkit.errors import ConfigError
     from cfkit.learn.predict import FloatPredictor
     from cfkit.learn.run import PREDICTIONS_FILE, load_trained
+    from cfkit.text import number, plural
     from cfkit.viz.blueprint import run_blueprint
     from cfkit.viz.run import default_output, load_predictions, log_run
 
@@ -146,7 +148,8 @@ def run(
     def describe(stats) -> str:
         source = PREDICTIONS_FILE if stats.from_predictions_file else f"the model (no {PREDICTIONS_FILE})"
         return (f"{stats.run.name}: {stats.shown} worst and best of {stats.test_frames} test frames (median error "
-                f"{stats.median_error_px:.1f} px, from {source}), {stats.epochs} epochs of metrics")
+                f"{number(stats.median_error_px, '.1f', ' px')}, from {source}), {plural(stats.epochs, 'epoch')} of "
+                "metrics")
 
     _show(save, serve, port, grpc_port, run_blueprint(), lambda rec: log_run(run_dir, dataset_dir, rec, count),
           describe)

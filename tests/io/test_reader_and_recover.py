@@ -222,7 +222,7 @@ def test_a_flipped_byte_in_a_chunk_is_found_skipped_and_counted(small_recording,
     if not cut_off:
         assert info.message_count + lost == total
     assert main(["info", str(path)]) == 0
-    assert "1 corrupt chunks skipped" in capsys.readouterr().out
+    assert "1 corrupt chunk skipped" in capsys.readouterr().out
     result = recover(path, tmp_path / "repaired.mcap")
     assert result.saved == info.message_count and result.corrupt_chunks == 1 and not result.complete
     repaired = open_recording(tmp_path / "repaired.mcap")
@@ -230,7 +230,7 @@ def test_a_flipped_byte_in_a_chunk_is_found_skipped_and_counted(small_recording,
     assert repaired.metadata()["cfkit.sequence"]["seed"] == "3"
     assert main(["recover", str(path), str(tmp_path / "again.mcap")]) == 0
     out = capsys.readouterr().out
-    assert f"dropped 1 corrupt chunks, {lost} messages lost" in out and "complete" not in out
+    assert f"dropped 1 corrupt chunk, {lost} messages lost" in out and "complete" not in out
 
 
 def test_a_summary_failing_its_crc_is_not_trusted(small_recording, tmp_path, caplog):
