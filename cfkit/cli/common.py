@@ -99,8 +99,8 @@ class _LineTask:
 class LineProgress:
     """Progress as plain lines, for a stream that is not a terminal: `rich.progress.Progress`'s task interface.
 
-    Each task prints its line (see `line`) at most every `interval_s`, and once when it completes; `figures`:
-    as `progress`'s.
+    Each task prints its line (see `line`) at most every `interval_s`, and once when it completes if it took that
+    long (a shorter task prints nothing, as a terminal's bar leaves nothing behind); `figures`: as `progress`'s.
     """
 
     def __init__(self, stream: TextIO, interval_s: float, clock: Callable[[], float], figures: bool = False) -> None:
@@ -132,8 +132,10 @@ class LineProgress:
         task.fields.update(fields)
         now = self._clock()
         finished = task.total is not None and task.completed >= task.total
-        if (finished and not task.finished) or now - task.printed >= self._interval_s:
-            task.finished, task.printed = finished, now
+        ends = finished and not task.finished and now - task.started >= self._interval_s
+        task.finished |= finished
+        if ends or (not finished and now - task.printed >= self._interval_s):
+            task.printed = now
             self._stream.write(self.line(task, now) + "\n")
             self._stream.flush()
 

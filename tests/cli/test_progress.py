@@ -30,9 +30,22 @@ def test_a_unit_names_what_is_counted():
     stream, clock = io.StringIO(), FakeClock()
     with progress(stream=stream, clock=clock) as bar:
         task = bar.add_task("generating 2 sequences", total=40, unit="frames")
-        clock.now += 4.0
+        clock.now += 16.0
         bar.update(task, completed=40)
-    assert stream.getvalue() == "generating 2 sequences: 40/40 frames, 10 frames/s, done in 0:00:04\n"
+    assert stream.getvalue() == "generating 2 sequences: 40/40 frames, 2.5 frames/s, done in 0:00:16\n"
+
+
+def test_a_task_shorter_than_the_interval_prints_nothing():
+    # As a terminal's bar leaves nothing behind: an error that follows it stays the only line on stderr.
+    stream, clock = io.StringIO(), FakeClock()
+    with progress(interval_s=10.0, stream=stream, clock=clock) as bar:
+        task = bar.add_task("labelling recordings", total=4)
+        for done in range(1, 5):
+            clock.now += 2.0
+            bar.update(task, completed=done)
+        clock.now += 30.0
+        bar.update(task, completed=4)  # finished already: no line later either
+    assert stream.getvalue() == ""
 
 
 def test_training_lines_carry_the_epoch_losses_and_an_eta():
