@@ -113,3 +113,12 @@ class FlightAborted(CfkitError):
         self.detail = detail
         self.outcome = outcome
         super().__init__(f"landed early, {reason}{f': {detail}' if detail else ''}{f' ({outcome})' if outcome else ''}")
+
+
+class ServiceFailed(CfkitError):
+    """A simulated server stopped on an error it did not expect (a bug; its traceback is logged)."""
+
+    def __init__(self, what: str, reason: str):
+        self.what = what
+        self.reason = reason
+        super().__init__(f"{what} failed and stopped: {reason} (a bug in cfkit; its traceback is logged above)")

@@ -172,6 +172,7 @@ def serve(
             typer.echo("ready")
             deadline = time.monotonic() + seconds if seconds > 0 else None
             while not stop.wait(0.2):
+                sim.check()  # a server that failed ends the command (exit 1), never left half alive
                 if deadline is not None and time.monotonic() > deadline:
                     break
     finally:

@@ -19,10 +19,11 @@ import threading
 import time
 from collections.abc import Sequence
 
-from cfkit.errors import ConfigError
+from cfkit.errors import CfkitError, ConfigError
 from cfkit.sim import cflib_driver
 from cfkit.sim.crazyflie import SimCrazyflie, SimCrazyflieConfig
 from cfkit.sim.crtp import Port, is_null
+from cfkit.sim.health import ServiceHealth
 from cfkit.sim.link_faults import DelayLine, LinkFaults, OrderedDelay
 from cfkit.sim.runtime import SimRuntime
 
@@ -51,6 +52,9 @@ def is_stream_downlink(raw: bytes) -> bool:
 class CrtpUdpServer:
     """One simulated Crazyflie on one UDP port.
 
+    A malformed packet is dropped and counted (`malformed`); an exception the firmware did not expect stops the
+    server (`health`: logged with its traceback, the socket closed, `check()` raises `ServiceFailed`).
+
     Args:
         crazyflie: the firmware that answers.
         host: address to bind (127.0.0.1 unless the drone must be reachable from other machines).
@@ -75,6 +79,8 @@ class CrtpUdpServer:
         self.received = 0
         self.sent = 0
         self.dropped = 0
+        self.health = ServiceHealth(f"the simulated {crazyflie.role} Crazyflie's UDP server", self.stop)
+        self._stopping = threading.Lock()
 
     @property
     def port(self) -> int:
@@ -85,6 +91,15 @@ class CrtpUdpServer:
     @property
     def uri(self) -> str:
         return f"udp://{self.host}:{self.port}"
+
+    @property
+    def malformed(self) -> int:
+        """Packets the firmware dropped as malformed (on every transport of this drone)."""
+        return self.crazyflie.malformed
+
+    def check(self) -> None:
+        """Raise `ServiceFailed` if the server stopped on an unexpected error."""
+        self.health.check()
 
     def set_faults(self, faults: LinkFaults) -> None:
         """Change loss and latency while running (e.g. to cut the link: `LinkFaults(loss=1.0)`)."""
@@ -103,20 +118,20 @@ class CrtpUdpServer:
         self._sock = sock
         self._stop.clear()
         self.crazyflie.attach(self._send_unsolicited)
-        self._thread = threading.Thread(target=self._serve, name=f"cfkit-sim-udp-{self.port}", daemon=True)
-        self._thread.start()
+        self._thread = self.health.thread(self._serve, f"cfkit-sim-udp-{self.port}")
 
     def stop(self) -> None:
         """Close the socket (idempotent): a connected cflib sees the port go away and reports the link lost."""
-        self.crazyflie.detach(self._send_unsolicited)
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
+        with self._stopping:  # the owner and a failure may stop it at once
+            self.crazyflie.detach(self._send_unsolicited)
+            self._stop.set()
+            if self._thread is not None and self._thread is not threading.current_thread():
+                self._thread.join(2.0)
             self._thread = None
-        self._line.close()
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+            self._line.close()
+            if self._sock is not None:
+                self._sock.close()
+                self._sock = None
 
     def __enter__(self) -> CrtpUdpServer:
         self.start()
@@ -153,12 +168,14 @@ class CrtpUdpServer:
             if self._lost(raw, is_stream_uplink(raw)):
                 continue
             if self.faults.latency_s > 0:
-                self._up.send(self.faults.latency_s, lambda raw=raw, addr=addr: self._handle(raw, addr))
+                # On the delay line's thread: a failure there stops this server too.
+                self._up.send(self.faults.latency_s,
+                              lambda raw=raw, addr=addr: self.health.run(self._handle, raw, addr))
             else:
                 self._handle(raw, addr)
 
     def _handle(self, raw: bytes, addr: tuple[str, int]) -> None:
-        for reply in self.crazyflie.receive(raw):
+        for reply in self.crazyflie.receive(raw):  # never raises on a malformed packet: drops and counts it
             self._send(reply, addr)
 
     def _send_unsolicited(self, raw: bytes) -> None:
@@ -238,6 +255,11 @@ class CrazyflieService:
         """Role -> `udp://host:port`."""
         return {role: server.uri for role, server in self.servers.items()}
 
+    def check(self) -> None:
+        """Raise `ServiceFailed` if a UDP server stopped on an unexpected error."""
+        for server in self.servers.values():
+            server.check()
+
     def close(self) -> None:
         """Stop the servers and unregister the in-process endpoints (connected clients see the link lost)."""
         for server in self.servers.values():
@@ -283,11 +305,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print("ready", flush=True)
             deadline = time.monotonic() + args.seconds if args.seconds > 0 else None
             while not stop.wait(0.2):
+                runtime.check()
+                service.check()
                 if deadline is not None and time.monotonic() > deadline:
                     break
-    except ConfigError as e:
+    except CfkitError as e:
         print(f"error: {e}", flush=True)
-        return 2
+        return e.exit_code
     print("stopped", flush=True)
     return 0
 

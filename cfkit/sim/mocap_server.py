@@ -12,7 +12,6 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import select
 import socket
@@ -32,6 +31,7 @@ from cfkit.sim.tcp_server import TcpServer
 log = logging.getLogger(__name__)
 
 _MAX_PENDING = 1 << 20  # bytes queued for a client that does not read before it is dropped
+_MAX_CLIENTS = 64  # a client beyond these is closed at once (select() also has a limit on descriptors)
 
 
 @dataclass(frozen=True)
@@ -140,6 +140,7 @@ class MocapServer(TcpServer):
         # (seq, time_ns, names sent) of recent frames; None for names when the whole frame was lost.
         self.history: deque[tuple[int, int, frozenset[str] | None]] = deque(maxlen=10_000)
         self._clients: dict[socket.socket, bytearray] = {}
+        self.refused = 0  # connections closed at once: too many clients
         self.client_connected = threading.Event()
 
     def _prepare(self, listener: socket.socket) -> None:
@@ -182,14 +183,10 @@ class MocapServer(TcpServer):
         )
         for sock in readable:
             if sock is self._listener:
-                with contextlib.suppress(BlockingIOError, InterruptedError):
-                    client, _ = self._listener.accept()
-                    client.setblocking(False)
-                    self._clients[client] = bytearray(encode_hello(self.rate_hz, self.info))
-                    self.client_connected.set()
+                self._accept()
             else:
                 try:
-                    data = sock.recv(4096)
+                    data = sock.recv(4096)  # what clients send means nothing here: read and dropped
                 except (BlockingIOError, InterruptedError):
                     continue
                 except OSError:
@@ -199,6 +196,23 @@ class MocapServer(TcpServer):
         for sock in writable:
             if sock in self._clients:
                 self._flush(sock)
+
+    def _accept(self) -> None:
+        try:
+            client, _ = self._listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:  # out of descriptors, or the client gave up already: serve the others
+            log.warning("mocap server: cannot accept a client (%s)", exc.strerror or exc)
+            return
+        if len(self._clients) >= _MAX_CLIENTS:
+            self.refused += 1
+            log.warning("mocap server: %d clients already; closing a new one", _MAX_CLIENTS)
+            client.close()
+            return
+        client.setblocking(False)
+        self._clients[client] = bytearray(encode_hello(self.rate_hz, self.info))
+        self.client_connected.set()
 
     def _broadcast(self, line: bytes) -> None:
         for sock in list(self._clients):

@@ -32,6 +32,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import logging
 import math
 import re
@@ -54,9 +55,12 @@ COMPONENT_6D_EULER = 6
 EVENT_CONNECTED = 1
 _HEADER = struct.Struct("<II")
 _MAX_PACKET = 1 << 20
+_MAX_CLIENTS = 16  # a client beyond these is closed at once (each has a thread)
+_SEND_TIMEOUT_S = 2.0  # a client that takes no data for this long is dropped, so no frame waits on it
+# Numbers are ASCII digits, few enough for `int` (a 5000-digit one would raise) and a port within 16 bits.
 _STREAM = re.compile(
-    r"^StreamFrames\s+(AllFrames|Frequency:(\d+)|FrequencyDivisor:(\d+))(?:\s+UDP(?::([^\s:]+))?:(\d+))?"
-    r"((?:\s+\S+)*)\s*$",
+    r"^StreamFrames\s+(AllFrames|Frequency:([0-9]{1,6})|FrequencyDivisor:([0-9]{1,6}))"
+    r"(?:\s+UDP(?::([0-9.]{7,15}))?:([0-9]{1,5}))?((?:\s+(?!UDP)\S+)*)\s*$",
     re.IGNORECASE,
 )
 
@@ -153,6 +157,8 @@ class QtmServer(TcpServer):
         self.dropouts = dropouts or MocapDropouts()
         self.frame = 0
         self.frames_sent = 0
+        self.malformed = 0  # packets and commands answered with an error (or that closed their connection)
+        self.refused = 0  # connections closed at once: too many clients
         self._udp: socket.socket | None = None
         self._clients: list[_Client] = []
         self._lock = threading.Lock()
@@ -188,32 +194,40 @@ class QtmServer(TcpServer):
                 continue
             except OSError:
                 return
-            sock.settimeout(None)
+            # Reads wait in steps of this (a quiet client is fine); a send that takes longer drops the client.
+            sock.settimeout(_SEND_TIMEOUT_S)
             client = _Client(sock, peer[:2])
             with self._lock:
-                self._clients.append(client)
-            thread = threading.Thread(target=self._serve_client, args=(client,), name="qtm-client", daemon=True)
-            thread.start()
-            self._threads.append(thread)
+                full = len(self._clients) >= _MAX_CLIENTS
+                if not full:
+                    self._clients.append(client)
+            if full:
+                self.refused += 1
+                log.warning("QTM server: %d clients already; closing %s:%d", _MAX_CLIENTS, *client.peer)
+                sock.close()
+                continue
+            self._spawn(self._serve_client, "qtm-client", client)
 
     def _serve_client(self, client: _Client) -> None:
         try:
             client.send(packet(PACKET_COMMAND, b"QTM RT Interface connected\0"))
             while not self._stop.is_set():
-                header = _read_exactly(client.sock, _HEADER.size)
+                header = _read_exactly(client.sock, _HEADER.size, self._stop)
                 if header is None:
                     return
                 size, packet_type = _HEADER.unpack(header)
                 if not _HEADER.size <= size <= _MAX_PACKET:
+                    self.malformed += 1
                     log.warning("QTM server: packet of %d bytes from %s:%d; closing", size, *client.peer)
                     return
-                payload = _read_exactly(client.sock, size - _HEADER.size)
+                payload = _read_exactly(client.sock, size - _HEADER.size, self._stop)
                 if payload is None:
                     return
                 if packet_type == PACKET_COMMAND:
                     if not self._command(client, payload.split(b"\0", 1)[0].decode("utf-8", "replace").strip()):
                         return
                 else:
+                    self.malformed += 1
                     client.send(packet(PACKET_ERROR, b"Only command packets are accepted\0"))
         except OSError as exc:
             log.info("QTM server: client %s:%d gone (%s)", *client.peer, exc.strerror or exc)
@@ -252,6 +266,7 @@ class QtmServer(TcpServer):
         elif verb == "disconnect":
             return False
         else:
+            self.malformed += 1
             client.send(packet(PACKET_ERROR, b"Parse error\0"))
         return True
 
@@ -260,12 +275,13 @@ class QtmServer(TcpServer):
             client.streaming = False
             return
         match = _STREAM.match(command)
-        if match is None:
+        if match is None or not _valid_udp(match.group(4), match.group(5)):
+            self.malformed += 1
             client.send(packet(PACKET_ERROR, b"Parse error\0"))
             return
         components = {c.lower() for c in match.group(6).split()}
         if "6deuler" not in components:
-            log.warning("QTM server: %r asks for %s; only 6DEuler is served", command, sorted(components))
+            log.warning("QTM server: %.80r asks for %.80s; only 6DEuler is served", command, sorted(components))
         frequency, divisor = match.group(2), match.group(3)
         if frequency:
             client.divisor = max(1, round(self.rate_hz / max(1, int(frequency))))
@@ -316,12 +332,33 @@ class QtmServer(TcpServer):
                     self.frames_sent += 1
                 except OSError as exc:
                     log.info("QTM server: cannot send to %s (%s)", client.udp or client.peer, exc.strerror or exc)
+                    if client.udp is None:  # a frame cut off over TCP: that client's stream is lost, drop it
+                        with contextlib.suppress(OSError):
+                            client.sock.shutdown(socket.SHUT_RDWR)
 
 
-def _read_exactly(sock: socket.socket, size: int) -> bytes | None:
+def _valid_udp(address: str | None, port: str | None) -> bool:
+    """A `UDP[:address]:port` target the server can send to: an IPv4 literal (no name to look up) and a port."""
+    if port is None:
+        return True
+    if address is not None:
+        try:
+            ipaddress.IPv4Address(address)
+        except ValueError:
+            return False
+    return 1 <= int(port) <= 65535
+
+
+def _read_exactly(sock: socket.socket, size: int, stop: threading.Event) -> bytes | None:
+    """`size` bytes, or None once the peer closed or the server stops (a quiet peer is waited for)."""
     data = bytearray()
     while len(data) < size:
-        chunk = sock.recv(size - len(data))
+        try:
+            chunk = sock.recv(size - len(data))
+        except TimeoutError:
+            if stop.is_set():
+                return None
+            continue
         if not chunk:
             return None
         data.extend(chunk)

@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from cfkit.sim.crazyflie import SimCrazyflie, SimCrazyflieConfig
+from cfkit.sim.health import ServiceHealth
 from cfkit.sim.world import SimWorld
 
 logger = logging.getLogger(__name__)
@@ -52,6 +53,8 @@ class SimRuntime:
         self._anchor_world_ns = round(world.time_s * 1e9)
         self.steps = 0
         self.resyncs = 0
+        # A step that raises stops the world (rather than leave servers answering for a frozen one).
+        self.health = ServiceHealth("the simulated world's runtime", self._stop.set)
 
     def add_crazyflie(self, role: str, config: SimCrazyflieConfig | None = None, apps: Sequence = ()) -> SimCrazyflie:
         """Give the world's `role` drone (`"observer"` or `"target"`) its firmware (with onboard `apps`), stepped
@@ -90,8 +93,11 @@ class SimRuntime:
         if self.running:
             return
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="cfkit-sim-runtime", daemon=True)
-        self._thread.start()
+        self._thread = self.health.thread(self._run, "cfkit-sim-runtime")
+
+    def check(self) -> None:
+        """Raise `ServiceFailed` if a step raised and the world stopped."""
+        self.health.check()
 
     def stop(self, timeout_s: float = 2.0) -> None:
         """Stop stepping (idempotent); the world keeps its last state."""

@@ -183,6 +183,13 @@ class SimEndpoints:
     gap8: Gap8App | None = None
     servo_app: ServoApp | None = None
 
+    def check(self) -> None:
+        """Raise `ServiceFailed` if any part stopped on an unexpected error (the caller then stops them all)."""
+        self.runtime.check()
+        self.service.check()
+        self.camera_server.check()
+        self.mocap_server.check()
+
     def describe(self) -> list[str]:
         """One `name uri` line per endpoint, copy-pasteable."""
         lines = [f"{role} {uri}" for role, uri in self.crazyflies.items()]

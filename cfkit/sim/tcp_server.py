@@ -3,6 +3,8 @@
 `TcpServer` binds its listener on `start()` (port 0: a free one), knows its bound address and URI afterwards
 (still after `stop()`), runs its serving threads and stops them: the stop event, a hook that wakes threads
 blocked on a socket, a join, then a hook that closes what the threads leave. Subclasses say what they serve.
+The threads run under a `ServiceHealth`: one that raises what it did not expect stops the whole server, loudly
+(`check()` raises `ServiceFailed` from then on).
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import socket
 import threading
 from collections.abc import Callable
 from typing import ClassVar, Self
+
+from cfkit.sim.health import ServiceHealth
 
 
 def tcp_listener(host: str, port: int, backlog: int) -> socket.socket:
@@ -51,6 +55,8 @@ class TcpServer:
         self._address: tuple[str, int] | None = None
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
+        self._stopping = threading.Lock()
+        self.health = ServiceHealth(f"the simulated {self.name} server", self.stop)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -81,21 +87,28 @@ class TcpServer:
         self._stop.clear()
         self._prepare(listener)
         for target, thread_name in self._workers():
-            thread = threading.Thread(target=target, name=thread_name, daemon=True)
-            thread.start()
-            self._threads.append(thread)
+            self._spawn(target, thread_name)
         return self._address
 
+    def _spawn(self, target: Callable[..., None], name: str, *args: object) -> None:
+        """Start a serving thread (its unexpected failure stops the server); `stop()` joins it."""
+        self._threads.append(self.health.thread(lambda: target(*args), name))
+
+    def check(self) -> None:
+        """Raise `ServiceFailed` if a serving thread stopped the server on an unexpected error."""
+        self.health.check()
+
     def stop(self) -> None:
-        """Stop serving and close every socket (idempotent)."""
-        self._stop.set()
-        self._interrupt()
-        for thread in self._threads:  # live: a client thread started meanwhile is joined too
-            thread.join(timeout=5.0)
-        self._threads.clear()
-        self._close()
-        if self._listener is not None:
-            self._listener.close()
+        """Stop serving and close every socket (idempotent; also called when a serving thread fails)."""
+        with self._stopping:  # the owner and a failure may stop it at once
+            self._stop.set()
+            self._interrupt()
+            for thread in self._threads:  # live: a client thread started meanwhile is joined too
+                thread.join(timeout=5.0)
+            self._threads.clear()
+            self._close()
+            if self._listener is not None:
+                self._listener.close()
 
     def __enter__(self) -> Self:
         self.start()
