@@ -14,6 +14,7 @@ from cfkit.geometry.transforms import Transform, quat_from_euler, quat_normalize
 from cfkit.io.mocap import MotionCaptureMocap
 from cfkit.sim.mocap_server import MocapDropouts
 from cfkit.sim.qtm_server import QtmServer, euler_xyz_deg, packet
+from tests.sim.helpers import wait_until
 
 
 def rotation_xyz(a1, a2, a3):
@@ -146,3 +147,22 @@ def test_untracked_bodies_are_nan_and_lost_frames_are_not_sent():
         client.sock.close()
     assert time.monotonic() - start < 2
     assert any(b - a > 3 for a, b in itertools.pairwise(numbers))  # frame numbers jump
+
+
+def test_a_client_that_does_not_read_is_dropped_and_the_others_keep_streaming():
+    with QtmServer(lambda: {"a": ([0, 0, 1], [0, 0, 0, 1])}, rate_hz=500) as server:
+        stuck = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
+        stuck.connect((server.address[0], server.address[1] + 1))
+        assert wait_until(lambda: len(server._clients) == 1, 2.0)
+        # A small send buffer fills in a fraction of a second (the kernel's autotuning would take minutes).
+        server._clients[0].sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+        stuck.sendall(packet(1, b"StreamFrames AllFrames 6DEuler\0"))  # then it never reads
+        reader = RawClient(server.address)
+        assert reader.receive()[0] == 1
+        reader.sock.sendall(packet(1, b"StreamFrames AllFrames 6DEuler\0"))
+        assert wait_until(lambda: len(server._clients) == 1, 6.0)  # the stuck one is gone
+        frames = [parse_6d_euler(reader.receive()[1])[1] for _ in range(50)]
+        assert frames == sorted(frames) and frames[-1] - frames[0] < 200  # streaming on, no 2 s gap in the 50
+        stuck.close()
+        reader.sock.close()
