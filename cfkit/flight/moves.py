@@ -32,6 +32,7 @@ ESTIMATE_AGREES_M = 0.1  # after the reset, the estimate must be this close to t
 YAW_RATE_RAD_S = 1.0  # for the approach's duration
 MIN_MOVE_S = 1.0  # shortest takeoff, approach or landing
 PHASE_MARGIN_S = 3.0  # a takeoff or approach not done this long after its duration has failed
+PAIRED_RISE_M = 0.05  # a body this much above where it stood was lifted by the drone that took off
 
 
 def prepare(flight: Flight, first_led: int | None) -> None:
@@ -81,21 +82,53 @@ def _reset_estimator(flight: Flight, role: str) -> None:
 
 
 def takeoff(flight: Flight, heights: dict[str, float]) -> None:
-    """High-level takeoff of both drones to their heights (m), at `takeoff_speed_m_s`."""
+    """High-level takeoff of both drones to their heights (m), at `takeoff_speed_m_s`, one after the other: each
+    drone's first centimetres must lift its own motion-capture body (`check_pairing`) before the next one goes."""
     flight.phase = "takeoff"
     duration = max(MIN_MOVE_S, max(heights.values()) / flight.config.takeoff_speed_m_s)
     flight.monitor.arm(flight.clock.monotonic())
-    began = flight.clock.monotonic()
-    for role in ROLES:
+    floor = {role: pose[0].copy() for role, pose in flight.streams.poses.items()}
+    for i, role in enumerate(ROLES):
         flight.airborne[role] = True  # from the command on, whatever happens ends in a landing
         flight.command(role, "TAKEOFF", lambda link, role=role: link.takeoff(heights[role], duration),
                        np.array([*flight.position(role)[:2], heights[role]]), duration_s=duration)
+        check_pairing(flight, role, ROLES[i + 1:], floor, duration + PHASE_MARGIN_S)
+    began = flight.clock.monotonic()
 
     def up() -> bool:
         return (flight.clock.monotonic() - began >= duration
                 and all(abs(flight.position(role)[2] - heights[role]) < AT_GOAL_M for role in ROLES))
 
     flight.wait_until(up, duration + PHASE_MARGIN_S, "the drones did not reach their takeoff height")
+
+
+def check_pairing(flight: Flight, role: str, grounded: tuple[str, ...], floor: dict[str, np.ndarray],
+                  timeout_s: float) -> None:
+    """After `role`'s takeoff command: its body rises and the bodies of the drones still `grounded` do not.
+
+    A drone flies on the poses of the body it is paired with; paired with the other's (URIs or `--bodies`
+    swapped), it would climb on a body that does not move until the geofence. The first body to rise
+    `PAIRED_RISE_M` names the drone that took off.
+
+    Raises:
+        AbortFlight: `FAILED`, naming the swap, or that `role`'s body did not rise within `timeout_s`.
+    """
+    config = flight.config
+
+    def risen(r: str) -> bool:
+        pose = flight.streams.poses.get(r)
+        return pose is not None and pose[0][2] - floor[r][2] > PAIRED_RISE_M
+
+    def lifted() -> bool:
+        for other in grounded:
+            if risen(other):
+                raise AbortFlight(Abort(FAILED, f"the takeoff of the {role} at {getattr(config, role)} lifted the "
+                                                f"body {config.bodies[other]!r}, not {config.bodies[role]!r}: "
+                                                f"--target and --observer are swapped, or --bodies is", role))
+        return risen(role)
+
+    flight.wait_until(lifted, timeout_s, f"the {role}'s takeoff did not lift its body {config.bodies[role]!r} "
+                                         f"(check --{role} and --bodies)")
 
 
 def approach(flight: Flight, goals: dict[str, tuple[np.ndarray, float]], stages: list[tuple[str, ...]]) -> None:

@@ -113,7 +113,8 @@ def fake_config(ports: FlightPorts, config_type: type = FlightConfig, **changes)
 
 def fake_flight(clock: FakeClock | None = None, *, height_m: float = 0.0, airborne: bool = False,
                 mission: StubMission | None = None, **config) -> Flight:
-    """A flight on `fake_ports` past its checks, with a `FakeRecorder` (`airborne`: flying, the monitor armed).
+    """A flight on `fake_ports` past its checks, with a `FakeRecorder` and `FakeStreams` (`airborne`: flying, the
+    monitor armed).
 
     `config` changes `FlightConfig`'s fields (`land_timeout_s`, `tracking_timeout_s`, ...)."""
     clock = clock or FakeClock()
@@ -124,6 +125,7 @@ def fake_flight(clock: FakeClock | None = None, *, height_m: float = 0.0, airbor
     flight.limits, flight.states = setup.limits, dict(setup.states)
     flight.monitor = SafetyMonitor(flight.limits, ROLES)
     flight.recorder = FakeRecorder()
+    flight.streams = FakeStreams(flight)
     if airborne:
         flight.monitor.arm(clock.monotonic())
         flight.airborne = dict.fromkeys(ROLES, True)

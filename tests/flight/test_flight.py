@@ -156,12 +156,46 @@ def test_takeoff_waits_for_both_heights_and_fails_in_time_when_one_does_not_clim
     assert flight.airborne == {"target": True, "observer": True}
 
     stuck = fake_flight(tracking_timeout_s=100.0, takeoff_speed_m_s=0.5)
-    stuck.links["observer"].frozen = True
+    observer = stuck.links["observer"]
+    stuck.clock.at(1.0, lambda: observer.go_to(observer.position.copy(), 0.0, 0.0))  # it stops climbing there
     with pytest.raises(AbortFlight, match="did not reach their takeoff height") as raised:
         takeoff(stuck, {"target": 1.0, "observer": 0.8})
     assert raised.value.abort.reason == FAILED
-    assert 2.0 + PHASE_MARGIN_S < stuck.clock.elapsed_s < 2.0 + PHASE_MARGIN_S + 0.1
+    paired = 2 * 0.1  # each drone's first 5 cm at 0.5 m/s, before the next one takes off
+    assert paired + 2.0 + PHASE_MARGIN_S < stuck.clock.elapsed_s < paired + 2.0 + PHASE_MARGIN_S + 0.15
     assert stuck.airborne == {"target": True, "observer": True}  # so the landing brings both down
+
+
+def test_a_drone_that_does_not_lift_its_body_fails_the_takeoff_in_time():
+    flight = fake_flight(tracking_timeout_s=100.0, takeoff_speed_m_s=0.5)
+    flight.links["observer"].frozen = True
+    with pytest.raises(AbortFlight, match="the observer's takeoff did not lift its body 'observer'") as raised:
+        takeoff(flight, {"target": 1.0, "observer": 0.8})
+    assert raised.value.abort.reason == FAILED
+    assert 2.0 + PHASE_MARGIN_S < flight.clock.elapsed_s < 2.0 + PHASE_MARGIN_S + 0.2
+    assert flight.airborne == {"target": True, "observer": True}
+
+
+@pytest.mark.parametrize("swap", ["uris", "bodies"])
+def test_swapped_uris_or_bodies_stop_the_takeoff_at_once_naming_the_swap_and_the_drone_lands(swap):
+    flight = fake_flight(tracking_timeout_s=100.0, takeoff_speed_m_s=0.5,
+                         **({"bodies": {"target": "observer", "observer": "target"}} if swap == "bodies" else {}))
+    target, observer = flight.links["target"], flight.links["observer"]
+    if swap == "uris":  # --target names the drone that wears the 'observer' body, and the other way round
+        flight.ports.mocap.bodies = {"target": observer, "observer": target}
+    lifted, own = ("observer", "target") if swap == "uris" else ("target", "observer")  # the bodies' names
+    swapped = (f"the takeoff of the target at fake://target lifted the body '{lifted}', not '{own}': --target and "
+               "--observer are swapped, or --bodies is")
+    with pytest.raises(AbortFlight, match=swapped) as raised:
+        takeoff(flight, {"target": 1.0, "observer": 0.8})
+    assert raised.value.abort.reason == FAILED and raised.value.abort.drone == "target"
+    assert flight.clock.elapsed_s < 0.2  # at its first centimetres (5 cm at 0.5 m/s)
+    assert target.position[2] < 0.15 and observer.commands() == []  # the other one never took off
+    assert flight.airborne == {"target": True, "observer": False}
+    flight.abort = raised.value.abort
+    land(flight)
+    assert flight.landed == {"target": True, "observer": False} and target.position[2] < 0.05
+    assert observer.commands() == []
 
 
 def test_the_approach_moves_one_stage_only_after_the_last_arrived():

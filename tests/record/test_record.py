@@ -129,6 +129,29 @@ def test_link_loss_of_one_drone_lands_the_other(tmp_path):
     assert open_recording(out).metadata()["cfkit.flight"]["links_lost"] == "target"
 
 
+def test_swapped_uris_land_at_the_first_centimetres_naming_the_swap(tmp_path):
+    # Issue 20: --target and --observer exchanged flew the observer up to the geofence (2.2 m) on a body that did
+    # not move. Now the target's takeoff lifts the 'observer' body: the flight ends there and the drone lands.
+    out = tmp_path / "flight.mcap"
+    with simulator() as sim:
+        highest = {"observer": 0.0}
+
+        def watch(world_time_s: float) -> None:  # every step of the world
+            with sim.runtime.lock:
+                highest["observer"] = max(highest["observer"], float(sim.world.observer.state.position[2]))
+
+        sim.runtime.add_step_callback(watch)
+        swapped = quick_flight(sim, out, target=sim.simlink["observer"], observer=sim.simlink["target"],
+                               takeoff_speed_m_s=0.4)  # the default climb rate
+        result = record(swapped)
+        assert result.reason == "failed" and "--target and --observer are swapped" in result.detail
+        assert f"the target at {sim.simlink['observer']} lifted the body 'observer', not 'target'" in result.detail
+        assert result.landed == {"target": True, "observer": False}  # the other one never took off
+        assert landed(sim, "observer") and down(sim, "target")
+        assert 0.05 < highest["observer"] < 0.5  # it took off, and came down long before the geofence
+    assert open_recording(out).clean
+
+
 def test_lost_tracking_lands_both(tmp_path):
     out = tmp_path / "flight.mcap"
     with simulator() as sim:
