@@ -118,6 +118,7 @@ class MocapServer(TcpServer):
 
     name = "mocap"
     scheme = "sim"  # what `SimMocap` takes
+    backlog = _MAX_CLIENTS  # a burst of connects waits in the kernel, not for SYN retries (1 s and more)
 
     def __init__(
         self,
@@ -198,21 +199,23 @@ class MocapServer(TcpServer):
                 self._flush(sock)
 
     def _accept(self) -> None:
-        try:
-            client, _ = self._listener.accept()
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError as exc:  # out of descriptors, or the client gave up already: serve the others
-            log.warning("mocap server: cannot accept a client (%s)", exc.strerror or exc)
-            return
-        if len(self._clients) >= _MAX_CLIENTS:
-            self.refused += 1
-            log.warning("mocap server: %d clients already; closing a new one", _MAX_CLIENTS)
-            client.close()
-            return
-        client.setblocking(False)
-        self._clients[client] = bytearray(encode_hello(self.rate_hz, self.info))
-        self.client_connected.set()
+        """Every client waiting in the backlog (a full backlog makes connects wait for SYN retries, seconds)."""
+        while True:
+            try:
+                client, _ = self._listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # out of descriptors, or the client gave up already: serve the others
+                log.warning("mocap server: cannot accept a client (%s)", exc.strerror or exc)
+                return
+            if len(self._clients) >= _MAX_CLIENTS:
+                self.refused += 1
+                log.warning("mocap server: %d clients already; closing a new one", _MAX_CLIENTS)
+                client.close()
+                continue
+            client.setblocking(False)
+            self._clients[client] = bytearray(encode_hello(self.rate_hz, self.info))
+            self.client_connected.set()
 
     def _broadcast(self, line: bytes) -> None:
         for sock in list(self._clients):

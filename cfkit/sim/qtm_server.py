@@ -192,8 +192,13 @@ class QtmServer(TcpServer):
                 sock, peer = self._listener.accept()
             except TimeoutError:
                 continue
-            except OSError:
-                return
+            except OSError as exc:
+                if self._stop.is_set():  # the listener closed under us
+                    return
+                # Out of descriptors, or a client that gave up already: keep accepting the others.
+                log.warning("QTM server: cannot accept a client (%s)", exc.strerror or exc)
+                self._stop.wait(0.1)
+                continue
             # Reads wait in steps of this (a quiet client is fine); a send that takes longer drops the client.
             sock.settimeout(_SEND_TIMEOUT_S)
             client = _Client(sock, peer[:2])

@@ -162,7 +162,7 @@ def test_lost_tracking_lands_both(tmp_path):
             poses.pop("observer")
             return poses
 
-        lose = when_phase("takeoff", lambda: setattr(sim.mocap_server, "pose_source", without_observer))
+        lose = when_phase("approach", lambda: setattr(sim.mocap_server, "pose_source", without_observer))
         result = record(quick_flight(sim, out, duration_s=6.0), on_status=lose)
         assert result.reason == "lost tracking" and result.detail.startswith("observer")
         assert result.landed == {"target": True, "observer": True}

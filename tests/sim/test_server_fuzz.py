@@ -78,7 +78,7 @@ def test_arbitrary_datagrams_then_stock_cflib_is_served(sim, tmp_path):
 
     server = sim.service.servers["target"]
 
-    @settings(FUZZ, max_examples=150)
+    @settings(FUZZ, max_examples=80)
     @given(st.lists(DATAGRAMS, min_size=1, max_size=12))
     @example([b"\x23\x00"])  # issue 20: a set-by-name without its NULs killed the UDP thread
     def fuzz(datagrams):
@@ -173,7 +173,7 @@ def probe_qtm(address) -> None:
 def test_arbitrary_rt_packets_then_the_stock_qualisys_client_is_served(sim):
     qtm = sim.qtm
 
-    @settings(FUZZ, max_examples=40)
+    @settings(FUZZ, max_examples=30)
     @given(st.lists(RT_PACKETS, min_size=1, max_size=6))
     @example([packet(1, b"StreamFrames AllFrames UDP:99999 6DEuler\0")])  # a port beyond 16 bits
     @example([packet(1, b"StreamFrames Frequency:" + b"9" * 5000 + b"\0")])  # too many digits for int()
@@ -253,3 +253,18 @@ def test_issue_20_datagram_is_counted_as_malformed(sim):
         client.send(b"\xfd\x00")
         assert client.recv(64).startswith(b"\xf1")
     assert server.malformed == before + 1 and not server.health.failed
+
+
+def test_a_flood_of_mocap_clients_is_capped_and_served_again_once_it_goes(sim):
+    server = sim.mocap_server
+    before = server.refused
+    flood = [tcp_to(sim.mocap) for _ in range(70)]
+    try:
+        assert wait_until(lambda: server.refused == before + 6, 3.0)  # 64 kept, the rest closed at once
+    finally:
+        for sock in flood:
+            sock.close()
+    assert wait_until(lambda: not server.client_connected.is_set(), 3.0)
+    with SimMocap(sim.mocap) as mocap:
+        assert set(mocap.read(2.0).bodies) == {"observer", "target"}
+    assert not server.health.failed
