@@ -145,7 +145,8 @@ def serve(
 
     Run the simulated world in real time: CRTP per drone over UDP (stock cflib connects), the observer's AI-deck
     streaming CPX frames with the LEDs the target really shows, and motion capture of both drones, with optional
-    faults. Prints its endpoints as URIs, then serves until Ctrl-C (or SIGTERM)."""
+    faults. Prints its endpoints as URIs, then serves until Ctrl-C (or SIGTERM); a server that fails on an error
+    it did not expect ends the command (exit code 1)."""
     import signal
     import threading
     import time
