@@ -30,10 +30,13 @@ def record_command(
     exposure: str = option(RECORD, "exposure", "--exposure", help="Exposure: dark, normal or bright (0-2). Set on "
                            "a simulated observer; recorded as given on a stock AI-deck (it has no such setting)."),
     seed: int = option(RECORD, "seed", "--seed", help="Seed of the flight plan and LED schedule."),
-    bodies: str = typer.Option("target=target,observer=observer", "--bodies",
-                               help="Rigid-body names in the motion capture: target=NAME,observer=NAME."),
-    geofence: str = option(RECORD, "geofence", "--geofence", help="Flight volume xmin,ymin,zmin,xmax,ymax,zmax (m, "
-                           "world); required unless --mocap is the simulator's sim://, which says where its room is."),
+    bodies: str = typer.Option("target=target,observer=observer", "--bodies", show_default=False,
+                               help="Rigid-body names in the motion capture, as target=NAME,observer=NAME "
+                               "(default: the bodies named target and observer)."),
+    geofence: str = option(RECORD, "geofence", "--geofence", help="Flight volume, six "
+                           "comma-separated numbers: xmin, ymin, zmin, xmax, ymax, zmax (m, world); required "
+                           "unless --mocap is the simulator's sim://, "
+                           "which says where its room is."),
     calibration: Path = option(RECORD, "calibration", "--calibration", help="Camera calibration (YAML/JSON); "
                                "default: the nominal AI-deck one."),
     simulated: bool = option(RECORD, "simulated", "--simulated/--real", help="Mark the recording simulated or "

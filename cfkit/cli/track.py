@@ -59,10 +59,12 @@ def fly_track_command(
                                "long, s."),
     led_mode: str = option(TRACK, "led_mode", "--led-mode", help="Target LEDs: on, off, toggle or independent."),
     seed: int = option(TRACK, "seed", "--seed", help="Seed of the LED schedule."),
-    bodies: str = typer.Option("target=target,observer=observer", "--bodies",
-                               help="Rigid-body names in the motion capture: target=NAME,observer=NAME."),
-    geofence: str = option(TRACK, "geofence", "--geofence", help="Flight volume xmin,ymin,zmin,xmax,ymax,zmax (m, "
-                           "world); required unless --mocap is the simulator's sim://."),
+    bodies: str = typer.Option("target=target,observer=observer", "--bodies", show_default=False,
+                               help="Rigid-body names in the motion capture, as target=NAME,observer=NAME "
+                               "(default: the bodies named target and observer)."),
+    geofence: str = option(TRACK, "geofence", "--geofence", help="Flight volume, six "
+                           "comma-separated numbers: xmin, ymin, zmin, xmax, ymax, zmax (m, world); required "
+                           "unless --mocap is the simulator's sim://."),
     calibration: Path = option(TRACK, "calibration", "--calibration", help="Camera calibration (YAML/JSON)."),
     simulated: bool = option(TRACK, "simulated", "--simulated/--real", help="Mark the recording simulated or "
                              "real."),

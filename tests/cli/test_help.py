@@ -13,11 +13,12 @@ PLACEHOLDER = re.compile(r"<(bool|int|float|str|path|Path|list\[[^>]*\]|[a-z]+ r
 
 
 @pytest.mark.parametrize("command", all_commands(), ids=lambda c: " ".join(c) or "cfkit")
-def test_no_help_page_shows_a_type_placeholder(capsys, monkeypatch, command):
+def test_no_help_page_shows_a_type_placeholder_or_cuts_a_word(capsys, monkeypatch, command):
     monkeypatch.setenv("COLUMNS", "80")
     assert main([*command, "--help"]) == 0
     out = capsys.readouterr().out
     assert PLACEHOLDER.findall(out) == []
+    assert "…" not in out  # rich cuts a word longer than its column: reword the help
 
 
 def test_arguments_and_options_show_what_to_give(capsys, monkeypatch):
