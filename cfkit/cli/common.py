@@ -27,22 +27,6 @@ def prepare_output_dir(path: Path, force: bool) -> Path:
     return path
 
 
-def check_output_file(path: Path, suffixes: tuple[str, ...], force: bool = True) -> Path:
-    """Check that `path` can be written: known suffix, existing writable parent, no clobbering unless `force`."""
-    from cfkit.files import check_parent_writable
-    path = Path(path)
-    if path.suffix.lower() not in suffixes:
-        raise OutputError(path, f"expected a file ending in {' or '.join(suffixes)}")
-    if path.is_dir():
-        raise OutputError(path, "it is a directory")
-    if path.exists() and not force:
-        raise OutputExists(path)
-    check_parent_writable(path)
-    if path.exists() and not os.access(path, os.W_OK):
-        raise OutputError(path, "permission denied")
-    return path
-
-
 def progress():
     """A rich progress bar on stderr with the columns cfkit's long commands use."""
     from rich.console import Console

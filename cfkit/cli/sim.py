@@ -6,9 +6,9 @@ from pathlib import Path
 
 import typer
 
-from cfkit.cli.common import check_output_file
 from cfkit.cli.defaults import option, pair_text
 from cfkit.errors import ConfigError, OutputError
+from cfkit.files import check_output_file
 
 app = typer.Typer(
     help="The simulated world: rooms, drones and the AI-deck camera.",
