@@ -98,13 +98,14 @@ def track_report_command(
     files: list[Path] = typer.Argument(..., help="fly-track recordings (MCAP)."),
     plot: Path = option(REPORT, "plot_path", "--plot", help="Figure to write (PNG); default <first file>.track.png."),
     json_out: Path = option(REPORT, "json_path", "--json", help="Also write the figures as JSON."),
+    force: bool = option(REPORT, "force", "--force", help="Overwrite existing --plot and --json files."),
 ) -> None:
     """Print the mean and standard deviation of the observer's position error on its plane against the ideal
     trajectory, and the loop latency, of each run; write a plot of measured vs ideal y and z over time (as the
     paper's Fig. 7) and, given several runs, a comparison table."""
     from cfkit.track.report import track_report
 
-    result = track_report(list(files), plot, json_out)
+    result = track_report(list(files), plot, json_out, force)
     for line in result.lines:
         typer.echo(line)
     if result.table:

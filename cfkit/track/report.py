@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.errors import InputError
+from cfkit.files import check_output_file, replace_atomic, write_text_atomic
 from cfkit.flight.flight import FLIGHT_METADATA
 from cfkit.io import recording as rec
 from cfkit.io.recording_reader import open_recording
@@ -190,8 +191,7 @@ def plot(runs: list[TrackRun], out: str | Path) -> Path:
         axis.grid(alpha=0.3)
     axes[0].legend(fontsize=7, loc="best")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    replace_atomic(out, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
     plt.close(fig)
     return out
 
@@ -216,27 +216,30 @@ class Report:
 
 
 def track_report(paths: list[str | Path], plot_path: str | Path | None = None,
-                 json_path: str | Path | None = None) -> Report:
+                 json_path: str | Path | None = None, force: bool = False) -> Report:
     """Read fly-track recordings, write the figure (and the figures as JSON), return the report.
 
     Args:
         paths: one or more recordings.
         plot_path: the PNG to write; default `<first file>.track.png`.
-        json_path: also write every run's figures here.
+        json_path: also write every run's figures here (a `.json` file).
+        force: overwrite an existing figure or JSON file.
 
     Raises:
         InputError: no file, or one that is not a fly-track recording.
+        OutputExists: the figure or the JSON file exists and `force` is not set (checked before reading).
+        OutputError: an output of another suffix, a directory, or in a missing or read-only directory.
     """
     if not paths:
         raise InputError(Path("."), "no recordings given")
-    runs = [load_run(p) for p in paths]
     first = Path(paths[0])
-    out = Path(plot_path) if plot_path is not None else first.with_suffix(".track.png")
+    out = check_output_file(Path(plot_path) if plot_path is not None else first.with_suffix(".track.png"),
+                            (".png",), force)
+    written = check_output_file(Path(json_path), (".json",), force) if json_path is not None else None
+    runs = [load_run(p) for p in paths]
     plot(runs, out)
-    written = None
-    if json_path is not None:
-        written = Path(json_path)
+    if written is not None:
         clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.summary().items()}
                  for r in runs]
-        written.write_text(json.dumps(clean, indent=2) + "\n")
+        write_text_atomic(written, json.dumps(clean, indent=2) + "\n")
     return Report(runs, [describe(r) for r in runs], format_table(runs) if len(runs) > 1 else "", out, written)

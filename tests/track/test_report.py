@@ -95,3 +95,31 @@ def test_a_recording_that_is_not_a_tracking_flight_is_named(tmp_path, capsys):
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
     assert main(["track-report", str(tmp_path / "junk.mcap")]) == 2
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_outputs_are_never_overwritten_without_force_and_the_written_path_is_printed(tmp_path, capsys):
+    path = craft(tmp_path / "a.mcap", [0.03] * 3, [0.04] * 3)
+    plot, figures = tmp_path / "fig.png", tmp_path / "figures.json"
+    plot.write_bytes(b"my figure")
+    figures.write_text("my figures")
+    (tmp_path / "existing").mkdir()
+    for args, message in [
+        (["--plot", plot], "fig.png already exists (pass --force to overwrite)"),
+        (["--plot", tmp_path / "new.png", "--json", figures], "figures.json already exists"),
+        (["--plot", tmp_path / "x.txt"], "x.txt: expected a file ending in .png"),  # was matplotlib's ValueError
+        (["--plot", tmp_path / "existing"], "existing: expected a file ending in .png"),  # was written as .png
+        (["--plot", tmp_path / "no" / "dir.png"], "directory"),
+        (["--json", tmp_path / "figures.txt"], "expected a file ending in .json"),
+    ]:
+        assert main(["track-report", str(path), *map(str, args)]) == 2, args
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and message in err, (args, err)
+    assert plot.read_bytes() == b"my figure" and figures.read_text() == "my figures"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "existing", "fig.png", "figures.json"]
+    assert main(["track-report", str(path), "--plot", str(plot), "--json", str(figures), "--force"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == f"wrote {plot} and {figures}"
+    assert cv2.imread(str(plot)) is not None and json.loads(figures.read_text())[0]["run"] == "a"
+    assert main(["track-report", str(path)]) == 0  # the default figure, beside the recording
+    assert capsys.readouterr().out.splitlines()[-1] == f"wrote {tmp_path / 'a.track.png'}"
+    assert main(["track-report", str(path)]) == 2
+    assert "a.track.png already exists" in capsys.readouterr().err
