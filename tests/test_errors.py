@@ -1,10 +1,11 @@
-"""cfkit's errors survive pickling, as they must to cross from a worker process to its parent."""
+"""cfkit's errors: each class's exit code, pickling (to cross from a worker process to its parent), and usage errors."""
 
 import pickle
 from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
+from cfkit.cli import main
 from cfkit.errors import (
     CfkitError,
     ConfigError,
@@ -50,3 +51,20 @@ def test_an_error_in_a_worker_process_reaches_the_parent() -> None:
         with pytest.raises(InputError, match=r"^data/x: manifest.json is missing$") as caught:
             future.result(timeout=60)
     assert caught.value.problem == "manifest.json is missing"
+
+
+@pytest.mark.parametrize("args", [
+    ["replay", "r.mcap", "--serve", "--port", "-1"],
+    ["replay", "r.mcap", "--serve", "--port", "70000"],
+    ["replay", "r.mcap", "--serve", "--grpc-port", "-5"],
+    ["viz", "dataset", "d", "--serve", "--port", "65536"],
+    ["viz", "run", "r", "d", "--serve", "--grpc-port", "-1"],
+    ["sim", "serve", "--base-port", "-1"],
+    ["sim", "serve", "--camera-port", "70000"],
+    ["sim", "serve", "--mocap-port", "99999"],
+], ids=" ".join)
+def test_a_port_outside_0_to_65535_is_a_usage_error(capsys, args):
+    # Before: OverflowError from the socket layer, with a traceback, once the recording had been read.
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and f"Invalid value for '{args[-2]}'" in err, err

@@ -41,6 +41,12 @@ def option(reference: str, name: str, *flags: str, format: Callable[[Any], Any] 
     return info
 
 
+def port_option(reference: str, name: str, *flags: str, help: str) -> Any:
+    """`option` for a TCP/UDP port: Typer refuses a value outside 0-65535 as a usage error (exit code 2) before the
+    command runs, for every port option alike."""
+    return option(reference, name, *flags, help=help, min=0, max=65535)
+
+
 def pair_text(pair: tuple[float, float]) -> str:
     """`(1.0, 4.0)` -> `1,4`: a MIN,MAX option's text."""
     return ",".join(f"{value:g}" for value in pair)

@@ -6,9 +6,8 @@ from pathlib import Path
 
 import typer
 
-from cfkit.cli.defaults import option, pair_text
+from cfkit.cli.defaults import option, pair_text, port_option
 from cfkit.errors import ConfigError, OutputError
-from cfkit.files import check_output_file
 
 app = typer.Typer(
     help="The simulated world: rooms, drones and the AI-deck camera.",
@@ -43,6 +42,7 @@ def preview(
     """Write a contact sheet of random simulated camera frames."""
     import cv2
 
+    from cfkit.files import check_output_file
     from cfkit.sim.environments import environment_names
     from cfkit.sim.preview import contact_sheet, render_previews
 
@@ -108,11 +108,11 @@ def generate(
 def serve(
     drones: int = option(SERVE, "drones", "--drones", help="2: observer and target; 1: the observer alone."),
     host: str = option(SERVE, "host", "--host", help="Address to bind (127.0.0.1: this machine only)."),
-    base_port: int = option(SERVE, "base_port", "--base-port", help="Drone i answers CRTP on "
+    base_port: int = port_option(SERVE, "base_port", "--base-port", help="Drone i answers CRTP on "
                             "udp://HOST:<base-port + i> (0 observer, 1 target); 0: free ports."),
-    camera_port: int = option(SERVE, "camera_port", "--camera-port", help="The AI-deck's CPX stream (0: a free "
+    camera_port: int = port_option(SERVE, "camera_port", "--camera-port", help="The AI-deck's CPX stream (0: a free "
                               "port)."),
-    mocap_port: int = option(SERVE, "mocap_port", "--mocap-port", help="The motion capture's stream (0: a free "
+    mocap_port: int = port_option(SERVE, "mocap_port", "--mocap-port", help="The motion capture's stream (0: a free "
                              "port)."),
     env: str = option(SERVE, "env", "--env", help="Environment name (see `cfkit sim envs`)."),
     seed: int = option(SERVE, "seed", "--seed", help="Seeds the world and the fault draws."),

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from cfkit.cli.defaults import option
+from cfkit.cli.defaults import option, port_option
 
 viz_app = typer.Typer(
     help="Look at datasets and training runs in Rerun (saved as .rrd, or served on 127.0.0.1).",
@@ -53,8 +53,8 @@ def replay(
                                "map and LED probability on every frame."),
     save: Path = typer.Option(None, "--save", help=_SAVE_HELP.format("REC.rrd")),
     serve: bool = option(OUTPUT, "serve", "--serve", help=_SERVE_HELP),
-    port: int = option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
-    grpc_port: int = option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
+    port: int = port_option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
+    grpc_port: int = port_option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
     batch: int = option("cfkit.viz.replay:replay_recording", "batch_frames", "--batch", help="Frames per model "
                         "batch."),
 ) -> None:
@@ -91,8 +91,8 @@ def dataset(
     split: str = option("cfkit.viz.dataset:log_dataset", "split", "--split", help="Only this split: T_l, T_u or Q."),
     save: Path = typer.Option(None, "--save", help=_SAVE_HELP.format("DIR.rrd")),
     serve: bool = option(OUTPUT, "serve", "--serve", help=_SERVE_HELP),
-    port: int = option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
-    grpc_port: int = option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
+    port: int = port_option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
+    grpc_port: int = port_option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
 ) -> None:
     """Show a dataset directory in Rerun.
 
@@ -120,8 +120,8 @@ def run(
                         "(each)."),
     save: Path = typer.Option(None, "--save", help=_SAVE_HELP.format("RUN.rrd")),
     serve: bool = option(OUTPUT, "serve", "--serve", help=_SERVE_HELP),
-    port: int = option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
-    grpc_port: int = option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
+    port: int = port_option(OUTPUT, "web_port", "--port", help=_PORT_HELP),
+    grpc_port: int = port_option(OUTPUT, "grpc_port", "--grpc-port", help=_GRPC_HELP),
 ) -> None:
     """Show a training run in Rerun: worst and best test frames, errors, metrics.
 
