@@ -26,7 +26,7 @@ def read_text(path: Path, what: str) -> str:
     except OSError as exc:
         raise InputError(path, f"cannot read {what} ({exc.strerror or exc})") from exc
     except UnicodeDecodeError as exc:
-        raise InputError(path, f"not a {what}: not UTF-8 text (byte {exc.start})") from exc
+        raise InputError(path, f"not a valid {what} file: not UTF-8 text (byte {exc.start})") from exc
 
 
 def parse_json(text: str | bytes) -> object:
@@ -48,7 +48,26 @@ def read_json(path: Path, what: str) -> object:
     try:
         return parse_json(text)
     except ValueError as exc:
-        raise InputError(path, f"corrupt {what}: not JSON ({exc})") from exc
+        raise InputError(path, f"not a valid {what} file: not JSON ({exc})") from exc
+
+
+def read_yaml(path: Path, what: str) -> object:
+    """The YAML document in `path` (`yaml.safe_load`), a `what` ("recipe", "calibration").
+
+    Raises:
+        InputError: the file is missing, unreadable, not UTF-8 or not YAML (nesting too deep for Python included).
+    """
+    import yaml  # here: most commands read no YAML
+
+    text = read_text(path, what)
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise InputError(path, f"not a valid {what} file: not YAML ({exc.__class__.__name__})") from exc
+    except RecursionError:
+        raise InputError(path, f"not a valid {what} file: YAML nested too deeply") from None
+    except ValueError as exc:  # a scalar PyYAML cannot convert: an integer of more than 4300 digits
+        raise InputError(path, f"not a valid {what} file: {exc}") from None
 
 
 def check_parent_writable(path: Path) -> Path:

@@ -11,7 +11,7 @@ import cfkit
 BASE = {"errors", "files", "leds", "exposure", "angles", "geometry"}
 ALLOWED = {
     "errors": set(), "files": {"errors"}, "leds": set(), "exposure": {"errors"}, "angles": set(),
-    "geometry": {"errors"},
+    "geometry": {"errors", "files"},  # files: reading a calibration file
     "io": BASE,
     "sim": BASE | {"io"},
     "flight": BASE | {"io"},

@@ -14,13 +14,13 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from cfkit.errors import InputError
+from cfkit.errors import ConfigError, InputError
+from cfkit.files import read_json
 from cfkit.geometry.camera import CameraCalibration
 
 FORMAT_VERSION = 1
@@ -90,7 +90,11 @@ class DatasetDir:
 
     @property
     def calibration(self) -> CameraCalibration:
-        return CameraCalibration.from_dict(self.manifest["calibration"])
+        """The camera calibration of the frames as recorded (`InputError` if the manifest's is missing or bad)."""
+        try:
+            return CameraCalibration.from_dict(self.manifest["calibration"])
+        except (KeyError, ConfigError, TypeError, ValueError, OverflowError) as exc:
+            raise InputError(self.path / MANIFEST_FILE, f"bad calibration ({_problem(exc)})") from exc
 
     def indices(self, split: str) -> np.ndarray:
         """Frame indices of `T_l`, `T_u` or `Q`."""
@@ -116,10 +120,9 @@ def open_dataset(path: str | Path) -> DatasetDir:
     for name in (MANIFEST_FILE, IMAGES_FILE, LABELS_FILE):
         if not (path / name).is_file():
             raise InputError(path, f"not a complete dataset directory: {name} is missing")
-    try:
-        manifest = json.loads((path / MANIFEST_FILE).read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(path / MANIFEST_FILE, f"corrupt manifest ({exc})") from exc
+    manifest = read_json(path / MANIFEST_FILE, "manifest")
+    if not isinstance(manifest, dict):
+        raise InputError(path / MANIFEST_FILE, f"corrupt manifest: a JSON object expected, not {_json_kind(manifest)}")
     version = manifest.get("format_version")
     if version != FORMAT_VERSION:
         raise InputError(path, f"dataset format version {version} but this cfkit reads version {FORMAT_VERSION}; "
@@ -163,9 +166,28 @@ def coverage_png(labels: dict[str, np.ndarray], calibration: CameraCalibration, 
 
 
 def summary_lines(dataset: DatasetDir) -> list[str]:
-    """The counts `cfkit split --summary` and `cfkit info DIR` print."""
-    m = dataset.manifest
-    lines = [f"{dataset.path}: {m['name']} (format {m['format_version']}), {m['frames']} frames of "
+    """The counts `cfkit split --summary` and `cfkit info DIR` print.
+
+    Raises:
+        InputError: the manifest lacks a count or holds one of another shape (a manifest edited by hand).
+    """
+    try:
+        return _summary_lines(dataset.path, dataset.manifest)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(dataset.path / MANIFEST_FILE, f"corrupt manifest ({_problem(exc)})") from exc
+
+
+def _problem(exc: Exception) -> str:
+    """What is wrong with a manifest entry, from the error its reading raised."""
+    return f"no {exc.args[0]!r} entry" if isinstance(exc, KeyError) else f"{exc.__class__.__name__}: {exc}"
+
+
+def _json_kind(value: object) -> str:
+    return {list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(type(value), "a number")
+
+
+def _summary_lines(path: Path, m: dict) -> list[str]:
+    lines = [f"{path}: {m['name']} (format {m['format_version']}), {m['frames']} frames of "
              f"{m['image_size'][1]}x{m['image_size'][0]}, {len(m['sources'])} sequences, seed {m['seed']}"]
     if m.get("description"):
         lines.append(m["description"])

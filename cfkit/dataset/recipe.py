@@ -20,12 +20,37 @@ generate: {...}              # for simulated data sets: the `cfkit sim generate`
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
-import yaml
-
 from cfkit.errors import ConfigError, InputError
+from cfkit.files import read_yaml
+
+MAX_SIZE = 4096  # px: frames resized larger than any camera cfkit reads are a typo
+
+
+def _is_number(value: object) -> bool:
+    """A finite int or float that converts to a float exactly enough; not a bool (YAML's `yes`)."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, int):
+        return abs(value) < 2**53
+    return isinstance(value, float) and math.isfinite(value)
+
+
+def _is_whole(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+# Each scalar key's check, and how a message names what it takes (`visible_range_m`, `train_sequences`: below).
+_KINDS = (("name", lambda v: isinstance(v, str), "a name"),
+          ("description", lambda v: isinstance(v, str), "a line of text"),
+          ("test_fraction", _is_number, "a number"), ("labeled", _is_whole, "a whole number"),
+          ("size", lambda v: v is None or _is_whole(v), "a whole number of px or null"),
+          ("seed", _is_whole, "a whole number"), ("max_mocap_gap_s", _is_number, "a number of s"),
+          ("led_guard_s", _is_number, "a number of s"),
+          ("generate", lambda v: isinstance(v, dict), "a mapping of cfkit sim generate options"))
 
 
 @dataclass(frozen=True)
@@ -45,16 +70,26 @@ class SplitConfig:
     generate: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "visible_range_m", tuple(float(v) for v in self.visible_range_m))
-        if isinstance(self.train_sequences, str):
-            raise ConfigError(f"train_sequences is a list of sequence ids, got {self.train_sequences!r}")
-        object.__setattr__(self, "train_sequences", tuple(str(v) for v in self.train_sequences))
+        for name, valid, what in _KINDS:
+            value = getattr(self, name)
+            if not valid(value):
+                raise ConfigError(f"{name} must be {what}, got {value!r:.60}")
+        pair = self.visible_range_m
+        if not (isinstance(pair, list | tuple) and len(pair) == 2 and all(_is_number(v) for v in pair)):
+            raise ConfigError(f"visible_range_m must be two distances [min, max] in m, got {pair!r:.60}")
+        object.__setattr__(self, "visible_range_m", tuple(float(v) for v in pair))
+        ids = self.train_sequences
+        if not isinstance(ids, list | tuple) or not all(isinstance(v, str | int) for v in ids):
+            raise ConfigError(f"train_sequences is a list of sequence ids, got {ids!r:.60}")
+        object.__setattr__(self, "train_sequences", tuple(str(v) for v in ids))
         if not 0.0 < self.test_fraction < 1.0:
             raise ConfigError(f"test_fraction must be between 0 and 1 (exclusive), got {self.test_fraction}")
         if self.labeled < 1:
             raise ConfigError(f"labeled must be at least 1, got {self.labeled}")
-        if self.size is not None and (self.size < 16 or self.size % 8):
-            raise ConfigError(f"size must be a multiple of 8 of at least 16 px, got {self.size}")
+        if self.size is not None and (not 16 <= self.size <= MAX_SIZE or self.size % 8):
+            raise ConfigError(f"size must be a multiple of 8 from 16 to {MAX_SIZE} px, got {self.size}")
+        if self.seed < 0:
+            raise ConfigError(f"seed must not be negative, got {self.seed}")
         if self.max_mocap_gap_s <= 0 or self.led_guard_s < 0:
             raise ConfigError("max_mocap_gap_s must be positive and led_guard_s not negative")
         lo, hi = self.visible_range_m
@@ -79,12 +114,7 @@ def load_recipe(path: str | Path) -> SplitConfig:
         InputError: missing or unreadable file, an unknown key (with the closest valid names), bad values.
     """
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise InputError(path, f"cannot read recipe ({exc.strerror or exc})") from exc
-    except yaml.YAMLError as exc:
-        raise InputError(path, f"not valid YAML ({exc.__class__.__name__})") from exc
+    data = read_yaml(path, "recipe")
     if not isinstance(data, dict):
         raise InputError(path, "a recipe is a mapping of keys to values")
     known = [f.name for f in fields(SplitConfig)]
@@ -95,5 +125,5 @@ def load_recipe(path: str | Path) -> SplitConfig:
             raise InputError(path, f"unknown recipe key {key!r}{hint}")
     try:
         return SplitConfig(**data)
-    except (ConfigError, TypeError, ValueError) as exc:
+    except ConfigError as exc:
         raise InputError(path, str(exc)) from exc

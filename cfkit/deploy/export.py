@@ -34,7 +34,7 @@ from cfkit.learn.decode import decode_argmax, led_probability
 from cfkit.learn.metrics import localization_metrics, roc_auc
 from cfkit.learn.model import VARIANTS, LedPretextFCN, macs_per_frame, parameter_count
 from cfkit.learn.predict import float_logits
-from cfkit.learn.run import CONFIG_FILE, WEIGHTS_FILE, TrainedModel, load_trained
+from cfkit.learn.run import CONFIG_FILE, WEIGHTS_FILE, TrainedModel, load_trained, read_config
 
 log = logging.getLogger(__name__)
 
@@ -104,11 +104,7 @@ class ExportResult:
 def check_architecture(run_dir: Path) -> None:
     """Raises InputError if the run's weights are not those of an LED-pretext FCN variant."""
     config_path, weights_path = run_dir / CONFIG_FILE, run_dir / WEIGHTS_FILE
-    try:
-        config = json.loads(config_path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return  # load_trained reports a missing or unreadable run with its own message
-    variant = config.get("variant") if isinstance(config, dict) else None
+    variant = read_config(run_dir).get("variant")
     if variant not in VARIANTS:
         raise InputError(config_path, f"model {variant!r} is not an LED-pretext FCN variant "
                                       f"({', '.join(VARIANTS)}); cfkit export converts only those")

@@ -8,6 +8,8 @@ agree on where a 3D point lands.
 from __future__ import annotations
 
 import json
+import math
+import numbers
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -17,6 +19,7 @@ import numpy as np
 import yaml
 
 from cfkit.errors import ConfigError, InputError
+from cfkit.files import read_json, read_yaml
 from cfkit.geometry.transforms import Transform
 
 # Iterate the undistortion to convergence: OpenCV's default of five iterations leaves visible errors
@@ -26,6 +29,16 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9
 # AI-deck HM01B0 with its stock lens at 320x320 (calibration used by the public nano2nano data).
 AIDECK_FX = 184.0
 AIDECK_DIST = (-0.096, 0.021, 0.0, 0.0, 0.0)
+
+
+MAX_IMAGE_SIDE = 1 << 14  # px: no camera cfkit reads comes near; a larger size in a file is corrupt
+
+
+def _whole(value: object, key: str) -> int:
+    """A calibration file's image size entry as an int (a float with a fraction is not a size)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or value != int(value):
+        raise ValueError(f"{key} is not a whole number of px: {value!r:.40}")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -51,15 +64,22 @@ class CameraCalibration:
     dist: tuple[float, float, float, float, float] = field(default=(0.0, 0.0, 0.0, 0.0, 0.0))
 
     def __post_init__(self) -> None:
-        dist = tuple(float(d) for d in self.dist)
+        try:
+            dist = tuple(float(d) for d in self.dist)
+        except (TypeError, ValueError, OverflowError):
+            raise ConfigError(f"camera distortion must be numbers (k1, k2, p1, p2, k3), got {self.dist!r:.60}"
+                              ) from None
         if len(dist) < 5:
             dist = dist + (0.0,) * (5 - len(dist))
         if len(dist) != 5:
             raise ConfigError(f"camera distortion needs 5 coefficients (k1, k2, p1, p2, k3), got {len(dist)}")
         object.__setattr__(self, "dist", dist)
-        if self.width <= 0 or self.height <= 0 or self.fx <= 0 or self.fy <= 0:
+        if not all(math.isfinite(v) for v in (self.fx, self.fy, self.cx, self.cy, *dist)):
+            raise ConfigError(f"camera calibration values must be finite, got fx={self.fx}, fy={self.fy}, "
+                              f"cx={self.cx}, cy={self.cy}, dist={dist}")
+        if not (0 < self.width <= MAX_IMAGE_SIDE and 0 < self.height <= MAX_IMAGE_SIDE) or self.fx <= 0 or self.fy <= 0:
             raise ConfigError(
-                f"camera calibration needs positive size and focal lengths, got "
+                f"camera calibration needs a size of 1 to {MAX_IMAGE_SIDE} px and positive focal lengths, got "
                 f"{self.width}x{self.height}, fx={self.fx}, fy={self.fy}"
             )
 
@@ -149,7 +169,10 @@ class CameraCalibration:
         """Inverse of `to_dict`; also accepts OpenCV-style `K` (3x3 or 9 values) and `D` keys."""
         data = dict(data)
         if "K" in data:
-            k = np.asarray(data.pop("K"), dtype=float).reshape(3, 3)
+            try:
+                k = np.asarray(data.pop("K"), dtype=float).reshape(3, 3)
+            except (TypeError, ValueError, OverflowError):
+                raise ConfigError("camera matrix K must be 3x3 numbers (or 9 in a row)") from None
             data.update(fx=k[0, 0], fy=k[1, 1], cx=k[0, 2], cy=k[1, 2])
         if "D" in data:
             data["dist"] = data.pop("D")
@@ -160,33 +183,24 @@ class CameraCalibration:
         missing = sorted({"width", "height", "fx", "fy", "cx", "cy"} - set(data))
         if missing:
             raise ConfigError(f"camera calibration lacks {missing}")
-        return cls(
-            width=int(data["width"]),
-            height=int(data["height"]),
-            fx=float(data["fx"]),
-            fy=float(data["fy"]),
-            cx=float(data["cx"]),
-            cy=float(data["cy"]),
-            dist=tuple(data.get("dist", (0.0,) * 5)),
-        )
+        try:
+            width, height = (_whole(data[key], key) for key in ("width", "height"))
+            fx, fy, cx, cy = (float(data[key]) for key in ("fx", "fy", "cx", "cy"))
+            dist = tuple(data.get("dist", (0.0,) * 5))
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ConfigError(f"camera calibration values must be numbers ({exc})") from None
+        return cls(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy, dist=dist)
 
     @classmethod
     def load(cls, path: str | Path) -> CameraCalibration:
         """Read a calibration from a YAML or JSON file (keys of `to_dict`, or `K` and `D`)."""
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise InputError(path, f"cannot read calibration ({exc.strerror or exc})") from exc
-        try:
-            data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
-        except (json.JSONDecodeError, yaml.YAMLError) as exc:
-            raise InputError(path, f"not a valid calibration file ({exc.__class__.__name__})") from exc
+        data = read_json(path, "calibration") if path.suffix == ".json" else read_yaml(path, "calibration")
         if not isinstance(data, dict):
             raise InputError(path, "calibration file must hold a mapping of keys to values")
         try:
             return cls.from_dict(data)
-        except (ConfigError, TypeError, ValueError) as exc:
+        except ConfigError as exc:
             raise InputError(path, str(exc)) from exc
 
     def save(self, path: str | Path) -> None:

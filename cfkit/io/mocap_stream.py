@@ -23,6 +23,7 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from cfkit.errors import ConfigError, LinkLost, LinkTimeout
+from cfkit.files import parse_json
 from cfkit.io.mocap_client import MocapClient
 from cfkit.io.ports import MocapFrame, RigidBodyPose
 
@@ -34,6 +35,19 @@ _WHAT = "simulated motion capture"
 
 class MocapStreamError(ValueError):
     """A line that is not this protocol."""
+
+
+# What parsing a line that is not this protocol raises: a wrong type or key; `inf` or a 400-digit number as an
+# integer or float (OverflowError); brackets nested deeper than Python recurses (`parse_json`'s ValueError).
+_NOT_THIS_PROTOCOL = (ValueError, TypeError, KeyError, AttributeError, OverflowError)
+_INT64 = 1 << 63  # `seq` and `time_ns` are recorded as 64-bit integers
+
+
+def _int64(value: object, key: str) -> int:
+    """A frame's integer field, which must fit a signed 64-bit integer."""
+    if isinstance(value, bool) or not isinstance(value, int) or not -_INT64 <= value < _INT64:
+        raise ValueError(f"{key} is not a 64-bit integer")
+    return value
 
 
 def encode_hello(rate_hz: float, info: Mapping[str, object] | None = None) -> bytes:
@@ -52,6 +66,23 @@ def encode_frame(seq: int, time_ns: int, bodies: Mapping[str, Sequence[float]]) 
                       separators=(",", ":"), allow_nan=False).encode() + b"\n"
 
 
+def decode_hello(line: bytes) -> tuple[float, dict[str, object]]:
+    """Parse a server's hello line into its rate (Hz) and `info`.
+
+    Raises:
+        MocapStreamError: not a hello of this protocol version.
+    """
+    try:
+        hello = parse_json(line)
+        if hello.get("cfkit_mocap") != PROTOCOL_VERSION:
+            raise ValueError(f"protocol {hello.get('cfkit_mocap')!r:.40}")
+        rate_hz = float(hello["rate_hz"])
+        info = hello.get("info", {})
+    except _NOT_THIS_PROTOCOL as exc:
+        raise MocapStreamError(f"not a cfkit mocap stream version {PROTOCOL_VERSION} ({str(exc)[:120]})") from None
+    return rate_hz, dict(info) if isinstance(info, dict) else {}
+
+
 def decode_frame(line: bytes, receive_time_ns: int) -> tuple[int, MocapFrame]:
     """Parse a frame line into its sequence number and a `MocapFrame`.
 
@@ -59,16 +90,16 @@ def decode_frame(line: bytes, receive_time_ns: int) -> tuple[int, MocapFrame]:
         MocapStreamError: not a frame line of this protocol.
     """
     try:
-        obj = json.loads(line)
-        seq, time_ns, raw = int(obj["seq"]), int(obj["time_ns"]), obj["bodies"]
+        obj = parse_json(line)
+        seq, time_ns, raw = _int64(obj["seq"], "seq"), _int64(obj["time_ns"], "time_ns"), obj["bodies"]
         bodies = {}
         for name, pose in raw.items():
             values = [float(v) for v in pose]
             if len(values) != 7 or not all(math.isfinite(v) for v in values):
-                raise ValueError(f"body {name!r} is not 7 finite numbers")
+                raise ValueError(f"body {name!r:.40} is not 7 finite numbers")
             bodies[str(name)] = RigidBodyPose(str(name), np.array(values[:3]), np.array(values[3:]))
-    except (ValueError, TypeError, KeyError, AttributeError) as exc:
-        raise MocapStreamError(f"not a cfkit mocap frame line: {exc}") from None
+    except _NOT_THIS_PROTOCOL as exc:
+        raise MocapStreamError(f"not a cfkit mocap frame line: {str(exc)[:120]}") from None
     return seq, MocapFrame(bodies, time_ns, receive_time_ns)
 
 
@@ -143,15 +174,9 @@ class SimMocap(MocapClient):
             if line is None:
                 raise LinkTimeout(_WHAT, self.uri, timeout_s, "connected, but no hello from the server")
             try:
-                hello = json.loads(line)
-                if hello.get("cfkit_mocap") != PROTOCOL_VERSION:
-                    raise ValueError(f"protocol {hello.get('cfkit_mocap')!r}")
-                self.rate_hz = float(hello["rate_hz"])
-                info = hello.get("info", {})
-                self.info = dict(info) if isinstance(info, dict) else {}
-            except (ValueError, TypeError, KeyError, AttributeError) as exc:
-                reason = f"not a cfkit mocap stream version {PROTOCOL_VERSION} ({exc})"
-                raise LinkLost(_WHAT, self.uri, reason) from None
+                self.rate_hz, self.info = decode_hello(line)
+            except MocapStreamError as exc:
+                raise LinkLost(_WHAT, self.uri, str(exc)) from None
         except BaseException:
             self.close()
             raise

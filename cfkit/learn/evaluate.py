@@ -104,7 +104,7 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
     run_dir = Path(run_dir)
     name = split_name(split)
     _check_decoder(decode)
-    config = upgrade_run_config(read_config(run_dir))
+    config = upgrade_run_config(read_config(run_dir, require=("image_size", "strategy")))
     dataset = dataset if isinstance(dataset, DatasetDir) else open_dataset(dataset)
     height, width = dataset.image_size
     if list(config["image_size"]) != [height, width]:

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from cfkit.errors import InputError
-from cfkit.files import replace_atomic, write_bytes_atomic, write_text_atomic
+from cfkit.files import parse_json, read_json, read_text, replace_atomic, write_bytes_atomic, write_text_atomic
 from cfkit.learn.model import VARIANTS, LedPretextFCN
 
 CONFIG_FILE = "config.json"
@@ -43,6 +43,11 @@ PREDICTIONS_FILE = "predictions.npz"
 TEST_SPLIT = "Q"  # the split whose eval files carry no suffix
 STRATEGIES_VERSION = 2  # 2: `bas` is LED-P's batches with lambda = 0; 1: `bas` was `T_l` alone (now `bas-tl`)
 _RENAMED_IN_2 = {"bas": "bas-tl"}
+# The entries of `config.json` that readers index, and the JSON type each must have where it is present.
+_CONFIG_TYPES = {"variant": str, "strategy": str, "image_size": list, "train": dict, "strategies_version": int,
+                 "precision": str, "dataset": str}
+# What `torch.load(weights_only=True)` and `load_state_dict` raise on a file that is not the tensors cfkit saved.
+_NOT_TORCH_FILE = (RuntimeError, EOFError, OSError, ValueError, KeyError, TypeError, pickle.UnpicklingError)
 
 
 def eval_file(split: str = TEST_SPLIT) -> str:
@@ -78,21 +83,32 @@ def is_trained(run_dir: Path) -> bool:
     return (Path(run_dir) / WEIGHTS_FILE).is_file() or (Path(run_dir) / DUMMY_FILE).is_file()
 
 
-def read_config(run_dir: Path) -> dict:
+def read_config(run_dir: Path, require: tuple[str, ...] = ()) -> dict:
     """A run's `config.json` as written (`upgrade_run_config` gives today's strategy names).
 
+    Args:
+        run_dir: the run directory.
+        require: entries the caller reads, which must be there (`image_size`, `strategy`, ...).
+
     Raises:
-        InputError: there is no `config.json`, or it is not a JSON object.
+        InputError: there is no `config.json`, it is not a JSON object, a required entry is missing, or an entry
+            readers use is of another type (`_CONFIG_TYPES`; `image_size` must be two positive integers).
     """
     path = Path(run_dir) / CONFIG_FILE
     if not path.is_file():
         raise InputError(Path(run_dir), f"not a run directory: it has no {CONFIG_FILE}")
-    try:
-        config = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(path, f"unreadable run config (JSONDecodeError: {exc})") from exc
+    config = read_json(path, "run config")
     if not isinstance(config, dict):
         raise InputError(path, "unreadable run config (not a JSON object)")
+    for key in require:
+        if key not in config:
+            raise InputError(path, f"unreadable run config (no {key!r} entry)")
+    for key, kind in _CONFIG_TYPES.items():
+        if key in config and not isinstance(config[key], kind):
+            raise InputError(path, f"unreadable run config ({key!r} is not {kind.__name__}: {config[key]!r:.40})")
+    size = config.get("image_size", [1, 1])
+    if len(size) != 2 or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size):
+        raise InputError(path, f"unreadable run config (image_size is not [height, width] in px: {size!r:.40})")
     return config
 
 
@@ -115,7 +131,15 @@ def save_checkpoint(run_dir: Path, state: dict) -> None:
 def load_checkpoint(run_dir: Path, device: torch.device) -> dict | None:
     """The state `save_checkpoint` wrote, its tensors on `device` (None: no checkpoint)."""
     path = Path(run_dir) / CHECKPOINT_FILE
-    return torch.load(path, map_location=device, weights_only=True) if path.is_file() else None
+    if not path.is_file():
+        return None
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except _NOT_TORCH_FILE as exc:
+        raise InputError(path, f"corrupt checkpoint ({exc.__class__.__name__}); cannot resume from it") from exc
+    if not isinstance(state, dict):
+        raise InputError(path, "corrupt checkpoint (not a training state); cannot resume from it")
+    return state
 
 
 def write_labeled(run_dir: Path, rows: np.ndarray) -> None:
@@ -129,9 +153,17 @@ def write_dummy(run_dir: Path, u: float, v: float) -> None:
 
 
 def read_dummy(run_dir: Path) -> tuple[float, float]:
-    """DUMMY's constant guess `(u, v)`, px."""
-    mean = json.loads((Path(run_dir) / DUMMY_FILE).read_text())
-    return mean["u"], mean["v"]
+    """DUMMY's constant guess `(u, v)`, px.
+
+    Raises:
+        InputError: the file is missing or is not two numbers `u` and `v`.
+    """
+    path = Path(run_dir) / DUMMY_FILE
+    mean = read_json(path, "DUMMY guess")
+    try:
+        return float(mean["u"]), float(mean["v"])
+    except (TypeError, KeyError, ValueError) as exc:
+        raise InputError(path, "corrupt DUMMY guess (not {\"u\": number, \"v\": number})") from exc
 
 
 @dataclass(frozen=True)
@@ -164,21 +196,17 @@ def load_trained(run_dir: str | Path) -> TrainedModel:
     weights_path = run_dir / WEIGHTS_FILE
     if not run_dir.is_dir():
         raise InputError(run_dir, "not a run directory (it does not exist)")
-    config = read_config(run_dir)
+    config = read_config(run_dir, require=("variant", "image_size"))
     if not weights_path.is_file():
         raise InputError(run_dir, f"run directory has no {WEIGHTS_FILE} (training did not finish?)")
-    try:
-        variant = config["variant"]
-        image_size = tuple(int(s) for s in config["image_size"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(config_path, f"unreadable run config ({exc.__class__.__name__}: {exc})") from exc
+    variant, image_size = config["variant"], config["image_size"]
     if variant not in VARIANTS:
         raise InputError(config_path, f"unknown model variant {variant!r}")
     model = LedPretextFCN(variant)
     try:
         state = torch.load(weights_path, map_location="cpu", weights_only=True)
         model.load_state_dict(state)
-    except (RuntimeError, EOFError, OSError, ValueError, KeyError, pickle.UnpicklingError) as exc:
+    except _NOT_TORCH_FILE as exc:
         raise InputError(weights_path, f"corrupt or incompatible weights ({exc.__class__.__name__})") from exc
     model.eval()
     return TrainedModel(model, variant, (image_size[0], image_size[1]), config, run_dir)
@@ -194,13 +222,13 @@ def read_metrics(run_dir: Path) -> list[dict]:
     if not path.is_file():
         return []
     rows = []
-    for number, line in enumerate(path.read_text().splitlines(), 1):
+    for number, line in enumerate(read_text(path, "metrics").splitlines(), 1):
         if not line.strip():
             continue
         try:
-            row = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise InputError(path, f"line {number} is not JSON ({exc.msg})") from exc
+            row = parse_json(line)
+        except ValueError as exc:
+            raise InputError(path, f"line {number} is not JSON ({exc})") from exc
         if isinstance(row, dict):
             rows.append(row)
     return rows
@@ -217,9 +245,9 @@ def truncate_metrics(run_dir: Path, epochs_done: int) -> None:
     path = Path(run_dir) / METRICS_FILE
     if not path.is_file():
         return
-    lines = [line for line in path.read_text().splitlines() if line.strip()]
-    kept = [line for line in lines if json.loads(line)["epoch"] <= epochs_done]
-    write_text_atomic(path, "".join(line + "\n" for line in kept))
+    kept = [row for row in read_metrics(Path(run_dir)) if isinstance(row.get("epoch"), int)
+            and row["epoch"] <= epochs_done]
+    write_text_atomic(path, "".join(json.dumps(row) + "\n" for row in kept))
 
 
 def write_evaluation(run_dir: Path, split: str, figures: dict, predictions: dict[str, np.ndarray]) -> None:
@@ -237,12 +265,7 @@ def read_eval(run_dir: Path, split: str = TEST_SPLIT) -> dict | None:
         InputError: the file is not JSON.
     """
     path = Path(run_dir) / eval_file(split)
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(path, f"not JSON ({exc.msg})") from exc
+    return read_json(path, "eval figures") if path.is_file() else None
 
 
 def read_predictions(run_dir: Path, split: str = TEST_SPLIT) -> dict[str, np.ndarray] | None:

@@ -17,6 +17,7 @@ from cfkit.errors import ConfigError, InputError, OutputExists
 from cfkit.learn.config import STRATEGY_MEANING, TrainConfig
 from cfkit.learn.model import check_input_size
 from cfkit.learn.run import (
+    CHECKPOINT_FILE,
     CONFIG_FILE,
     STRATEGIES_VERSION,
     is_run,
@@ -84,8 +85,11 @@ def _resumed_precision(out: Path, config: TrainConfig) -> str:
     """The precision of the run `config` resumes, after checking it is that run."""
     if not is_run(out):
         raise InputError(out, "nothing to resume: not a run directory")
-    saved_run = read_config(out)
-    saved = TrainConfig.from_run_config(saved_run)
+    saved_run = read_config(out, require=("train",))
+    try:
+        saved = TrainConfig.from_run_config(saved_run)
+    except (ConfigError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(out / CONFIG_FILE, f"unreadable run config ({exc.__class__.__name__}: {exc})") from exc
     changed = [f.name for f in fields(config) if f.name not in RESUMABLE_CHANGES
                and getattr(saved, f.name) != getattr(config, f.name)]
     if changed:
@@ -125,11 +129,15 @@ def restore_training_state(out: Path, device: torch.device, model: torch.nn.Modu
     state = load_checkpoint(out, device)
     if state is None:
         return 0
-    model.load_state_dict(state["model"])
-    optimizer.load_state_dict(state["optimizer"])
-    for name, g in generators.items():
-        g.set_state(state["generators"][name])
-    start_epoch = state["epoch"] + 1
+    try:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        for name, g in generators.items():
+            g.set_state(state["generators"][name])
+        start_epoch = int(state["epoch"]) + 1
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise InputError(out / CHECKPOINT_FILE, f"corrupt checkpoint ({exc.__class__.__name__}: {exc!s:.80}); "
+                                                "cannot resume from it") from exc
     truncate_metrics(out, start_epoch)
     log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, epochs)
     return start_epoch

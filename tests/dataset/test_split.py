@@ -152,6 +152,12 @@ def test_bad_inputs_one_line_errors(capsys, recordings, tmp_path):
     recipe = tmp_path / "bad.yaml"
     recipe.write_text("name: x\nlabled: 10\n")
     cases.append(([recordings, "--recipe", recipe, "--out", tmp_path / "o3"], "did you mean labeled"))
+    latin1 = tmp_path / "latin1.yaml"
+    latin1.write_bytes("name: caf\u00e9\n".encode("latin-1"))  # UnicodeDecodeError before
+    cases.append(([recordings, "--recipe", latin1, "--out", tmp_path / "o3"], "not UTF-8 text (byte 9)"))
+    typed = tmp_path / "typed.yaml"
+    typed.write_text("name: x\nvisible_range_m: [0.1, 1.0e+999]\n")  # inf: accepted before
+    cases.append(([recordings, "--recipe", typed, "--out", tmp_path / "o3"], "visible_range_m must be two"))
     cases.append(([recordings, "--labeled", 100000, "--out", tmp_path / "o4"], "lower --labeled"))
     existing = tmp_path / "existing"
     existing.mkdir()

@@ -90,6 +90,17 @@ def test_calibration_files_round_trip_and_bad_files_fail_clearly(tmp_path):
         CameraCalibration.load(tmp_path / "broken.json")
     with pytest.raises(InputError, match="cannot read"):
         CameraCalibration.load(tmp_path / "missing.yaml")
+    (tmp_path / "latin1.yaml").write_bytes(b"# cam\xe9ra\nwidth: 320\n")  # UnicodeDecodeError before
+    with pytest.raises(InputError, match="not UTF-8 text"):
+        CameraCalibration.load(tmp_path / "latin1.yaml")
+    good = (tmp_path / "cal.yaml").read_text()
+    # NaN was accepted, inf raised OverflowError, 320.5 was read as 320, a short K a ValueError on reshape.
+    for last, message in [("fx: .nan", "must be finite"), ("width: 1.0e+999", "must be numbers"),
+                          ("width: 320.5", "width is not a whole number"), ("dist: [a, b]", "distortion must be "
+                          "numbers"), ("K: [1, 2]", "K must be 3x3")]:
+        (tmp_path / "bad.yaml").write_text(f"{good}{last}\n")  # the last of a repeated key wins
+        with pytest.raises(InputError, match=message):
+            CameraCalibration.load(tmp_path / "bad.yaml")
     with pytest.raises(ConfigError):
         CameraCalibration(0, 320, 184, 184, 160, 160)
 

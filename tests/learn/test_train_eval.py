@@ -334,3 +334,41 @@ def test_a_failing_compiler_falls_back_to_eager_training(tiny_dataset, tmp_path,
     train(config(tiny_dataset, tmp_path / "fallback", strategy="bas-tl", epochs=2, compile=False), resume=True)
     with pytest.raises(ConfigError, match=r"--resume with other options .*\(epochs 2 there, 3 here\)"):
         train(config(tiny_dataset, tmp_path / "fallback", strategy="bas-tl", epochs=3), resume=True)
+
+
+def test_a_corrupt_run_or_dataset_file_is_one_line_and_exit_2(capsys, tiny_dataset, tmp_path, trained):
+    listed = tmp_path / "listed"  # a manifest that is a JSON list, not an object
+    shutil.copytree(tiny_dataset, listed)
+    (listed / "manifest.json").write_text("[]")
+    run_copy = tmp_path / "run"
+    shutil.copytree(trained["bas_tl"], run_copy)
+    (run_copy / CHECKPOINT_FILE).write_bytes(bytes(range(256)) * 4)  # not a pickle: UnpicklingError before
+    malformed = tmp_path / "malformed"
+    shutil.copytree(trained["bas_tl"], malformed)
+    config_json = json.loads((malformed / CONFIG_FILE).read_text())
+    (malformed / CONFIG_FILE).write_text(json.dumps({**config_json, "image_size": 96}))
+    resume = ["--strategy", "bas-tl", "--epochs", "60", "--resume"]
+    for args, message in [
+        (["info", listed], "manifest.json: corrupt manifest: a JSON object expected, not a list"),
+        (["split", "--summary", listed], "corrupt manifest"),
+        (["train", listed, "--strategy", "dummy", "--out", tmp_path / "r"], "corrupt manifest"),
+        (["eval", trained["dummy"], listed], "corrupt manifest"),
+        (["eval", malformed, tiny_dataset], "unreadable run config ('image_size' is not list: 96)"),
+        (["train", tiny_dataset, *resume, "--out", run_copy], "checkpoint.pt: corrupt checkpoint (UnpicklingError)"),
+    ]:
+        code, _, err = run(capsys, *args)
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (args, err)
+    assert not (tmp_path / "r").exists()
+
+
+def test_resume_continues_a_run_directory_that_was_moved(tiny_dataset, tmp_path):
+    def stop_in_epoch_two(batch, per_epoch, figures):
+        if figures["epoch"] == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(Interrupted):
+        train(config(tiny_dataset, tmp_path / "here", strategy="bas-tl"), on_batch=stop_in_epoch_two)
+    moved = (tmp_path / "here").rename(tmp_path / "there")
+    train(config(tiny_dataset, moved, strategy="bas-tl"), resume=True)  # config.json still says `out: .../here`
+    assert [json.loads(x)["epoch"] for x in (moved / METRICS_FILE).read_text().splitlines()] == [1, 2]
+    assert (moved / WEIGHTS_FILE).is_file() and not (tmp_path / "here").exists()
