@@ -143,9 +143,15 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
 
 
 def lock_path(output: Path) -> Path:
-    """The lock file of an output (a run directory, a dataset directory): `<output>.lock` beside it."""
-    output = Path(output)
-    return output.with_name(output.name + ".lock")
+    """The lock file of an output (a run directory, a dataset directory): `<output>.lock` beside it.
+
+    Raises:
+        OutputError: `output` is a file system's root, beside which nothing goes.
+    """
+    absolute = Path(os.path.abspath(output))  # `.` and `..` by their names, links not followed
+    if not absolute.name:
+        raise OutputError(output, "cannot write into a file system's root")
+    return absolute.with_name(absolute.name + ".lock")
 
 
 @contextlib.contextmanager

@@ -36,6 +36,7 @@ from cfkit.dataset.format import (
 from cfkit.dataset.labels import EXCLUDED_BAD_IMAGE, label_frames, read_sequence, sequence_metadata
 from cfkit.dataset.recipe import SplitConfig
 from cfkit.errors import ConfigError, InputError, OutputError, OutputExists
+from cfkit.files import exclusive_lock
 from cfkit.io.recording_reader import open_recording
 
 log = logging.getLogger(__name__)
@@ -92,9 +93,19 @@ def build_dataset(
         ConfigError: impossible counts (more labelled frames than the training sequences hold, too few
             sequences for a test set).
         OutputExists: `out` exists and `force` is not set.
+        OutputError: another process is writing `out`, or it cannot be written.
     """
     started = time.perf_counter()
     out = Path(out)
+    if out.exists() and not force:  # before the lock, which writes beside `out` (and again under it, below)
+        raise OutputExists(out)
+    with exclusive_lock(out):  # a second `split --out` of this dataset fails at once, before touching its files
+        return _build_locked(inputs, config, out, force, on_progress, started)
+
+
+def _build_locked(inputs: list[str | Path], config: SplitConfig, out: Path, force: bool,
+                  on_progress: Callable[[int, int], None] | None, started: float) -> SplitResult:
+    """`build_dataset` under the dataset's lock."""
     if out.exists() and not force:
         raise OutputExists(out)
     files = find_recordings(inputs)

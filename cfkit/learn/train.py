@@ -21,6 +21,7 @@ import torch
 
 from cfkit.dataset.format import open_dataset
 from cfkit.errors import Interrupted
+from cfkit.files import exclusive_lock
 from cfkit.learn.augment import BatchAugmenter
 from cfkit.learn.config import TRAINING_MODES, TrainConfig, TrainingMode, first_drop_epoch, learning_rate
 from cfkit.learn.losses import losses, target_maps
@@ -106,9 +107,17 @@ def train(
 
     Raises:
         OutputExists: the run directory exists and `resume` is not set.
-        InputError / ConfigError: bad dataset or options.
+        OutputError: another process is training into it.
+        InputError / ConfigError: bad dataset or options, a corrupt checkpoint or run config on `resume`.
         Interrupted: Ctrl-C; the last finished epoch is saved and `resume` continues from it.
     """
+    with exclusive_lock(Path(config.out)):  # a second `train --out` of this run fails at once
+        return _train(config, resume, on_batch, on_epoch)
+
+
+def _train(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict], None] | None,
+           on_epoch: Callable[[EpochReport], None] | None) -> Path:
+    """`train` under the run directory's lock."""
     setup = begin_run(config, resume)
     out, dataset = setup.out, setup.dataset
     torch.manual_seed(config.seed)

@@ -11,6 +11,7 @@ from cfkit.dataset.labels import Poses, interpolate, read_sequence
 from cfkit.dataset.recipe import SplitConfig, load_recipe
 from cfkit.dataset.torch_dataset import FrameDataset
 from cfkit.errors import ConfigError, InputError, OutputExists
+from cfkit.files import exclusive_lock
 from cfkit.geometry import quat_from_euler, quat_to_euler
 from tests.dataset.conftest import rewrite
 
@@ -171,6 +172,14 @@ def test_bad_inputs_one_line_errors(capsys, recordings, tmp_path):
         assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (args, err)
     assert (existing / "keep.txt").read_text() == "mine"
     assert not list(tmp_path.glob("*.partial"))
+
+
+def test_a_second_split_into_the_same_directory_fails_at_once(capsys, recordings, dataset, tmp_path):
+    out = tmp_path / "data"
+    with exclusive_lock(out):  # as a first `cfkit split --out data` holds it, in this or another process
+        code, _, err = run(capsys, "split", recordings, "--out", out, "--force")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and f"{out}: another process (pid " in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written, not even a .partial directory
 
 
 def test_different_image_sizes_are_refused(recordings, tmp_path):

@@ -8,6 +8,7 @@ import torch
 
 from cfkit.cli import main
 from cfkit.errors import ConfigError, InputError, Interrupted, OutputExists
+from cfkit.files import exclusive_lock
 from cfkit.learn import runtime
 from cfkit.learn.config import TrainConfig
 from cfkit.learn.evaluate import evaluate, metrics_of
@@ -372,3 +373,17 @@ def test_resume_continues_a_run_directory_that_was_moved(tiny_dataset, tmp_path)
     train(config(tiny_dataset, moved, strategy="bas-tl"), resume=True)  # config.json still says `out: .../here`
     assert [json.loads(x)["epoch"] for x in (moved / METRICS_FILE).read_text().splitlines()] == [1, 2]
     assert (moved / WEIGHTS_FILE).is_file() and not (tmp_path / "here").exists()
+
+
+def test_a_second_training_into_the_same_run_directory_fails_at_once(capsys, tiny_dataset, tmp_path):
+    out = tmp_path / "run"
+    with exclusive_lock(out):  # as a first `cfkit train --out run` holds it, in this or another process
+        code, _, err = run(capsys, "train", tiny_dataset, "--strategy", "dummy", "--out", out)
+        assert not out.exists()
+        code_resume, _, err_resume = run(capsys, "train", tiny_dataset, "--strategy", "dummy", "--out", out,
+                                         "--resume")
+    assert code == code_resume == 2
+    for message in (err, err_resume):
+        assert len(message.strip().splitlines()) == 1 and f"{out}: another process (pid " in message, message
+    assert run(capsys, "train", tiny_dataset, "--strategy", "dummy", "--out", out)[0] == 0  # free again
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # the lock file went with its lock
