@@ -3,6 +3,18 @@
 Every failure a user can cause or fix (bad input, a missing file, a link that does not answer) is a
 `CfkitError` subclass whose one-line message names what is wrong. The CLI prints that line and exits
 with the class's `exit_code`; anything else is a bug and keeps its traceback.
+
+The exit code says who acts next, one rule for every class (`tests/test_errors.py` holds each to it):
+
+- 2: fix your input or setup, then run the same command again. A bad option, recipe, calibration or file
+  (`ConfigError`, `InputError`), an output in the way or not writable (`OutputExists`, `OutputError`), a device
+  that does not answer or refuses the connection, or no camera frame within the deadline (`LinkTimeout`), a
+  drone that will not fly: locked, crashed, battery low, off the floor (`DroneRefused`); a missing tool
+  (`cfkit.viz.RerunMissing`, `cfkit.deploy.ccore.BuildError`) or a blob the C core refuses (`CoreError`).
+- 1: the run began and failed: a link lost while it ran (`LinkLost`), a flight that landed before its end
+  (`FlightAborted`), a result that does not check out (`cfkit.deploy.onnx_export.OnnxMismatch`), a viewer server
+  that stopped (`cfkit.viz.server.ViewerServerError`). Its outputs say how far it got.
+- 130: Ctrl-C (`Interrupted`).
 """
 
 from __future__ import annotations
@@ -11,7 +23,7 @@ from pathlib import Path
 
 
 class CfkitError(Exception):
-    """Base class of the errors cfkit reports to users as one line."""
+    """Base class of the errors cfkit reports to users as one line; each subclass sets its `exit_code` (above)."""
 
     exit_code = 1
 
@@ -74,7 +86,9 @@ class Interrupted(CfkitError):
 
 
 class LinkTimeout(CfkitError):
-    """A device (drone, camera, motion capture) did not answer in time."""
+    """A device (drone, camera, motion capture) did not answer in time, or refused the connection."""
+
+    exit_code = 2
 
     def __init__(self, what: str, uri: str, timeout_s: float, hint: str = ""):
         self.what = what
@@ -87,6 +101,8 @@ class LinkTimeout(CfkitError):
 class LinkLost(CfkitError):
     """A link that was working stopped (radio out of range, server gone, cable pulled)."""
 
+    exit_code = 1
+
     def __init__(self, what: str, uri: str, reason: str = ""):
         self.what = what
         self.uri = uri
@@ -96,6 +112,8 @@ class LinkLost(CfkitError):
 
 class DroneRefused(CfkitError):
     """A drone answered but refused a command (arming while locked, taking off while crashed, ...)."""
+
+    exit_code = 2
 
     def __init__(self, what: str, uri: str, command: str, reason: str):
         self.what = what
@@ -107,6 +125,8 @@ class DroneRefused(CfkitError):
 
 class FlightAborted(CfkitError):
     """A flight landed before its end (link lost, low battery, lost tracking, geofence, camera gone)."""
+
+    exit_code = 1
 
     def __init__(self, reason: str, detail: str = "", outcome: str = ""):
         self.reason = reason

@@ -1,10 +1,15 @@
 """cfkit's errors: each class's exit code, pickling (to cross from a worker process to its parent), and usage errors."""
 
+import importlib
 import pickle
+import re
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import pytest
 
+import cfkit
+import cfkit.errors
 from cfkit.cli import main
 from cfkit.errors import (
     CfkitError,
@@ -18,6 +23,37 @@ from cfkit.errors import (
     OutputError,
     OutputExists,
 )
+
+# The exit-code rule of `cfkit.errors`: 2 = fix your input or setup and run again; 1 = the run began and failed.
+EXIT_CODES = {
+    "ConfigError": 2, "InputError": 2, "OutputExists": 2, "OutputError": 2, "LinkTimeout": 2, "DroneRefused": 2,
+    "RerunMissing": 2, "BuildError": 2, "CoreError": 2,
+    "LinkLost": 1, "FlightAborted": 1, "OnnxMismatch": 1, "ViewerServerError": 1,
+    "Interrupted": 130,
+}
+
+
+def _error_classes() -> dict[str, type[CfkitError]]:
+    """Every CfkitError subclass cfkit defines, by name (each module that defines one is imported)."""
+    root = Path(cfkit.__file__).parent
+    bases = {name for name, obj in vars(cfkit.errors).items() if isinstance(obj, type) and issubclass(obj, CfkitError)}
+    for path in root.rglob("*.py"):
+        if bases & set(re.findall(r"^class \w+\((\w+)\):", path.read_text(), re.MULTILINE)):
+            importlib.import_module(".".join(("cfkit", *path.relative_to(root).with_suffix("").parts)))
+    found, stack = {}, [CfkitError]
+    while stack:
+        for sub in stack.pop().__subclasses__():
+            if sub.__module__.startswith("cfkit."):
+                found[sub.__name__] = sub
+            stack.append(sub)
+    return found
+
+
+def test_every_error_class_exits_with_the_code_of_its_kind():
+    classes = _error_classes()
+    assert set(classes) == set(EXIT_CODES), "classify each new error class by the rule in cfkit/errors.py"
+    assert {name: cls.exit_code for name, cls in classes.items()} == EXIT_CODES
+
 
 ERRORS = [
     ConfigError("--epochs must be positive"),

@@ -56,7 +56,9 @@ class CoreError(CfkitError):
 
 
 class BuildError(CfkitError):
-    """The C compiler is missing or failed."""
+    """The C compiler is missing or failed, or the C sources are not there (setup: exit code 2)."""
+
+    exit_code = 2
 
 
 def firmware_dir() -> Path:

@@ -21,7 +21,9 @@ TOLERANCE = 1e-4  # float32 graphs from two runtimes: differences are rounding, 
 
 
 class OnnxMismatch(CfkitError):
-    """onnxruntime and PyTorch disagree on the exported graph."""
+    """onnxruntime and PyTorch disagree on the exported graph (the export failed: exit code 1)."""
+
+    exit_code = 1
 
     def __init__(self, path: Path, max_abs_diff: float):
         self.path = path

@@ -28,7 +28,9 @@ STARTUP_TIMEOUT_S = 30.0
 
 
 class ViewerServerError(CfkitError):
-    """The Rerun viewer server could not be started or stopped working."""
+    """The Rerun viewer server could not be started or stopped working (the run failed: exit code 1)."""
+
+    exit_code = 1
 
 
 def rerun_binary() -> Path:

@@ -42,7 +42,7 @@ def test_a_link_that_does_not_answer_is_named_and_nothing_is_written(tmp_path, c
         code = main(command(sim, out, "--connect-timeout", "1"))
         _, stderr = capsys.readouterr()
         assert all(down(sim, role) for role in ROLES)
-    assert code == 1
+    assert code == 2  # a drone that is off or refuses the connection is the user's to fix (cfkit/errors.py)
     line = stderr.strip().splitlines()[-1]
     assert line.startswith("cfkit: error: observer Crazyflie at udp://127.0.0.1:") and "connection refused" in line
     assert not out.exists()
