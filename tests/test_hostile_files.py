@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -219,3 +220,18 @@ def test_a_mocap_line_is_decoded_or_refused(line):
         assert isinstance(rate_hz, float) and isinstance(info, dict)
     except MocapStreamError as exc:
         assert "\n" not in str(exc) and len(str(exc)) < 300
+
+
+@pytest.mark.parametrize(("name", "text", "message"), [
+    ("eval.json", "[]", "corrupt eval figures (not a JSON object)"),
+    ("eval.json", "\xff", "not UTF-8"),
+    ("dummy.json", '{"u": 1' + "0" * 400 + ', "v": 0}', "corrupt DUMMY guess"),  # OverflowError before
+    ("dummy.json", '{"u": 1}', "corrupt DUMMY guess"),  # KeyError before
+])
+def test_a_run_file_of_another_shape_is_one_line(tmp_path, name, text, message):
+    from cfkit.learn.run import read_dummy, read_eval
+
+    (tmp_path / name).write_bytes(text.encode("latin-1"))
+    with pytest.raises(CfkitError, match=re.escape(message)) as caught:
+        (read_eval if name == "eval.json" else read_dummy)(tmp_path)
+    assert "\n" not in str(caught.value)

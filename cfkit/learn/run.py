@@ -162,7 +162,7 @@ def read_dummy(run_dir: Path) -> tuple[float, float]:
     mean = read_json(path, "DUMMY guess")
     try:
         return float(mean["u"]), float(mean["v"])
-    except (TypeError, KeyError, ValueError) as exc:
+    except (TypeError, KeyError, ValueError, OverflowError) as exc:
         raise InputError(path, "corrupt DUMMY guess (not {\"u\": number, \"v\": number})") from exc
 
 
@@ -262,10 +262,15 @@ def read_eval(run_dir: Path, split: str = TEST_SPLIT) -> dict | None:
     """A split's eval figures (None: the run was not evaluated on it).
 
     Raises:
-        InputError: the file is not JSON.
+        InputError: the file is not a JSON object.
     """
     path = Path(run_dir) / eval_file(split)
-    return read_json(path, "eval figures") if path.is_file() else None
+    if not path.is_file():
+        return None
+    figures = read_json(path, "eval figures")
+    if not isinstance(figures, dict):
+        raise InputError(path, "corrupt eval figures (not a JSON object)")
+    return figures
 
 
 def read_predictions(run_dir: Path, split: str = TEST_SPLIT) -> dict[str, np.ndarray] | None:
