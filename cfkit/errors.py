@@ -138,6 +138,8 @@ class FlightAborted(CfkitError):
 class ServiceFailed(CfkitError):
     """A simulated server stopped on an error it did not expect (a bug; its traceback is logged)."""
 
+    exit_code = 1  # the run began and failed
+
     def __init__(self, what: str, reason: str):
         self.what = what
         self.reason = reason

@@ -28,7 +28,7 @@ from cfkit.errors import (
 EXIT_CODES = {
     "ConfigError": 2, "InputError": 2, "OutputExists": 2, "OutputError": 2, "LinkTimeout": 2, "DroneRefused": 2,
     "RerunMissing": 2, "BuildError": 2, "CoreError": 2,
-    "LinkLost": 1, "FlightAborted": 1, "OnnxMismatch": 1, "ViewerServerError": 1,
+    "LinkLost": 1, "FlightAborted": 1, "OnnxMismatch": 1, "ViewerServerError": 1, "ServiceFailed": 1,
     "Interrupted": 130,
 }
 

@@ -54,8 +54,15 @@ def library_constant(reference: str) -> Any:
 
 def port_option(reference: str, name: str, *flags: str, help: str) -> Any:
     """`option` for a TCP/UDP port: Typer refuses a value outside 0-65535 as a usage error (exit code 2) before the
-    command runs, for every port option alike."""
-    return option(reference, name, *flags, help=help, min=0, max=65535)
+    command runs, for every port option alike. A callback rather than an `IntRange`, whose range would widen
+    every help page's metavar column."""
+    return option(reference, name, *flags, help=help, callback=_check_port)
+
+
+def _check_port(value: int | None) -> int | None:
+    if value is not None and not 0 <= value <= 65535:
+        raise typer.BadParameter(f"{value} is not a port (0-65535)")
+    return value
 
 
 def pair_text(pair: tuple[float, float]) -> str:

@@ -147,9 +147,10 @@ def test_a_default_is_read_in_the_module_that_writes_it(tmp_path, monkeypatch):
 
 
 def test_building_the_commands_imports_no_library_module_nor_torch_or_numpy():
+    # cfkit.text (plurals, figures; the standard library only) is the one library module the printers import.
     code = ("import sys, typer, cfkit.cli\n"
             "typer.main.get_command(cfkit.cli.app)\n"
             "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'numpy', 'cv2')\n"
-            "       or m.startswith('cfkit.') and not m.startswith(('cfkit.cli', 'cfkit.errors'))]\n"
+            "       or m.startswith('cfkit.') and not m.startswith(('cfkit.cli', 'cfkit.errors', 'cfkit.text'))]\n"
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
