@@ -10,8 +10,9 @@
    control cycle;
 5. `land(flight)`: the one landing path for every reason (the end of the flight, Ctrl-C, a link lost, a low
    battery, lost tracking, a geofence breach, the camera gone, an error, or a reason of the mission);
-6. `_finish()`: the last figures, the threads stopped, the links closed (after landing: cflib's close sends a
-   stop setpoint), the `cfkit.flight` metadata record (with `mission.summary`) and the file finished.
+6. `_finish()`: the last figures, the threads stopped, the `cfkit.flight` metadata record (with
+   `mission.summary`) and the file finished, then the links closed (after landing: cflib's close sends a stop
+   setpoint; and closing a dead link can take seconds, which the file never waits for).
 
 A phase ends the flight early by raising `AbortFlight(Abort(reason, detail))`; `check()` raises it for every
 safety reason. `mission.fly` returns the `Abort` it completed with.
@@ -364,17 +365,24 @@ class Flight:
         self.opened = []
 
     def _finish(self) -> None:
-        """The last figures, threads and links closed, the `cfkit.flight` record, the file finished."""
+        """The last figures, the threads stopped, the `cfkit.flight` record and the file finished, the links closed."""
         self.phase = "done"
         self.publish_status(self.clock.monotonic(), force=True)  # the last figures, while the links are still up
         if self.streams is not None:
             self.streams.stop()
-        self._close_ports()
-        abort = self.abort or Abort(FAILED, "unknown")
         self.dropped = self.dropped_frames()
         self.scripted_s = self.plan_time if self.plan_started is not None else 0.0
         self.frames = self.streams.frames if self.streams is not None else 0
         self.clean = False
+        try:
+            self._finish_file()
+        finally:
+            # The file before the links: closing a link waits on its driver (seconds, when the drone is gone).
+            self._close_ports()
+
+    def _finish_file(self) -> None:
+        """The `cfkit.flight` record and the file closed (if one was opened)."""
+        abort = self.abort or Abort(FAILED, "unknown")
         if self.writer is None:
             return
         try:

@@ -2,8 +2,15 @@
 
 `CflibLink` implements `cfkit.io.ports.CrazyflieLink` with cflib's own `Crazyflie` class. What cflib does not
 give, it adds: a connect that cannot hang the caller (cflib's `SyncCrazyflie.open_link` waits forever when the
-drone never answers), timeouts on parameter writes and on the estimator reset, link loss turned into
-`LinkLost` on the next call, and a TOC cache in the user's cache directory so that reconnects are fast.
+drone never answers), sends that cannot hang it either (see below), timeouts on parameter writes and on the
+estimator reset, link loss turned into `LinkLost` on the next call, and a TOC cache in the user's cache directory
+so that reconnects are fast.
+
+A link that goes away must never hang the caller. cflib sends while holding its send lock and runs its link-error
+handler on whichever thread met the error; that handler stops the link statistics and waits for the ping thread,
+which waits for the send lock: a deadlock for good when the send came from our thread. So cflib's handler runs on a
+thread of its own, and every call that sends goes through the link's `DeadlineWorker`, which gives it
+`send_timeout_s` to return and declares the link lost when it does not.
 
 cflib is imported when a link opens, not with this module.
 
@@ -74,6 +81,61 @@ def _first_line(message: str) -> str:
     return next((line.strip() for line in str(message).splitlines() if line.strip()), "")
 
 
+class DeadlineWorker:
+    """Runs calls one at a time on a daemon thread of its own and waits at most `timeout_s` for each.
+
+    A call that does not return in time is left to its thread (Python cannot stop one), and every later call is
+    refused at once: whatever holds it up holds up the calls behind it too. The thread is a daemon, and so are
+    the threads cflib starts from it (its resend timers), so none of them holds up the process's exit.
+
+    Args:
+        name: the thread's name.
+        timeout_s: how long a call may take, s.
+    """
+
+    def __init__(self, name: str, timeout_s: float):
+        self.name = name
+        self.timeout_s = timeout_s
+        self.stuck = False
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def call(self, fn: Callable, *args: object) -> object:
+        """`fn(*args)` on the worker's thread; its result, or the exception it raised.
+
+        Raises:
+            TimeoutError: it did not return within `timeout_s`, or an earlier call did not.
+        """
+        if threading.current_thread() is self._thread:
+            return fn(*args)  # from a callback of an earlier call: queueing it would wait for itself
+        if self.stuck:
+            raise TimeoutError(f"{self.name}: an earlier call did not return within {self.timeout_s:g} s")
+        done = threading.Event()
+        outcome: list = []
+        self._jobs.put((fn, args, done, outcome))
+        if not done.wait(self.timeout_s):
+            self.stuck = True
+            raise TimeoutError(f"{self.name}: no return within {self.timeout_s:g} s")
+        result, error = outcome
+        if error is not None:
+            raise error
+        return result
+
+    def close(self) -> None:
+        """Let the thread end once the calls queued before are done (a stuck one keeps it, as a daemon)."""
+        self._jobs.put(None)
+
+    def _run(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            fn, args, done, outcome = job
+            try:
+                outcome[:] = [fn(*args), None]
+            except BaseException as exc:  # handed to the caller, whatever it is
+                outcome[:] = [None, exc]
+            done.set()
+
+
 class CflibLink:
     """One Crazyflie through stock cflib.
 
@@ -82,6 +144,8 @@ class CflibLink:
         cache_dir: cflib's TOC cache (default `default_cache_dir()`); created on open.
         state_period_ms: period of the background log block (state estimate, battery, supervisor), ms.
         stale_after_s: `state()` raises `LinkTimeout` when the latest log packet is older than this, s.
+        send_timeout_s: a send into cflib that does not return within this declares the link lost, s (a
+            Crazyradio's driver may wait 2 s for room in its queue before it reports an error).
     """
 
     def __init__(
@@ -90,6 +154,7 @@ class CflibLink:
         cache_dir: str | Path | None = None,
         state_period_ms: int = 50,
         stale_after_s: float = 0.5,
+        send_timeout_s: float = 2.5,
     ):
         if "://" not in uri:
             raise ConfigError(f"not a Crazyflie URI: {uri!r} (e.g. radio://0/80/2M/E7E7E7E7E7 or udp://127.0.0.1:19850)")
@@ -99,7 +164,10 @@ class CflibLink:
         self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         self.state_period_ms = state_period_ms
         self.stale_after_s = stale_after_s
+        self.send_timeout_s = send_timeout_s
         self._cf = None
+        self._sender: DeadlineWorker | None = None
+        self._error_handler: threading.Thread | None = None
         self._lost: str | None = None
         self._closing = False
         self._state: DroneState | None = None
@@ -146,7 +214,11 @@ class CflibLink:
         cf.disconnected.add_callback(self._on_disconnected)
         cf.link_statistics.latency_updated.add_callback(self._on_latency)
         cf.link_statistics.link_quality_updated.add_callback(self._on_quality)
+        # An attribute of the instance: `open_link` hands `self._link_error_cb` to the driver.
+        cf._link_error_cb = self._link_error_handler(cf._link_error_cb)
         self._cf = cf
+        self._sender = DeadlineWorker(f"cfkit-cflib-send-{self.uri}", self.send_timeout_s)
+        self._error_handler = None
         self._lost = None
         self._closing = False
         self._state = None
@@ -172,6 +244,9 @@ class CflibLink:
         except (KeyError, AttributeError) as e:
             self._teardown()
             raise ConfigError(f"{self.uri} does not log what cfkit needs: {e}") from e
+        except LinkLost:
+            self._teardown()
+            raise
         with self._state_cond:
             self._state_cond.wait_for(lambda: self._state is not None or self._lost is not None,
                                       max(0.0, deadline - time.monotonic()))
@@ -210,7 +285,7 @@ class CflibLink:
         except AttributeError as exc:
             raise ConfigError(f"log block {name} is larger than a log packet holds: {exc}") from None
         conf.data_received_cb.add_callback(lambda timestamp, data, logconf: on_data(int(timestamp), dict(data)))
-        conf.start()
+        self._send(conf.start)
 
     def _start_state_log(self) -> None:
         from cflib.crazyflie.log import LogConfig
@@ -220,7 +295,7 @@ class CflibLink:
             conf.add_variable(name, ctype)
         self._cf.log.add_config(conf)
         conf.data_received_cb.add_callback(self._on_state)
-        conf.start()
+        self._send(conf.start)
 
     def close(self) -> None:
         """Close the link (idempotent). cflib's close sends a zero setpoint, which stops the motors: land first."""
@@ -234,23 +309,22 @@ class CflibLink:
         if cf is None:
             return
         self._closing = True
+        sender, self._sender = self._sender, None
+        if sender is not None:
+            sender.close()
         # Resend timers of unanswered requests would fire into a closed link; cancel them first.
         for timer in list(getattr(cf, "_answer_patterns", {}).values()):
             timer.cancel()
-        from cflib.crtp.crtpstack import CRTPPacket
-
-        # close_link joins cflib's incoming thread, which sits up to 1 s in the driver's receive queue once the
-        # drone falls silent. Null packets (ignored by every handler) in that queue let it see the stop at once.
-        wake = getattr(cf.link, "in_queue", None)
-        closer = threading.Thread(target=cf.close_link, name="cfkit-cflib-close", daemon=True)
-        closer.start()
         deadline = time.monotonic() + 5.0
-        while closer.is_alive() and time.monotonic() < deadline:
-            if wake is not None:
-                wake.put(CRTPPacket(0xFF))
-            closer.join(0.02)
-        if closer.is_alive():
-            logger.warning("cflib did not close the link to %s within 5 s", self.uri)
+        if sender is not None and sender.stuck:
+            # cflib's close sends (a stop setpoint) under the send lock that the stuck send holds: it would wait
+            # for good. Its threads are daemons (see `DeadlineWorker`), so they cannot hold up the exit either.
+            logger.warning("cflib's send to %s is stuck: leaving the link without closing it", self.uri)
+        else:
+            self._close_link(cf, deadline)
+        handler = self._error_handler
+        if handler is not None:
+            handler.join(max(0.0, deadline - time.monotonic()))
         from cflib.crazyflie.param import _ExtendedTypeFetcher
 
         # A connect cut short while fetching extended parameter types leaves cflib's fetcher thread waiting on
@@ -259,6 +333,22 @@ class CflibLink:
             if isinstance(thread, _ExtendedTypeFetcher) and thread._cf is cf:
                 thread._close()
                 thread.join(1.0)
+
+    def _close_link(self, cf, deadline: float) -> None:
+        """cflib's `close_link`, on a thread of its own, waited for until `deadline` (monotonic s)."""
+        from cflib.crtp.crtpstack import CRTPPacket
+
+        # close_link joins cflib's incoming thread, which sits up to 1 s in the driver's receive queue once the
+        # drone falls silent. Null packets (ignored by every handler) in that queue let it see the stop at once.
+        wake = getattr(cf.link, "in_queue", None)
+        closer = threading.Thread(target=cf.close_link, name="cfkit-cflib-close", daemon=True)
+        closer.start()
+        while closer.is_alive() and time.monotonic() < deadline:
+            if wake is not None:
+                wake.put(CRTPPacket(0xFF))
+            closer.join(0.02)
+        if closer.is_alive():
+            logger.warning("cflib did not close the link to %s within 5 s", self.uri)
 
     def __enter__(self) -> Self:
         self.open()
@@ -300,6 +390,26 @@ class CflibLink:
             self._state_mono = time.monotonic()
             self._state_cond.notify_all()
 
+    def _link_error_handler(self, cflib_handler: Callable[[str], None]) -> Callable[[str], None]:
+        """What the driver calls on a link error (from any thread): the loss noted at once, and cflib's own
+        handler (close the driver, stop the link statistics, tell the callbacks) run once, on a thread of its own,
+        never on the sending thread that holds cflib's send lock."""
+        once = threading.Lock()
+
+        def on_link_error(message: str) -> None:
+            if self._lost is None:
+                self._lost = _first_line(message) or "link error"
+            if not once.acquire(blocking=False):
+                return  # cflib's handler runs once per connection: a second error (the receive thread's) adds nothing
+            handler = threading.Thread(target=cflib_handler, args=(message,), name="cfkit-cflib-link-error",
+                                       daemon=True)
+            self._error_handler = handler
+            handler.start()
+            with self._state_cond:
+                self._state_cond.notify_all()
+
+        return on_link_error
+
     def _on_lost(self, uri: str, message: str) -> None:
         self._lost = _first_line(message) or "connection lost"
         with self._state_cond:
@@ -328,12 +438,21 @@ class CflibLink:
         return self._cf
 
     def _send(self, fn, *args) -> None:
+        """`fn(*args)`, a call into cflib that sends, on the link's `DeadlineWorker`.
+
+        Raises:
+            LinkLost: the link was dead, died while sending, or the send did not return within `send_timeout_s`.
+        """
         self._live()
         try:
-            fn(*args)
+            self._sender.call(fn, *args)
+        except TimeoutError:
+            self._lost = self._lost or f"cflib did not return from a send within {self.send_timeout_s:g} s"
+            raise LinkLost(WHAT, self.uri, self._lost) from None
         except AttributeError as e:
             # cflib's send_packet reads `self.link` twice; a link error in between leaves it None.
             raise LinkLost(WHAT, self.uri, self._lost or "link closed while sending") from e
+        self._live()  # the send met a link error (the driver reports it from inside the send)
 
     @staticmethod
     def _finite(*values: float) -> None:
@@ -412,7 +531,7 @@ class CflibLink:
         cf.log.add_config(conf)
         history: list[tuple[float, float, float]] = []
         try:
-            conf.start()
+            self._send(conf.start)
             while True:
                 remaining = deadline - time.monotonic()
                 try:
@@ -431,7 +550,7 @@ class CflibLink:
                     raise LinkTimeout(f"{WHAT} (estimator reset)", self.uri, timeout_s, "did not converge")
         finally:
             if self._lost is None and self._cf is not None:
-                conf.delete()
+                self._send(conf.delete)
 
     # ------------------------------------------------------------------ supervisor and high-level commander
 
