@@ -392,6 +392,7 @@ class Flight:
                 "landed_target": str(self.landed["target"]).lower(),
                 "landed_observer": str(self.landed["observer"]).lower(),
                 "led_errors": str(self.streams.led_errors if self.streams is not None else 0),
+                "wrong_size_frames": str(self.streams.wrong_size_frames if self.streams is not None else 0),
                 "links_lost": ",".join(sorted(self.lost)),
                 **self.mission.summary(self),
             })

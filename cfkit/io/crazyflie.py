@@ -210,6 +210,7 @@ class CflibLink:
         cf.connected.add_callback(on_connected)
         cf.fully_connected.add_callback(lambda uri: progress.set())
         cf.connection_failed.add_callback(on_failed)
+        cf.connection_lost.add_callback(lambda uri, message: progress.set())  # lost after its first answer
         cf.connection_lost.add_callback(self._on_lost)
         cf.disconnected.add_callback(self._on_disconnected)
         cf.link_statistics.latency_updated.add_callback(self._on_latency)
@@ -217,7 +218,7 @@ class CflibLink:
         # An attribute of the instance: `open_link` hands `self._link_error_cb` to the driver.
         cf._link_error_cb = self._link_error_handler(cf._link_error_cb)
         self._cf = cf
-        self._sender = DeadlineWorker(f"cfkit-cflib-send-{self.uri}", self.send_timeout_s)
+        self._sender = DeadlineWorker("cfkit-cflib-send", self.send_timeout_s)
         self._error_handler = None
         self._lost = None
         self._closing = False
@@ -239,6 +240,10 @@ class CflibLink:
             if message is not None and "refused" in message.lower():
                 hint = "connection refused: nothing listens there"
             raise LinkTimeout(WHAT, self.uri, timeout_s, hint)
+        if self._lost is not None:
+            lost = self._lost
+            self._teardown()
+            raise LinkLost(WHAT, self.uri, lost)
         try:
             self._start_state_log()
         except (KeyError, AttributeError) as e:

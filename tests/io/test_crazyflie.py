@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from cfkit.errors import ConfigError, DroneRefused, LinkLost, LinkTimeout
-from cfkit.io.crazyflie import CflibLink, default_cache_dir, open_crazyflie
+from cfkit.io.crazyflie import CflibLink, DeadlineWorker, default_cache_dir, open_crazyflie
 from cfkit.io.ports import CrazyflieLink
 from cfkit.leds import ALL_ON
 from cfkit.sim.crazyflie import SimCrazyflieConfig
-from tests.sim.helpers import cflib_threads, running_sim, wait_until
+from tests.sim.helpers import cflib_threads, run_with_deadline, running_sim, wait_until
 
 
 def test_is_a_crazyflie_link_and_touches_nothing_until_opened(tmp_path):
@@ -293,3 +293,74 @@ def test_a_parameter_write_without_echo_times_out(tmp_path):
             assert time.monotonic() - started < 1.0
         finally:
             link.close()
+
+
+def test_the_deadline_worker_returns_raises_and_refuses_after_a_call_that_never_returns():
+    worker = DeadlineWorker("cfkit-test-worker", timeout_s=0.2)
+    assert worker.call(lambda a, b: a + b, 2, 3) == 5
+    with pytest.raises(KeyError):
+        worker.call({}.__getitem__, "missing")
+    assert worker.call(lambda: worker.call(lambda: 7)) == 7  # from its own thread: run there, not queued behind
+    release = threading.Event()
+    try:
+        with pytest.raises(TimeoutError, match=r"no return within 0\.2 s"):
+            worker.call(release.wait)
+        assert worker.stuck
+        with pytest.raises(TimeoutError, match="an earlier call did not return"):
+            worker.call(lambda: 1)  # refused at once: it would wait behind the stuck one
+        assert worker._thread.daemon  # a stuck call never holds up the exit
+    finally:
+        release.set()
+        worker.close()
+
+
+def _refused_sends(driver):
+    """What the UDP driver does once the drone is gone: the send reports the link error from inside itself (under
+    cflib's send lock), and the driver's close takes a while (it joins its receive thread, up to 1 s)."""
+    close = driver.close
+
+    def send_packet(pk) -> None:
+        if driver._error_cb is not None:
+            driver._error_cb("UdpDriver: Could not send packet to Crazyflie\nException: [Errno 111] Connection refused")
+
+    def slow_close() -> None:
+        close()
+        time.sleep(0.3)  # long enough for cflib's ping thread (every 0.1 s) to queue for the send lock
+
+    driver.send_packet = send_packet
+    driver.close = slow_close
+
+
+def test_a_link_error_met_while_sending_is_a_lost_link_not_a_deadlock(tmp_path):
+    with running_sim(udp=False, roles=("target",)) as sim:
+        before = cflib_threads()
+        link = CflibLink(sim.service.simlink_uris["target"], cache_dir=tmp_path)
+        link.open(5.0)
+        try:
+            _refused_sends(link._cf.link)
+            # Unfixed, cflib's handler ran here, on the sending thread: it waited for the ping thread, which waited
+            # for the send lock this thread held, for good.
+            with pytest.raises(LinkLost, match="Could not send packet"):
+                run_with_deadline(lambda: link.land(1.0), 5.0)
+            with pytest.raises(LinkLost):
+                link.send_position_setpoint([0, 0, 0.5], 0.0)
+            assert not link.stats().connected
+        finally:
+            run_with_deadline(link.close, 5.0)
+        assert wait_until(lambda: cflib_threads() == before, 3.0), cflib_threads()
+
+
+def test_a_send_that_never_returns_loses_the_link_within_the_send_deadline(tmp_path):
+    with running_sim(udp=False, roles=("target",)) as sim:
+        link = CflibLink(sim.service.simlink_uris["target"], cache_dir=tmp_path, send_timeout_s=0.3)
+        link.open(5.0)
+        release = threading.Event()
+        try:
+            link._cf.link.send_packet = lambda pk: release.wait()  # a driver stuck in its send, holding the lock
+            with pytest.raises(LinkLost, match=r"cflib did not return from a send within 0\.3 s"):
+                run_with_deadline(lambda: link.land(1.0), 5.0)
+            with pytest.raises(LinkLost, match="did not return"):
+                run_with_deadline(lambda: link.stop(), 1.0)  # refused at once, not another 0.3 s
+            run_with_deadline(link.close, 2.0)  # without cflib's close, which would wait for the same lock
+        finally:
+            release.set()

@@ -14,7 +14,7 @@ from cfkit.sim.crtp_server import CrazyflieService
 from cfkit.sim.runtime import SimRuntime
 from cfkit.sim.world import SimWorld
 
-# Threads cflib starts for a connection (named in cflib 0.1.34), and the one that opens links for CflibLink.
+# Threads cflib starts for a connection (named in cflib 0.1.34), and those CflibLink starts for one.
 CFLIB_THREADS = {
     "IncomingPacketHandlerThread",
     "UdpReceiveThread",
@@ -23,6 +23,8 @@ CFLIB_THREADS = {
     "ping_thread",
     "cfkit-cflib-open",
     "cfkit-cflib-close",
+    "cfkit-cflib-send",
+    "cfkit-cflib-link-error",
 }
 _names = itertools.count()
 # The cfkit process of the Ctrl-C tests starts with SIGINT ignored, as a background job of a shell script does
