@@ -1,7 +1,9 @@
 """The three worker threads of a flight: camera frames, motion capture, LED commands.
 
 - camera: every frame is written as it arrives (`log_time` = host receive time, `publish_time` = capture time)
-  and added to the coverage, projected from the latest motion-capture poses;
+  and added to the coverage, projected from the latest motion-capture poses; a frame of another size than the
+  calibration's is skipped and counted (`wrong_size_frames`), and `WRONG_SIZE_LIMIT` of them in a row end the
+  flight (the camera changed its resolution: nothing it sends can be labelled any more);
 - motion capture: every tracked body's pose is written (an untracked body leaves a gap, never an invented
   pose), handed to the safety monitor and fed to its drone's estimator as an external pose, at the mocap rate;
 - LED commands: each is written at the time it is sent, then the `led.bitmask` write waits for the drone's
@@ -34,6 +36,7 @@ from cfkit.leds import shared_state
 log = logging.getLogger(__name__)
 
 RATE_WINDOW_S = 2.0
+WRONG_SIZE_LIMIT = 10  # consecutive frames of another size than the calibration's that end the flight
 
 
 class Notifier:
@@ -99,6 +102,8 @@ class Streams:
         self.coverage = Coverage(calibration.width, calibration.height)
         self.frames = 0
         self.visible = 0
+        self.wrong_size_frames = 0  # skipped: not of the calibration's size
+        self._wrong_in_a_row = 0
         self.frame_times: deque[float] = deque(maxlen=512)
         self.pose_times: dict[str, deque[float]] = {role: deque(maxlen=1024) for role in links}
         self.poses: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}  # role -> position, quaternion, monotonic
@@ -168,6 +173,10 @@ class Streams:
                 return
             if frame.receive_time_ns < self.since_ns:
                 continue  # queued before the recording began
+            if not self._of_calibrated_size(frame):
+                if self._wrong_in_a_row >= WRONG_SIZE_LIMIT:
+                    return
+                continue
             self.recorder.frame(frame.image, frame.frame_id, frame.capture_time_ns, frame.receive_time_ns)
             self.frames += 1
             self.frame_times.append(self.clock.monotonic())
@@ -175,6 +184,23 @@ class Streams:
             self.notify("frame", frame.image, frame.capture_time_ns, frame.frame_id, truth=truth)
             if self.on_frame is not None:
                 self.on_frame(frame)
+
+    def _of_calibrated_size(self, frame: CameraFrame) -> bool:
+        """Whether the frame has the calibration's size; another is counted, and `WRONG_SIZE_LIMIT` in a row
+        are reported as the camera lost."""
+        height, width = frame.image.shape[:2]
+        if (width, height) == (self.calibration.width, self.calibration.height):
+            self._wrong_in_a_row = 0
+            return True
+        self.wrong_size_frames += 1
+        self._wrong_in_a_row += 1
+        calibrated = f"{self.calibration.width}x{self.calibration.height}"
+        if self.wrong_size_frames == 1:
+            log.warning("skipping camera frames of %dx%d: the calibration is for %s", width, height, calibrated)
+        if self._wrong_in_a_row >= WRONG_SIZE_LIMIT:
+            self.on_problem(Abort(CAMERA_LOST, f"the camera sends {width}x{height} frames, not the calibration's "
+                                               f"{calibrated} ({self._wrong_in_a_row} in a row)"))
+        return False
 
     def _cover(self, frame: CameraFrame) -> tuple[float, float] | None:
         """Add the frame to the coverage from the latest poses; the target's image point if in view."""

@@ -64,6 +64,7 @@ class FakeStreams:
         self.frames = 0
         self.visible = 0
         self.led_errors = 0
+        self.wrong_size_frames = 0
 
     @property
     def poses(self) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:

@@ -265,7 +265,12 @@ class FakeMocap:
 
 class FakeCamera:
     """`cfkit.io.ports.Camera` that returns black frames of one size, numbered from 0, at `fps` (a read waits one
-    frame period)."""
+    frame period).
+
+    Attributes:
+        sizes: frame id -> `(width, height)` of the frames that have another size.
+        gone_after: after this many frames, reads raise `LinkLost` (None: never).
+    """
 
     def __init__(self, clock: FakeClock, width: int = 324, height: int = 324, uri: str = "tcp://fake",
                  fps: float = 15.0):
@@ -274,14 +279,19 @@ class FakeCamera:
         self.width, self.height = width, height
         self.uri = uri
         self.frame_id = 0
+        self.sizes: dict[int, tuple[int, int]] = {}
+        self.gone_after: int | None = None
 
     def open(self, timeout_s: float = 5.0) -> None:
         pass
 
     def read(self, timeout_s: float = 1.0) -> CameraFrame:
+        if self.gone_after is not None and self.frame_id >= self.gone_after:
+            raise LinkLost("camera", self.uri, "the server closed the connection")
         self.clock.advance(1.0 / self.fps)
         stamp = self.clock.time_ns()
-        frame = CameraFrame(np.zeros((self.height, self.width), np.uint8), self.frame_id, stamp, stamp)
+        width, height = self.sizes.get(self.frame_id, (self.width, self.height))
+        frame = CameraFrame(np.zeros((height, width), np.uint8), self.frame_id, stamp, stamp)
         self.frame_id += 1
         return frame
 
@@ -320,6 +330,7 @@ class FakeRecorder:
     writer: FakeWriter = field(default_factory=FakeWriter)
     commands: list[tuple[str, str, int]] = field(default_factory=list)  # (role, mode, time_ns)
     setpoints: list[tuple[str, object, int]] = field(default_factory=list)
+    frame_ids: list[int] = field(default_factory=list)  # of the frames recorded
 
     def command(self, drone: str, mode: str, time_ns: int, position=None, yaw: float = 0.0,
                 duration_s: float = 0.0) -> None:
@@ -327,3 +338,6 @@ class FakeRecorder:
 
     def setpoint(self, drone: str, setpoint: object, time_ns: int, mode: str = "POSITION") -> None:
         self.setpoints.append((drone, setpoint, time_ns))
+
+    def frame(self, image: np.ndarray, frame_id: int, capture_time_ns: int, receive_time_ns: int) -> None:
+        self.frame_ids.append(frame_id)
