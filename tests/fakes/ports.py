@@ -89,6 +89,7 @@ class FakeLink:
         silent: `state()` raises `LinkTimeout` (no log packets).
         open_error: raised by `open`.
         frozen: it takes commands but does not move.
+        on_close: called by `close` (to look at the world as the link closes).
     """
 
     def __init__(self, clock: FakeClock, position: Sequence[float] = (0.0, 0.0, 0.0), uri: str = "fake://cf",
@@ -105,6 +106,7 @@ class FakeLink:
         self.silent = False
         self.open_error: Exception | None = None
         self.frozen = False
+        self.on_close: Callable[[], None] | None = None
         here = np.asarray(position, float)
         self._move = _Move(here, here, clock.now, 0.0)
         self.logs: dict[str, Callable[[int, dict], None]] = {}
@@ -140,6 +142,8 @@ class FakeLink:
 
     def close(self) -> None:
         self.calls.append(("close", ()))
+        if self.on_close is not None:
+            self.on_close()
 
     def set_param(self, name: str, value: float | int, timeout_s: float = 2.0) -> None:
         self._call("set_param", name, value)

@@ -28,7 +28,9 @@ from cfkit.flight.safety import (
     Abort,
     AbortFlight,
 )
-from tests.fakes.flight import fake_flight
+from cfkit.io.recording_reader import open_recording
+from tests.fakes.flight import StubMission, fake_config, fake_flight, fake_ports, run_on_fakes
+from tests.fakes.ports import FakeClock
 
 ROLES = ("target", "observer")
 
@@ -96,6 +98,17 @@ def test_a_drone_whose_link_is_lost_is_left_alone_and_the_other_lands():
     land(flight)
     assert target.commands() == [] and observer.commands() == ["send_notify_setpoint_stop", "land"]
     assert flight.landed == {"target": False, "observer": True}
+
+
+def test_the_file_is_finished_before_the_links_close(tmp_path):
+    # Closing a dead link waits on its driver for seconds: the file must not wait with it, nor be cut off if it hangs.
+    clock = FakeClock()
+    ports = fake_ports(clock)
+    out = tmp_path / "flight.mcap"
+    finished = []
+    ports.target.on_close = lambda: finished.append(open_recording(out).clean)
+    run_on_fakes(fake_config(ports, out=out), StubMission(), ports, clock)
+    assert finished == [True]
 
 
 def test_nothing_lands_when_nothing_flew():

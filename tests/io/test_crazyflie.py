@@ -130,6 +130,26 @@ def test_open_fails_fast_where_the_port_is_closed(tmp_path):
     assert time.monotonic() - started < 4.0
 
 
+def test_a_drone_gone_after_its_first_answer_fails_the_open_at_once(tmp_path):
+    # It answers (cflib counts the link as up), then its port closes before the table of contents came.
+    drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    drone.bind(("127.0.0.1", 0))
+    drone.settimeout(5.0)
+
+    def answer_once() -> None:
+        with drone:
+            try:
+                data, peer = drone.recvfrom(64)
+                drone.sendto(data, peer)
+            except OSError:
+                pass
+
+    threading.Thread(target=answer_once, daemon=True).start()
+    with pytest.raises(LinkLost, match="lost the link to Crazyflie"):  # unfixed: LinkTimeout after the 5 s
+        run_with_deadline(lambda: CflibLink(f"udp://127.0.0.1:{drone.getsockname()[1]}", cache_dir=tmp_path).open(5.0),
+                          4.0)
+
+
 class DropFirstReplyProxy:
     """A UDP relay between cflib and a simulated Crazyflie that loses the drone's first reply.
 

@@ -25,12 +25,13 @@ from tests.record.helpers import quick_flight
 from tests.sim.helpers import CFKIT, run_with_deadline
 
 KILLS = 10
-AHEAD = 2  # servers booting while one flies (a boot takes 2-5 s on a loaded machine, a run about 4 s)
+AHEAD = 1  # servers booting while one flies (a boot takes 2-4 s on a loaded machine, a run about 4 s)
 BOUND_S = 10.0  # kill -> record() returned with the file finished; measured at most 2.3 s on 2 loaded cores
 PHASES = ("preparing", "takeoff", "approach", "scripted", "landing")
-KILL_PHASES = ("takeoff", "approach", "scripted", "scripted")  # a kill comes at the first status of this phase (or
-# a later one: a flight that fails its approach on a loaded machine lands) ...
-KILL_WINDOW_S = (0.0, 1.0)  # ... and this much later (the drones send and land while the link goes away)
+# A kill comes this long after the first status of one of these phases (or of a later one: a flight that fails its
+# approach on a loaded machine lands), while the drones' links carry parameters, poses, commands and the landing.
+KILL_PHASES = ("preparing", "takeoff", "approach")
+KILL_WINDOW_S = (0.0, 1.0)
 
 
 def start_server() -> subprocess.Popen:
