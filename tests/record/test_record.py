@@ -9,13 +9,17 @@ nothing mocked. What the drones did is checked in the simulated world itself.
 
 from __future__ import annotations
 
+import dataclasses
 import socket
+import threading
 
 import numpy as np
 import pytest
 
 from cfkit.errors import ConfigError, DroneRefused, Interrupted, LinkTimeout
 from cfkit.flight.control import FlightControl
+from cfkit.flight.preflight import make_ports
+from cfkit.flight.streams import WRONG_SIZE_LIMIT
 from cfkit.io import recording as rec
 from cfkit.io.proto.cfkit.setpoint_pb2 import Setpoint
 from cfkit.io.recording_reader import open_recording
@@ -145,6 +149,39 @@ def test_lost_tracking_lands_both(tmp_path):
         assert result.landed == {"target": True, "observer": True}
         assert all(landed(sim, role) for role in ROLES)
     assert open_recording(out).clean
+
+
+class SwitchingCamera:
+    """The real camera port, whose frames are 4096x4096 once `switched` is set (a camera reconfigured in flight)."""
+
+    def __init__(self, camera):
+        self.camera = camera
+        self.switched = threading.Event()
+        self.huge = np.zeros((4096, 4096), np.uint8)
+
+    def __getattr__(self, name):
+        return getattr(self.camera, name)
+
+    def read(self, timeout_s: float = 1.0):
+        frame = self.camera.read(timeout_s)
+        return dataclasses.replace(frame, image=self.huge) if self.switched.is_set() else frame
+
+
+def test_a_camera_that_changes_its_frame_size_in_flight_lands_both(tmp_path):
+    out = tmp_path / "flight.mcap"
+    with simulator() as sim:
+        config = quick_flight(sim, out, duration_s=6.0)
+        ports = make_ports(config)
+        camera = SwitchingCamera(ports.camera)
+        result = record(config, dataclasses.replace(ports, camera=camera),
+                        on_status=when_phase("approach", camera.switched.set))
+        assert result.reason == "camera lost" and "4096x4096 frames, not the calibration's 320x320" in result.detail
+        assert result.landed == {"target": True, "observer": True}
+        assert all(landed(sim, role) for role in ROLES)
+    recording = open_recording(out)
+    assert recording.clean
+    assert recording.metadata()["cfkit.flight"]["wrong_size_frames"] == str(WRONG_SIZE_LIMIT)
+    assert {m.decode().height for m in recording.messages(rec.TOPIC_IMAGE)} == {320}  # none of the huge ones
 
 
 def test_a_second_interrupt_stops_the_motors_at_once_and_the_file_is_valid(tmp_path):
