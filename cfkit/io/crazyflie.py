@@ -81,6 +81,11 @@ def _first_line(message: str) -> str:
     return next((line.strip() for line in str(message).splitlines() if line.strip()), "")
 
 
+def _one_line(message: str) -> str:
+    """A driver's error message without the traceback some drivers append (cflib logs it as a warning)."""
+    return " ".join(str(message).split("Traceback (most recent call last)")[0].split())
+
+
 class DeadlineWorker:
     """Runs calls one at a time on a daemon thread of its own and waits at most `timeout_s` for each.
 
@@ -321,15 +326,16 @@ class CflibLink:
         for timer in list(getattr(cf, "_answer_patterns", {}).values()):
             timer.cancel()
         deadline = time.monotonic() + 5.0
+        handler = self._error_handler
+        if handler is not None:
+            # cflib's own handler of a link error first: closing the link under it would race it for the driver.
+            handler.join(2.0)
         if sender is not None and sender.stuck:
             # cflib's close sends (a stop setpoint) under the send lock that the stuck send holds: it would wait
             # for good. Its threads are daemons (see `DeadlineWorker`), so they cannot hold up the exit either.
             logger.warning("cflib's send to %s is stuck: leaving the link without closing it", self.uri)
         else:
             self._close_link(cf, deadline)
-        handler = self._error_handler
-        if handler is not None:
-            handler.join(max(0.0, deadline - time.monotonic()))
         from cflib.crazyflie.param import _ExtendedTypeFetcher
 
         # A connect cut short while fetching extended parameter types leaves cflib's fetcher thread waiting on
@@ -406,8 +412,8 @@ class CflibLink:
                 self._lost = _first_line(message) or "link error"
             if not once.acquire(blocking=False):
                 return  # cflib's handler runs once per connection: a second error (the receive thread's) adds nothing
-            handler = threading.Thread(target=cflib_handler, args=(message,), name="cfkit-cflib-link-error",
-                                       daemon=True)
+            handler = threading.Thread(target=cflib_handler, args=(_one_line(message),),
+                                       name="cfkit-cflib-link-error", daemon=True)
             self._error_handler = handler
             handler.start()
             with self._state_cond:
@@ -416,7 +422,7 @@ class CflibLink:
         return on_link_error
 
     def _on_lost(self, uri: str, message: str) -> None:
-        self._lost = _first_line(message) or "connection lost"
+        self._lost = self._lost or _first_line(message) or "connection lost"
         with self._state_cond:
             self._state_cond.notify_all()
 
