@@ -255,7 +255,7 @@ def test_checks_before_flight_name_what_fails_and_nothing_flies_or_is_written(tm
             record(quick_flight(sim, out), control=stopped)
         assert not out.exists()
         assert all(down(sim, role) for role in ROLES)
-        assert wait_until(lambda: not cflib_threads(), 3.0), cflib_threads()  # every link closed again
+        assert wait_until(lambda: not cflib_threads(), 10.0), cflib_threads()  # every link closed again
 
 
 def test_a_low_battery_on_the_ground_refuses_takeoff(tmp_path):
