@@ -27,3 +27,11 @@ def test_nothing_outside_the_repository_is_cited(page):
 def test_the_method_page_is_linked_from_the_readme_and_the_pages_that_rely_on_it():
     for page in ("README.md", "docs/architecture.md", "docs/record.md", "docs/fly-track.md"):
         assert "method.md" in (ROOT / page).read_text(), page
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_test_a_page_names_exists(page):
+    # The reliability table names the test that keeps each row true: a renamed or deleted test must not leave it.
+    for path, name in re.findall(r"(tests/[\w/]+\.py)::(\w+)", page.read_text()):
+        assert (ROOT / path).is_file() and re.search(rf"def {name}\b", (ROOT / path).read_text()), \
+            f"{page.name} names {path}::{name}, which does not exist"
