@@ -43,10 +43,24 @@ class SequenceRecorder:
                                    time_ns)
         self.writer.write(rec.TOPIC_TF, tf, time_ns, time_ns)
 
-    def frame(self, image: np.ndarray, frame_id: int, capture_ns: int, receive_ns: int) -> None:
-        """One camera frame; `frame_id` becomes the message's MCAP sequence number."""
+    def frame(self, image: np.ndarray, frame_id: int, capture_ns: int, receive_ns: int,
+              truth: tuple[float, float] | None = None) -> None:
+        """One camera frame, and the target's image point `truth` (None: not in view, or not known) drawn over it
+        for Foxglove, with the same times and sequence; `frame_id` becomes the messages' MCAP sequence number."""
         self.writer.write(rec.TOPIC_IMAGE, rec.image_message(image, capture_ns), receive_ns, capture_ns, frame_id)
+        self.writer.write(rec.TOPIC_TRUTH_ANNOTATIONS, rec.point_annotations(truth, rec.TRUE_POINT_RGB, capture_ns),
+                          receive_ns, capture_ns, frame_id)
         self.frames += 1
+
+    def prediction(self, frame_id: int, u: float, v: float, confidence: float, led_probability: float, model: str,
+                   inference_s: float, time_ns: int, log_ns: int) -> None:
+        """A network's prediction (`time_ns`: its frame's capture time; `log_ns`: when it was made), and its point
+        and confidence drawn over that frame for Foxglove."""
+        self.writer.write(rec.TOPIC_PREDICTION, rec.prediction_message(frame_id, u, v, confidence, led_probability,
+                                                                       model, inference_s, time_ns), log_ns, time_ns)
+        text = f"conf {confidence:.2f}  LED {led_probability:.2f}"
+        self.writer.write(rec.TOPIC_PREDICTION_ANNOTATIONS,
+                          rec.point_annotations((u, v), rec.PREDICTED_POINT_RGB, time_ns, text), log_ns, time_ns)
 
     def pose(self, body: str, position: np.ndarray, quaternion: np.ndarray, capture_ns: int, receive_ns: int) -> None:
         """A motion-capture pose, plus the same as a world -> body transform for 3D viewers."""

@@ -177,10 +177,10 @@ class Streams:
                 if self._wrong_in_a_row >= WRONG_SIZE_LIMIT:
                     return
                 continue
-            self.recorder.frame(frame.image, frame.frame_id, frame.capture_time_ns, frame.receive_time_ns)
+            truth = self._cover(frame)
+            self.recorder.frame(frame.image, frame.frame_id, frame.capture_time_ns, frame.receive_time_ns, truth)
             self.frames += 1
             self.frame_times.append(self.clock.monotonic())
-            truth = self._cover(frame)
             self.notify("frame", frame.image, frame.capture_time_ns, frame.frame_id, truth=truth)
             if self.on_frame is not None:
                 self.on_frame(frame)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import threading
 from dataclasses import dataclass, field
@@ -27,6 +28,8 @@ from pathlib import Path
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration as CameraCalibrationMsg
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.message import Message
@@ -58,6 +61,10 @@ TOPIC_TF = "/tf"
 TOPIC_MOCAP_TF = "/mocap/tf"
 TOPIC_LED = "/target/led"
 TOPIC_GROUND_TRUTH = "/sim/ground_truth"
+# What Foxglove's Image panel draws over the frames: the true point with every frame, the predicted point and its
+# confidence with every prediction (cfkit fly-track); two topics, as they are known at different times.
+TOPIC_TRUTH_ANNOTATIONS = "/observer/camera/annotations/truth"
+TOPIC_PREDICTION_ANNOTATIONS = "/observer/camera/annotations/prediction"
 # cfkit fly-track adds these three.
 TOPIC_PREDICTION = "/observer/prediction"
 TOPIC_SERVO = "/observer/servo"
@@ -95,12 +102,18 @@ SCHEMAS: dict[str, type[Message]] = {
     telemetry_topic("target"): Telemetry,
     telemetry_topic("observer"): Telemetry,
     TOPIC_GROUND_TRUTH: GroundTruthMsg,
+    TOPIC_TRUTH_ANNOTATIONS: ImageAnnotations,
     TOPIC_PREDICTION: PredictionMsg,
+    TOPIC_PREDICTION_ANNOTATIONS: ImageAnnotations,
     TOPIC_SERVO: ServoState,
     TOPIC_TRACKING_ERROR: TrackingError,
 }
 
 FLUSH_INTERVAL_NS = 1_000_000_000
+# The image overlay, as the Rerun views draw it (cfkit/viz/entities.py): a dot in a square outline, RGB 0-255.
+TRUE_POINT_RGB = (40, 230, 40)
+PREDICTED_POINT_RGB = (255, 40, 40)
+MARKER_HALF_SIZE_PX = 11.0
 
 
 @dataclass(frozen=True)
@@ -285,6 +298,43 @@ def tracking_error_message(time_ns: int, trajectory_time_s: float, target: np.nd
     message.observer_plane_y, message.observer_plane_z = (float(v) for v in observer_plane)
     message.ideal_plane_y, message.ideal_plane_z = (float(v) for v in ideal_plane)
     _timestamp(message, time_ns)
+    return message
+
+
+def _color(message: Message, rgb: tuple[int, int, int], alpha: float = 1.0) -> None:
+    message.r, message.g, message.b = (c / 255.0 for c in rgb)
+    message.a = alpha
+
+
+def point_annotations(uv: tuple[float, float] | None, rgb: tuple[int, int, int], time_ns: int,
+                      text: str = "") -> ImageAnnotations:
+    """`foxglove.ImageAnnotations` of one image point (px, OpenCV convention) stamped like its frame.
+
+    A dot in a square outline (the target itself stays visible) and `text` beside it. Without a point (None or not
+    finite) there are no shapes, so Foxglove clears the last one, and the text goes to the top-left corner.
+    """
+    message = ImageAnnotations()
+    _timestamp(message, time_ns)
+    h = MARKER_HALF_SIZE_PX
+    at = (4.0, 4.0)
+    if uv is not None and all(math.isfinite(c) for c in uv):
+        u, v = (float(c) for c in uv)
+        at = (u + h + 2.0, v - h)
+        for kind, corners, thickness in ((PointsAnnotation.POINTS, [(u, v)], 4.0),
+                                         (PointsAnnotation.LINE_LOOP,
+                                          [(u - h, v - h), (u + h, v - h), (u + h, v + h), (u - h, v + h)], 1.5)):
+            shape = message.points.add(type=kind, thickness=thickness)
+            _timestamp(shape, time_ns)
+            for x, y in corners:
+                shape.points.add(x=x, y=y)
+            _color(shape.outline_color, rgb)
+            _color(shape.fill_color, rgb)
+    if text:
+        label = message.texts.add(text=text, font_size=12.0)
+        _timestamp(label, time_ns)
+        label.position.x, label.position.y = at
+        _color(label.text_color, rgb)
+        _color(label.background_color, (0, 0, 0), 0.6)
     return message
 
 

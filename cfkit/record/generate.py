@@ -184,7 +184,7 @@ def generate_sequence(config: GenerateConfig, index: int, on_frame: Callable[[],
                 image = world.render(scene)
                 truth = world.ground_truth(scene)
                 receive_ns = now_ns + CAMERA_LATENCY_NS + int(latency_rng.integers(0, 5_000_000))
-                recorder.frame(image, frame_id, now_ns, receive_ns)
+                recorder.frame(image, frame_id, now_ns, receive_ns, (truth.u, truth.v) if truth.visible else None)
                 led = shared_state(world.led_bitmask)
                 writer.write(TOPIC_GROUND_TRUTH,
                              ground_truth_message(frame_id, truth.u, truth.v, truth.visible, truth.distance_m,

@@ -136,10 +136,9 @@ class GroundLoop:
         """Record one prediction and steer on it."""
         self.predictions += 1
         self.confident += prediction.confidence >= self.params.min_confidence
-        self.flight.recorder.writer.write(rec.TOPIC_PREDICTION, rec.prediction_message(
+        self.flight.recorder.prediction(
             frame.frame_id, prediction.u_px, prediction.v_px, prediction.confidence, prediction.led_probability,
-            self.predictor.name, (done_ns - frame.capture_time_ns) / 1e9, frame.capture_time_ns),
-            done_ns, frame.capture_time_ns)
+            self.predictor.name, (done_ns - frame.capture_time_ns) / 1e9, frame.capture_time_ns, done_ns)
         if self.show:
             self.flight.notify("predicted", frame, prediction)
         self._servo_update(Prediction(done_ns / 1e9, prediction.u_px, prediction.v_px, prediction.confidence,

@@ -132,8 +132,8 @@ class OnboardApp:
             tracking = mode == Mode.TRACK
             u = p.target_u_px + err_u if tracking else float("nan")
             v = p.target_v_px + err_v if tracking else float("nan")
-            writer.write(rec.TOPIC_PREDICTION, rec.prediction_message(
-                frames, u, v, confidence, float(a["cfkservo.led"]), "onboard", 0.0, stamp), stamp, stamp)
+            self.flight.recorder.prediction(frames, u, v, confidence, float(a["cfkservo.led"]), "onboard", 0.0,
+                                            stamp, stamp)
         self.flight.notify("scalar", "servo/err_u_px", err_u, stamp)
         self.flight.notify("scalar", "servo/err_v_px", err_v, stamp)
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from cfkit.errors import ConfigError, LinkLost, LinkTimeout
+from cfkit.flight.session import SequenceRecorder
 from cfkit.io.ports import CameraFrame, DroneState, LinkStats, MocapFrame, RigidBodyPose
 
 WALL_EPOCH_NS = 1_704_067_200 * 10**9  # the wall clock's reading at the fake clock's start
@@ -338,6 +339,7 @@ class FakeRecorder:
     setpoints: list[tuple[str, object, int]] = field(default_factory=list)
     telemetry_samples: list[tuple[str, LinkStats, DroneState | None, int]] = field(default_factory=list)
     frame_ids: list[int] = field(default_factory=list)  # of the frames recorded
+    truths: list[tuple[float, float] | None] = field(default_factory=list)  # the image point of each frame
 
     def command(self, drone: str, mode: str, time_ns: int, position=None, yaw: float = 0.0,
                 duration_s: float = 0.0) -> None:
@@ -349,5 +351,10 @@ class FakeRecorder:
     def telemetry(self, drone: str, link: LinkStats, state: DroneState | None, time_ns: int) -> None:
         self.telemetry_samples.append((drone, link, state, time_ns))
 
-    def frame(self, image: np.ndarray, frame_id: int, capture_time_ns: int, receive_time_ns: int) -> None:
+    def frame(self, image: np.ndarray, frame_id: int, capture_time_ns: int, receive_time_ns: int,
+              truth: tuple[float, float] | None = None) -> None:
         self.frame_ids.append(frame_id)
+        self.truths.append(truth)
+
+    # A prediction's real writes (its message and its image annotations) onto the fake writer.
+    prediction = SequenceRecorder.prediction

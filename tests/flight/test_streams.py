@@ -3,6 +3,9 @@ too many in a row end the flight (the thread's loop runs on the test's thread, i
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
+
 from cfkit.flight.safety import CAMERA_LOST, SafetyLimits, SafetyMonitor
 from cfkit.flight.streams import WRONG_SIZE_LIMIT, Notifier, Streams
 from cfkit.geometry.camera import CameraCalibration
@@ -47,3 +50,16 @@ def test_a_camera_that_changes_its_size_for_good_ends_the_flight():
     assert len(problems) == 1 and problems[0].reason == CAMERA_LOST
     assert problems[0].detail == (f"the camera sends 4096x4096 frames, not the calibration's 320x320 "
                                   f"({WRONG_SIZE_LIMIT} in a row)")
+
+
+def test_each_frame_is_recorded_with_the_targets_point_projected_from_the_latest_poses():
+    streams, recorder, _ = camera_streams({}, gone_after=2)
+    streams._camera_loop()  # no poses yet: the point is not known
+    assert recorder.truths == [None, None]
+    identity = np.array([0.0, 0.0, 0.0, 1.0])  # the observer looks along the world's x
+    streams.poses = {"observer": (np.zeros(3), identity, 0.0), "target": (np.array([1.0, 0.0, 0.0]), identity, 0.0)}
+    streams.camera.gone_after = 3
+    streams._camera_loop()
+    u, v = recorder.truths[-1]
+    # 1 m ahead of the body, 5 mm above the camera: on the image's centre column, a little above its centre row
+    assert u == pytest.approx(160.0) and 158.0 < v < 160.0 and streams.visible == 1

@@ -4,6 +4,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -18,9 +19,14 @@ CONTRACT = {
     "/target/setpoint": "cfkit.Setpoint",
     "/observer/setpoint": "cfkit.Setpoint",
     "/sim/ground_truth": "cfkit.GroundTruth",
+    "/observer/camera/annotations/truth": "foxglove.ImageAnnotations",
 }
 # A flight adds each drone's telemetry (and has no ground truth).
 FLIGHT_TOPICS = {"/target/telemetry": "cfkit.Telemetry", "/observer/telemetry": "cfkit.Telemetry"}
+# cfkit fly-track adds these.
+TRACK_TOPICS = {"/observer/prediction": "cfkit.Prediction", "/observer/servo": "cfkit.ServoState",
+                "/track/error": "cfkit.TrackingError",
+                "/observer/camera/annotations/prediction": "foxglove.ImageAnnotations"}
 
 
 def read_all(path):
@@ -75,6 +81,71 @@ def test_a_flights_telemetry_decodes_without_cfkit(tmp_path):
     assert abs(sample.latency - 0.012) < 1e-9  # seconds
     assert sample.has_state and sample.battery == 4.0 and sample.z < 0.05  # landed
     assert isinstance(sample.supervisor, int) and isinstance(sample.yaw, float)
+
+
+def test_foxglove_draws_the_true_point_on_every_frame(generated):
+    """The foxglove schemas package alone decodes the overlay: one message per frame, with the frame's times and
+    sequence, a dot at the simulator's (u, v) in a square while the target is in view, nothing otherwise."""
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+    from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+
+    _, _, messages = read_all(generated)
+    images = [m for t, _, m, _ in messages if t == "/observer/camera/image"]
+    truths = [d for t, _, _, d in messages if t == "/sim/ground_truth"]
+    overlays = [m for t, s, m, _ in messages if t == "/observer/camera/annotations/truth"]
+    assert [(m.log_time, m.publish_time, m.sequence) for m in overlays] == [
+        (m.log_time, m.publish_time, m.sequence) for m in images]
+    shown = 0
+    for message, truth in zip(overlays, truths, strict=True):
+        overlay = ImageAnnotations.FromString(message.data)
+        assert overlay.timestamp.ToNanoseconds() == message.publish_time
+        if not truth.visible:
+            assert not overlay.points
+            continue
+        dot, square = overlay.points
+        assert dot.type == PointsAnnotation.POINTS and square.type == PointsAnnotation.LINE_LOOP
+        assert (dot.points[0].x, dot.points[0].y) == (truth.u, truth.v)
+        corners = np.array([(p.x, p.y) for p in square.points])
+        assert corners.mean(axis=0) == pytest.approx([truth.u, truth.v]) and len(corners) == 4
+        assert dot.outline_color.g > dot.outline_color.r  # green, as Rerun draws the true point
+        shown += 1
+    assert shown > 30
+
+
+def test_a_tracking_flights_predictions_are_drawn_on_their_frames(tmp_path):
+    """The ground loop's predictions in a real file: each drawn at its frame's capture time with its confidence,
+    decoded by the foxglove schemas package alone."""
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+
+    from cfkit.flight.session import SequenceRecorder
+    from cfkit.geometry.camera import CameraCalibration
+    from cfkit.geometry.frames import camera_extrinsics
+    from cfkit.io.recording import RecordingWriter, SequenceMetadata
+    from tests.track.test_observer_drivers import ground_loop, see
+
+    flight, loop = ground_loop()
+    path = tmp_path / "track.mcap"
+    metadata = SequenceMetadata("track", "normal", "on", 0, True, CameraCalibration.aideck(), camera_extrinsics())
+    with RecordingWriter(path, metadata, fsync=False) as writer:
+        flight.recorder = SequenceRecorder(writer)
+        see(flight, loop, 180.0, 150.0, confidence=0.9)
+        see(flight, loop, 170.0, 155.0, confidence=0.25)
+    summary, _, messages = read_all(path)
+    topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert topics.items() >= {k: v for k, v in TRACK_TOPICS.items() if k != "/track/error"}.items()
+    predictions = [(m, d) for t, _, m, d in messages if t == "/observer/prediction"]
+    overlays = [m for t, _, m, _ in messages if t == "/observer/camera/annotations/prediction"]
+    assert len(overlays) == len(predictions) == 2
+    for message, (raw, prediction) in zip(overlays, predictions, strict=True):
+        overlay = ImageAnnotations.FromString(message.data)
+        assert (message.log_time, message.publish_time) == (raw.log_time, raw.publish_time)
+        assert overlay.timestamp.ToNanoseconds() == prediction.timestamp.ToNanoseconds() == raw.publish_time
+        dot = overlay.points[0]
+        assert (dot.points[0].x, dot.points[0].y) == (prediction.u, prediction.v)
+        assert dot.outline_color.r > dot.outline_color.g  # red, as Rerun draws the predicted point
+        (text,) = overlay.texts
+        assert f"{prediction.confidence:.2f}" in text.text and text.position.x > prediction.u
+    assert [ImageAnnotations.FromString(m.data).texts[0].text.split()[1] for m in overlays] == ["0.90", "0.25"]
 
 
 def test_counts_match_duration_times_rate_and_times_are_monotonic(generated):

@@ -121,6 +121,10 @@ def test_the_onboard_app_is_set_up_then_engaged_and_its_logs_are_recorded():
     assert len(writer.topic(rec.TOPIC_SERVO)) == 4
     predictions = [message for message, _ in writer.topic(rec.TOPIC_PREDICTION)]
     assert len(predictions) == 2 and predictions[0].u == pytest.approx(164.0) and np.isnan(predictions[1].u)
+    # Drawn for Foxglove: the point it steers on, and none while it is not tracking (the confidence in a corner).
+    tracking, hovering = (message for message, _ in writer.topic(rec.TOPIC_PREDICTION_ANNOTATIONS))
+    assert tracking.points[0].points[0].x == pytest.approx(164.0) and not hovering.points
+    assert hovering.texts[0].text.startswith("conf 0.10") and hovering.texts[0].position.x < 10
 
 
 def test_a_landing_app_ends_the_flight_and_the_app_is_handed_back_before_the_landing():
