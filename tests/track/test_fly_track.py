@@ -74,6 +74,12 @@ def test_the_ground_loop_keeps_the_target_in_view_on_a_slow_sweep(tracking_run, 
     servo = [m.decode() for m in recording.messages(rec.TOPIC_SERVO)]
     assert {s.source for s in servo} == {"ground"} and any(s.mode == Mode.TRACK for s in servo)
     assert sum(1 for _ in recording.messages(rec.TOPIC_PREDICTION)) == result.predictions
+    # What Foxglove draws: every frame's true point (projected from the motion capture), every prediction's point.
+    frames = [m.decode() for m in recording.messages(rec.TOPIC_IMAGE)]
+    truths = [m.decode() for m in recording.messages(rec.TOPIC_TRUTH_ANNOTATIONS)]
+    drawn = [m.decode() for m in recording.messages(rec.TOPIC_PREDICTION_ANNOTATIONS)]
+    assert [t.timestamp.ToNanoseconds() for t in truths] == [f.timestamp.ToNanoseconds() for f in frames]
+    assert sum(1 for t in truths if t.points) > 40 and len(drawn) == result.predictions
     meta = recording.metadata()
     assert meta["cfkit.track"]["mode"] == "ground" and meta["cfkit.track"]["trajectory"] == "sweep"
     assert meta["cfkit.flight"]["reason"] == "completed"
