@@ -23,7 +23,7 @@ METAVARS: dict[str | tuple[str, str], str] = {
     "source": "FILE.mcap", "destination": "COPY.mcap", "files": "FILE.mcap...", "inputs": "RECORDING...",
     # options
     "--target": "URI", "--observer": "URI", "--camera": "URI", "--mocap": "URI", "--host": "ADDRESS",
-    "--model": "RUN", "--calib": "DATASET", "--summary": "DATASET", "--recipe": "FILE.yaml",
+    "--model": "RUN", "--calib": "DATASET", "--summary": "DATASET", "--recipe": "FILE.yaml", "--config": "FILE.yaml",
     "--calibration": "FILE.yaml", "--save": "FILE.rrd", "--plot": "FILE.png", "--json": "FILE.json",
     "--blob": "FILE.bin", "--onboard-model": "FILE.bin", "--rerun": "VIEWER", "--bodies": "NAMES",
     "--geofence": "BOX", "--led-interval": "MIN,MAX", "--distance-range": "MIN,MAX", "--env": "ROOM",

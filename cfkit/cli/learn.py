@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
+from cfkit.cli.config import config_option
 from cfkit.cli.defaults import library_constant, option
 
 if TYPE_CHECKING:
@@ -24,6 +25,7 @@ def register(app: typer.Typer) -> None:
 
 
 def train(
+    config_file: Path = config_option(),  # read by its callback; the run's config.json is the effective config
     dataset: Path = typer.Argument(..., help="Dataset directory (from cfkit split)."),
     strategy: str = option(
         TRAIN, "strategy", "--strategy", help="ledp (LED-P); bas (the paper's BAS: LED-P's batches with lambda 0); "

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli.config import config_option, effective_metadata
 from cfkit.cli.defaults import option
 
 RECORD = "cfkit.record.config:RecordConfig"
@@ -19,6 +20,7 @@ def register(app: typer.Typer) -> None:
 
 
 def record_command(
+    config_file: Path = config_option(),  # read by its callback, before the other options
     target: str = typer.Option(..., "--target", help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
     observer: str = typer.Option(..., "--observer", help="Observer drone's cflib URI (the one with the AI-deck)."),
     camera: str = typer.Option(..., "--camera", help="AI-deck stream: tcp://HOST[:PORT]."),
@@ -63,7 +65,7 @@ def record_command(
         target=target, observer=observer, camera=camera, mocap=mocap, out=out, duration_s=duration,
         led_mode=led_mode, exposure=exposure, seed=seed, bodies=parse_bodies(bodies),
         geofence=parse_geofence(geofence) if geofence else None, simulated=simulated, calibration=calibration,
-        environment=environment, connect_timeout_s=connect_timeout,
+        environment=environment, connect_timeout_s=connect_timeout, options=effective_metadata(),
     )
     with live_viewer(rerun) as viewer, quiet_cflib(), live_status() as on_status:
         result = record(config, listener=viewer, on_status=on_status)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli.config import config_option, write_effective_config
 from cfkit.cli.defaults import option, pair_text, port_option
 from cfkit.errors import ConfigError, OutputError
 
@@ -19,6 +20,7 @@ app = typer.Typer(
 MAX_PREVIEW_FRAMES = 400
 GENERATE = "cfkit.record.generate:GenerateConfig"
 SERVE = "cfkit.sim.serve:ServeConfig"
+EFFECTIVE_CONFIG = "config.yaml"  # `cfkit sim generate`'s options, in its --out directory: --config reads it back
 
 
 @app.command(epilog="Example: cfkit sim envs")
@@ -62,6 +64,7 @@ def preview(
 @app.command(epilog="Example: cfkit sim generate --out recordings/sim-mini --sequences 24 --duration 20 --fps 8 "
                      "--led-interval 0.5,2 --distance-range 0.15,0.6 --workers 2  (datasets/sim-mini.md)")
 def generate(
+    config_file: Path = config_option(),  # read by its callback, before the other options
     out: Path = typer.Option(..., "--out", help="Output directory: one seq-NNNN.mcap per sequence."),
     sequences: int = option(GENERATE, "sequences", "--sequences", help="Number of sequences."),
     duration: float = option(GENERATE, "duration_s", "--duration", help="Length of each sequence, s."),
@@ -97,7 +100,8 @@ def generate(
         task = bar.add_task(f"generating {plural(sequences, 'sequence')}", total=None, unit="frames")
         reports = run_generate(config, lambda done, total: bar.update(task, completed=done, total=total))
     Console().print(coverage_table(reports))
-    typer.echo(f"wrote {plural(len(reports), 'recording')} and coverage PNGs to {out}")
+    write_effective_config(out / EFFECTIVE_CONFIG)
+    typer.echo(f"wrote {plural(len(reports), 'recording')}, coverage PNGs and {EFFECTIVE_CONFIG} to {out}")
 
 
 def coverage_table(reports: list):

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli.config import config_option, effective_metadata
 from cfkit.cli.defaults import option
 
 TRACK = "cfkit.track.config:TrackConfig"
@@ -22,6 +23,7 @@ def register(app: typer.Typer) -> None:
 
 
 def fly_track_command(
+    config_file: Path = config_option(),  # read by its callback, before the other options
     target: str = typer.Option(..., "--target", help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
     observer: str = typer.Option(..., "--observer", help="Observer drone's cflib URI (the one with the AI-deck)."),
     camera: str = typer.Option("", "--camera", help="AI-deck stream tcp://HOST[:PORT] (required in ground mode; "
@@ -90,6 +92,7 @@ def fly_track_command(
         time_constant_s=time_constant, min_confidence=min_confidence, land_after_s=land_after, led_mode=led_mode,
         seed=seed, bodies=parse_bodies(bodies), geofence=parse_geofence(geofence) if geofence else None,
         simulated=simulated, calibration=calibration, environment=environment, connect_timeout_s=connect_timeout,
+        options=effective_metadata(),
     )
     with live_viewer(rerun) as viewer, quiet_cflib(), live_status(tracking_table) as on_status:
         result = fly_track(config, listener=viewer, on_status=on_status)

@@ -83,6 +83,8 @@ class FlightConfig:
         geofence_tolerance_m: how far outside the geofence a drone may stray before both land, m.
         land_timeout_s: after the landing's own duration, how long to wait for the drones to be down, s.
         fsync: fsync the file every second (survives a power loss).
+        options: the command's effective options (`cfkit.cli.config.effective_config`), each value as JSON text;
+            recorded as the file's `cfkit.config` metadata record when not empty.
     """
 
     target: str
@@ -109,6 +111,7 @@ class FlightConfig:
     geofence_tolerance_m: float = 0.2
     land_timeout_s: float = 4.0
     fsync: bool = True
+    options: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out", Path(self.out))

@@ -59,6 +59,7 @@ from cfkit.io.recording import RecordingWriter, SequenceMetadata
 log = logging.getLogger(__name__)
 
 FLIGHT_METADATA = "cfkit.flight"
+CONFIG_METADATA = "cfkit.config"  # the command's effective options (`FlightConfig.options`)
 STATUS_PERIOD_S = 0.25
 # Each drone's `/<drone>/telemetry` sample, every control cycle at least this long after the last (less 10 %, so
 # that cycles of 50 ms or 20 ms sample every 100 ms, whatever the rounding of their times).
@@ -225,6 +226,8 @@ class Flight:
         self.notify("camera", self.calibration, self.T_body_camera)
         for name, values in self.records.items():
             self.writer.add_metadata(name, values)
+        if self.config.options:  # what the command was given, to fly it again (`--config`)
+            self.writer.add_metadata(CONFIG_METADATA, self.config.options)
 
     def start_streams(self, on_frame: Callable[[CameraFrame], None] | None = None) -> None:
         """Start the camera, motion-capture and LED threads; `on_frame` gets every frame after it was recorded

@@ -45,6 +45,8 @@ CLI_OWNED = {
     ("cfkit sim generate", "--env"): "None: every room of cfkit.sim.environments",
     ("cfkit sim generate", "--force"): "replace the output directory",
     ("cfkit sim serve", "--seconds"): "how long the command serves",
+    **dict.fromkeys([(c, "--config") for c in ("cfkit record", "cfkit train", "cfkit fly-track",
+                                               "cfkit sim generate")], "no file: every option's own default"),
     ("cfkit viz dataset", "--save"): "None: cfkit.viz.dataset.default_output unless --serve",
     ("cfkit viz run", "--save"): "None: cfkit.viz.run.default_output unless --serve",
 }
