@@ -67,6 +67,8 @@ def _load(ctx: _click.Context, param: _click.Parameter, value: Path | None) -> P
             close = difflib.get_close_matches(_normal(str(key)), names, n=2)
             hint = f"; did you mean {' or '.join(close)}?" if close else f"; valid keys: {', '.join(names)}"
             raise InputError(value, f"unknown option {key!r} of {ctx.command_path}{hint}")
+        if isinstance(item, bool) and not getattr(target, "is_flag", False):  # YAML 1.1 reads on/off/yes/no so
+            raise InputError(value, f"{key}: YAML reads this as {str(item).lower()}, not text; quote it ('on')")
         try:
             target.get_runtime_param().coerce(item, param=target, ctx=ctx)  # Typer's own conversion
         except typer.BadParameter as exc:

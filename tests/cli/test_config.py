@@ -75,3 +75,10 @@ def test_help_after_config_shows_the_files_values_as_defaults(capsys, tmp_path):
     config = write(tmp_path / "gen.yaml", "sequences: 37\n")
     code, out, _ = run(capsys, "sim", "generate", "--config", config, "--help")
     assert code == 0 and "[default: 37]" in out
+
+
+def test_a_word_yaml_reads_as_a_boolean_is_a_one_line_error_saying_to_quote_it(capsys, tmp_path):
+    config = write(tmp_path / "gen.yaml", "led-mode: on\n")  # YAML 1.1: true
+    code, _, err = run(capsys, "sim", "generate", "--config", config, "--out", str(tmp_path / "out"))
+    assert code != 0 and len(err.strip().splitlines()) == 1
+    assert "led-mode: YAML reads this as true, not text; quote it" in err

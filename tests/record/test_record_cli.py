@@ -46,3 +46,20 @@ def test_a_link_that_does_not_answer_is_named_and_nothing_is_written(tmp_path, c
     line = stderr.strip().splitlines()[-1]
     assert line.startswith("cfkit: error: observer Crazyflie at udp://127.0.0.1:") and "connection refused" in line
     assert not out.exists()
+
+
+def test_a_config_file_flies_and_the_recording_keeps_the_effective_options(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "flight.mcap"
+    config = tmp_path / "record.yaml"
+    config.write_text("duration: 1\nled-mode: 'on'\nseed: 4\n", encoding="utf-8")
+    with simulator(inprocess=False) as sim:
+        code = main([*command(sim, out), "--config", str(config), "--seed", "5"])
+        _, stderr = capsys.readouterr()
+    assert code == 0, stderr
+    recording = open_recording(out)
+    options = {key: json.loads(value) for key, value in recording.metadata()["cfkit.config"].items()}
+    assert options["duration"] == 1.0 and options["led-mode"] == "on"  # the file's
+    assert options["seed"] == 5 and options["out"] == str(out)  # the command line's, over the file
+    assert recording.metadata()["cfkit.sequence"]["seed"] == "5"
