@@ -60,21 +60,33 @@ class ReadableGroup(TyperGroup):
         super().__init__(**attrs)
         readable(self, self.context_settings.get("help_option_names", ["--help"]))
 
+    def get_params(self, ctx: _click.Context) -> list[_click.Parameter]:
+        """The parameters, Typer's --install-completion and --show-completion (added after `__init__`) readable."""
+        params = super().get_params(ctx)
+        for param in params:
+            readable_param(self, param)
+        return params
+
 
 def readable(command: _click.Command, help_names: list[str]) -> None:
     """Give `command` and every command below it readable help (see the module's docstring)."""
     command.help = reflow(command.help)
     help_option = command.get_help_option(_click.Context(command, help_option_names=help_names))
     for param in [*command.params, *([help_option] if help_option is not None else [])]:
-        if isinstance(param, TyperArgument):
-            param.metavar = param.metavar or METAVARS.get(param.name, param.name.upper())
-            param.__class__ = ReadableArgument  # same state, readable display
-        elif getattr(param, "is_flag", False) or getattr(param, "count", False):
-            param.metavar = ""  # a switch takes no value: nothing to show
-        elif param.metavar is None:
-            param.metavar = metavar(command.name or "", param)
+        readable_param(command, param)
     for sub in getattr(command, "commands", {}).values():
         readable(sub, help_names)
+
+
+def readable_param(command: _click.Command, param: _click.Parameter) -> None:
+    """Give a parameter of `command` its readable metavar (see the module's docstring)."""
+    if isinstance(param, TyperArgument):
+        param.metavar = param.metavar or METAVARS.get(param.name, param.name.upper())
+        param.__class__ = ReadableArgument  # same state, readable display
+    elif getattr(param, "is_flag", False) or getattr(param, "count", False):
+        param.metavar = ""  # a switch takes no value: nothing to show
+    elif param.metavar is None:
+        param.metavar = metavar(command.name or "", param)
 
 
 def metavar(command: str, param: _click.Parameter) -> str:

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
+from cfkit.cli import completion
 from cfkit.cli.config import config_option
 from cfkit.cli.defaults import library_constant, option
 
@@ -28,7 +29,8 @@ def train(
     config_file: Path = config_option(),  # read by its callback; the run's config.json is the effective config
     dataset: Path = typer.Argument(..., help="Dataset directory (from cfkit split)."),
     strategy: str = option(
-        TRAIN, "strategy", "--strategy", help="ledp (LED-P); bas (the paper's BAS: LED-P's batches with lambda 0); "
+        TRAIN, "strategy", "--strategy", autocompletion=completion.strategies,
+     help="ledp (LED-P); bas (the paper's BAS: LED-P's batches with lambda 0); "
         "bas-tl (T_l alone); bas-tl-steps (T_l alone, LED-P's batches an epoch); ub; dummy."),
     lam: float = option(TRAIN, "lam", "--lambda", help="Pretext weight lambda (ledp; default 0.001)."),
     labeled: int = option(TRAIN, "labeled", "--labeled", help="Use N frames of T_l (seeded subsample)."),

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli import completion
 from cfkit.cli.config import config_option, effective_metadata
 from cfkit.cli.defaults import option
 
@@ -21,10 +22,14 @@ def register(app: typer.Typer) -> None:
 
 def record_command(
     config_file: Path = config_option(),  # read by its callback, before the other options
-    target: str = typer.Option(..., "--target", help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
-    observer: str = typer.Option(..., "--observer", help="Observer drone's cflib URI (the one with the AI-deck)."),
-    camera: str = typer.Option(..., "--camera", help="AI-deck stream: tcp://HOST[:PORT]."),
-    mocap: str = typer.Option(..., "--mocap", help="Motion capture: vicon://HOST, optitrack://HOST, "
+    target: str = typer.Option(..., "--target", autocompletion=completion.drone_uris,
+                               help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
+    observer: str = typer.Option(..., "--observer", autocompletion=completion.drone_uris,
+                                 help="Observer drone's cflib URI (the one with the AI-deck)."),
+    camera: str = typer.Option(..., "--camera", autocompletion=completion.camera_uris,
+                               help="AI-deck stream: tcp://HOST[:PORT]."),
+    mocap: str = typer.Option(..., "--mocap", autocompletion=completion.mocap_uris,
+                              help="Motion capture: vicon://HOST, optitrack://HOST, "
                               "qualisys://HOST[:PORT], vrpn://HOST[:PORT], mock, sim://HOST:PORT."),
     out: Path = typer.Option(..., "--out", help="MCAP file to write (never overwritten)."),
     duration: float = option(RECORD, "duration_s", "--duration", help="Length of the scripted flight, s."),

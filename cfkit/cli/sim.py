@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli import completion
 from cfkit.cli.config import config_option, write_effective_config
 from cfkit.cli.defaults import option, pair_text, port_option
 from cfkit.errors import ConfigError, OutputError
@@ -34,7 +35,8 @@ def envs(describe: bool = typer.Option(False, "--describe", help="Add a one-line
 
 @app.command(epilog="Example: cfkit sim preview --env mocap-lab --seed 3 --count 16 --out sheet.png --annotate")
 def preview(
-    env: str = typer.Option("mocap-lab", "--env", help="Environment name (see `cfkit sim envs`)."),
+    env: str = typer.Option("mocap-lab", "--env", autocompletion=completion.environments,
+                            help="Environment name (see `cfkit sim envs`)."),
     seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives the same sheet."),
     count: int = typer.Option(16, "--count", help=f"Number of frames, 1 to {MAX_PREVIEW_FRAMES}."),
     out: Path = typer.Option(..., "--out", help="PNG or JPEG file to write."),
@@ -70,7 +72,8 @@ def generate(
     duration: float = option(GENERATE, "duration_s", "--duration", help="Length of each sequence, s."),
     fps: float = option(GENERATE, "fps", "--fps", help="Camera frame rate, Hz."),
     seed: int = option(GENERATE, "seed", "--seed", help="Seed: the same seed gives the same files."),
-    env: list[str] = typer.Option(None, "--env", help="Rooms to rotate over (repeat the option); default: all."),
+    env: list[str] = typer.Option(None, "--env", autocompletion=completion.environments,
+                                  help="Rooms to rotate over (repeat the option); default: all."),
     led_mode: str = option(GENERATE, "led_mode", "--led-mode", help="LED schedule: toggle, on, off or independent."),
     led_interval: str = option(GENERATE, "led_interval_s", "--led-interval", format=pair_text,
                                help="MIN,MAX seconds between LED switches."),
@@ -128,7 +131,8 @@ def serve(
                               "port)."),
     mocap_port: int = port_option(SERVE, "mocap_port", "--mocap-port", help="The motion capture's stream (0: a free "
                              "port)."),
-    env: str = option(SERVE, "env", "--env", help="Environment name (see `cfkit sim envs`)."),
+    env: str = option(SERVE, "env", "--env", autocompletion=completion.environments,
+                      help="Environment name (see `cfkit sim envs`)."),
     seed: int = option(SERVE, "seed", "--seed", help="Seeds the world and the fault draws."),
     fps: float = option(SERVE, "fps", "--fps", help="Camera frame rate, Hz (the AI-deck streams at most ~46 fps)."),
     jpeg: bool = option(SERVE, "camera_jpeg", "--camera-jpeg", help="Stream JPEG frames instead of raw."),

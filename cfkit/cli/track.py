@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli import completion
 from cfkit.cli.config import config_option, effective_metadata
 from cfkit.cli.defaults import option
 
@@ -24,11 +25,15 @@ def register(app: typer.Typer) -> None:
 
 def fly_track_command(
     config_file: Path = config_option(),  # read by its callback, before the other options
-    target: str = typer.Option(..., "--target", help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
-    observer: str = typer.Option(..., "--observer", help="Observer drone's cflib URI (the one with the AI-deck)."),
-    camera: str = typer.Option("", "--camera", help="AI-deck stream tcp://HOST[:PORT] (required in ground mode; "
+    target: str = typer.Option(..., "--target", autocompletion=completion.drone_uris,
+                               help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
+    observer: str = typer.Option(..., "--observer", autocompletion=completion.drone_uris,
+                                 help="Observer drone's cflib URI (the one with the AI-deck)."),
+    camera: str = typer.Option("", "--camera", autocompletion=completion.camera_uris,
+                               help="AI-deck stream tcp://HOST[:PORT] (required in ground mode; "
                                "onboard, recorded when given)."),
-    mocap: str = typer.Option(..., "--mocap", help="Motion capture: vicon://HOST, optitrack://HOST, "
+    mocap: str = typer.Option(..., "--mocap", autocompletion=completion.mocap_uris,
+                              help="Motion capture: vicon://HOST, optitrack://HOST, "
                               "qualisys://HOST[:PORT], vrpn://HOST[:PORT], sim://HOST:PORT."),
     model: Path = option(TRACK, "model", "--model", help="Run directory of the network (cfkit train); required in "
                          "ground mode."),

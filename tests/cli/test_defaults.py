@@ -60,7 +60,7 @@ def options():
         callback = getattr(command.callback, "__wrapped__", command.callback)
         signature = inspect.signature(callback) if callback is not None else None
         for param in command.params:
-            if param.param_type_name == "option":
+            if param.param_type_name == "option" and param.name in signature.parameters:  # not Typer's own
                 found.append((path, param.opts[0], param, signature.parameters[param.name].default))
         for name, sub in getattr(command, "commands", {}).items():
             walk(sub, f"{path} {name}")
