@@ -1,7 +1,68 @@
 """cfkit: LED-state pretext learning of drone-to-drone visual localization for Crazyflie nano-drones.
 
-`import cfkit` stays cheap: heavy dependencies (torch, OpenCV, cflib, rerun) are imported by the
-subpackages that need them.
+The Python API, for notebooks and scripts: the functions the command line calls, by the command that calls them.
+
+    generate(GenerateConfig(out=..., sequences=...))   cfkit sim generate: simulated recordings (MCAP)
+    open_recording(path) -> Recording                   cfkit info / replay: metadata, topics, frames, messages
+    build_dataset(inputs, SplitConfig(...), out)        cfkit split: label and partition recordings into a dataset
+    load_recipe(path) -> SplitConfig                    cfkit split --recipe: a recipe file (datasets/*.yaml)
+    open_dataset(path) -> DatasetDir                    cfkit info DIR: a dataset's images, labels and splits
+    train(TrainConfig(dataset=..., out=...)) -> Path    cfkit train: one run directory
+    evaluate(run, dataset, split="Q") -> dict           cfkit eval: the paper's metrics, written into the run
+    load_trained(run) -> TrainedModel                   a run's model
+    FloatPredictor(trained, frame_size)(frames)         predictions on uint8 frames (B, H, W): u, v, confidence
+    export_run(ExportConfig(run_dir=..., out_dir=...))  cfkit export: the int8 model for the GAP8
+
+Each is documented where it lives (`help(cfkit.train)`); errors a user can fix are `cfkit.errors.CfkitError`.
+The README's "Python API" section has an example that runs as a test.
+
+`import cfkit` stays cheap: the names above are imported on first use (PEP 562), and heavy dependencies (torch,
+OpenCV, cflib, rerun) by the subpackages that need them.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 __version__ = "0.1.0"
+
+# name -> the module that defines it
+_API = {
+    "generate": "cfkit.record.generate", "GenerateConfig": "cfkit.record.generate",
+    "open_recording": "cfkit.io.recording_reader",
+    "build_dataset": "cfkit.dataset.build", "SplitConfig": "cfkit.dataset.recipe", "load_recipe": "cfkit.dataset.recipe",
+    "open_dataset": "cfkit.dataset.format",
+    "train": "cfkit.learn.train", "TrainConfig": "cfkit.learn.config",
+    "evaluate": "cfkit.learn.evaluate",
+    "load_trained": "cfkit.learn.run", "FloatPredictor": "cfkit.learn.predict",
+    "export_run": "cfkit.deploy.export", "ExportConfig": "cfkit.deploy.export",
+}
+__all__ = ["__version__", *_API]
+
+if TYPE_CHECKING:  # for type checkers and editors; at run time `__getattr__` imports them
+    from cfkit.dataset.build import build_dataset
+    from cfkit.dataset.format import open_dataset
+    from cfkit.dataset.recipe import SplitConfig, load_recipe
+    from cfkit.deploy.export import ExportConfig, export_run
+    from cfkit.io.recording_reader import open_recording
+    from cfkit.learn.config import TrainConfig
+    from cfkit.learn.evaluate import evaluate
+    from cfkit.learn.predict import FloatPredictor
+    from cfkit.learn.run import load_trained
+    from cfkit.learn.train import train
+    from cfkit.record.generate import GenerateConfig, generate
+
+
+def __getattr__(name: str) -> Any:
+    """Import an API name from its module on first use (and keep it)."""
+    module = _API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'cfkit' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_API})
