@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli import completion
+from cfkit.cli.config import config_option, effective_metadata
 from cfkit.cli.defaults import option
 
 RECORD = "cfkit.record.config:RecordConfig"
@@ -19,10 +21,15 @@ def register(app: typer.Typer) -> None:
 
 
 def record_command(
-    target: str = typer.Option(..., "--target", help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
-    observer: str = typer.Option(..., "--observer", help="Observer drone's cflib URI (the one with the AI-deck)."),
-    camera: str = typer.Option(..., "--camera", help="AI-deck stream: tcp://HOST[:PORT]."),
-    mocap: str = typer.Option(..., "--mocap", help="Motion capture: vicon://HOST, optitrack://HOST, "
+    config_file: Path = config_option(),  # read by its callback, before the other options
+    target: str = typer.Option(..., "--target", autocompletion=completion.drone_uris,
+                               help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
+    observer: str = typer.Option(..., "--observer", autocompletion=completion.drone_uris,
+                                 help="Observer drone's cflib URI (the one with the AI-deck)."),
+    camera: str = typer.Option(..., "--camera", autocompletion=completion.camera_uris,
+                               help="AI-deck stream: tcp://HOST[:PORT]."),
+    mocap: str = typer.Option(..., "--mocap", autocompletion=completion.mocap_uris,
+                              help="Motion capture: vicon://HOST, optitrack://HOST, "
                               "qualisys://HOST[:PORT], vrpn://HOST[:PORT], mock, sim://HOST:PORT."),
     out: Path = typer.Option(..., "--out", help="MCAP file to write (never overwritten)."),
     duration: float = option(RECORD, "duration_s", "--duration", help="Length of the scripted flight, s."),
@@ -63,7 +70,7 @@ def record_command(
         target=target, observer=observer, camera=camera, mocap=mocap, out=out, duration_s=duration,
         led_mode=led_mode, exposure=exposure, seed=seed, bodies=parse_bodies(bodies),
         geofence=parse_geofence(geofence) if geofence else None, simulated=simulated, calibration=calibration,
-        environment=environment, connect_timeout_s=connect_timeout,
+        environment=environment, connect_timeout_s=connect_timeout, options=effective_metadata(),
     )
     with live_viewer(rerun) as viewer, quiet_cflib(), live_status() as on_status:
         result = record(config, listener=viewer, on_status=on_status)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli import completion
+from cfkit.cli.config import config_option, write_effective_config
 from cfkit.cli.defaults import option, pair_text, port_option
 from cfkit.errors import ConfigError, OutputError
 
@@ -19,6 +21,7 @@ app = typer.Typer(
 MAX_PREVIEW_FRAMES = 400
 GENERATE = "cfkit.record.generate:GenerateConfig"
 SERVE = "cfkit.sim.serve:ServeConfig"
+EFFECTIVE_CONFIG = "config.yaml"  # `cfkit sim generate`'s options, in its --out directory: --config reads it back
 
 
 @app.command(epilog="Example: cfkit sim envs")
@@ -32,7 +35,8 @@ def envs(describe: bool = typer.Option(False, "--describe", help="Add a one-line
 
 @app.command(epilog="Example: cfkit sim preview --env mocap-lab --seed 3 --count 16 --out sheet.png --annotate")
 def preview(
-    env: str = typer.Option("mocap-lab", "--env", help="Environment name (see `cfkit sim envs`)."),
+    env: str = typer.Option("mocap-lab", "--env", autocompletion=completion.environments,
+                            help="Environment name (see `cfkit sim envs`)."),
     seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives the same sheet."),
     count: int = typer.Option(16, "--count", help=f"Number of frames, 1 to {MAX_PREVIEW_FRAMES}."),
     out: Path = typer.Option(..., "--out", help="PNG or JPEG file to write."),
@@ -62,12 +66,14 @@ def preview(
 @app.command(epilog="Example: cfkit sim generate --out recordings/sim-mini --sequences 24 --duration 20 --fps 8 "
                      "--led-interval 0.5,2 --distance-range 0.15,0.6 --workers 2  (datasets/sim-mini.md)")
 def generate(
+    config_file: Path = config_option(),  # read by its callback, before the other options
     out: Path = typer.Option(..., "--out", help="Output directory: one seq-NNNN.mcap per sequence."),
     sequences: int = option(GENERATE, "sequences", "--sequences", help="Number of sequences."),
     duration: float = option(GENERATE, "duration_s", "--duration", help="Length of each sequence, s."),
     fps: float = option(GENERATE, "fps", "--fps", help="Camera frame rate, Hz."),
     seed: int = option(GENERATE, "seed", "--seed", help="Seed: the same seed gives the same files."),
-    env: list[str] = typer.Option(None, "--env", help="Rooms to rotate over (repeat the option); default: all."),
+    env: list[str] = typer.Option(None, "--env", autocompletion=completion.environments,
+                                  help="Rooms to rotate over (repeat the option); default: all."),
     led_mode: str = option(GENERATE, "led_mode", "--led-mode", help="LED schedule: toggle, on, off or independent."),
     led_interval: str = option(GENERATE, "led_interval_s", "--led-interval", format=pair_text,
                                help="MIN,MAX seconds between LED switches."),
@@ -97,7 +103,8 @@ def generate(
         task = bar.add_task(f"generating {plural(sequences, 'sequence')}", total=None, unit="frames")
         reports = run_generate(config, lambda done, total: bar.update(task, completed=done, total=total))
     Console().print(coverage_table(reports))
-    typer.echo(f"wrote {plural(len(reports), 'recording')} and coverage PNGs to {out}")
+    write_effective_config(out / EFFECTIVE_CONFIG)
+    typer.echo(f"wrote {plural(len(reports), 'recording')}, coverage PNGs and {EFFECTIVE_CONFIG} to {out}")
 
 
 def coverage_table(reports: list):
@@ -124,7 +131,8 @@ def serve(
                               "port)."),
     mocap_port: int = port_option(SERVE, "mocap_port", "--mocap-port", help="The motion capture's stream (0: a free "
                              "port)."),
-    env: str = option(SERVE, "env", "--env", help="Environment name (see `cfkit sim envs`)."),
+    env: str = option(SERVE, "env", "--env", autocompletion=completion.environments,
+                      help="Environment name (see `cfkit sim envs`)."),
     seed: int = option(SERVE, "seed", "--seed", help="Seeds the world and the fault draws."),
     fps: float = option(SERVE, "fps", "--fps", help="Camera frame rate, Hz (the AI-deck streams at most ~46 fps)."),
     jpeg: bool = option(SERVE, "camera_jpeg", "--camera-jpeg", help="Stream JPEG frames instead of raw."),

@@ -45,6 +45,8 @@ CLI_OWNED = {
     ("cfkit sim generate", "--env"): "None: every room of cfkit.sim.environments",
     ("cfkit sim generate", "--force"): "replace the output directory",
     ("cfkit sim serve", "--seconds"): "how long the command serves",
+    **dict.fromkeys([(c, "--config") for c in ("cfkit record", "cfkit train", "cfkit fly-track",
+                                               "cfkit sim generate")], "no file: every option's own default"),
     ("cfkit viz dataset", "--save"): "None: cfkit.viz.dataset.default_output unless --serve",
     ("cfkit viz run", "--save"): "None: cfkit.viz.run.default_output unless --serve",
 }
@@ -58,7 +60,7 @@ def options():
         callback = getattr(command.callback, "__wrapped__", command.callback)
         signature = inspect.signature(callback) if callback is not None else None
         for param in command.params:
-            if param.param_type_name == "option":
+            if param.param_type_name == "option" and param.name in signature.parameters:  # not Typer's own
                 found.append((path, param.opts[0], param, signature.parameters[param.name].default))
         for name, sub in getattr(command, "commands", {}).items():
             walk(sub, f"{path} {name}")
