@@ -59,7 +59,7 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import demo, export, learn, record, recordings, sim, split, track, viz
+    from cfkit.cli import console, demo, export, learn, record, recordings, sim, split, track, viz
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
@@ -70,6 +70,7 @@ def _register() -> None:
     viz.register(app)
     export.register(app)
     track.register(app)
+    console.register(app)
 
 
 _register()

@@ -150,10 +150,15 @@ def serve(
                                  "for cfkit fly-track --mode onboard."),
     gap8_fps: float = option(SERVE, "gap8_fps", "--gap8-fps", help="The simulated GAP8's inference rate with "
                              "--onboard-model, Hz."),
+    serial: bool = option(SERVE, "serial", "--serial", help="Also serve each drone on a pseudo-terminal for cflib's "
+                          "serial driver: prints a serial:///dev/pts/N URI per drone."),
+    gap8_uart: bool = option(SERVE, "gap8_uart", "--gap8-uart", help="With --onboard-model: the GAP8's UART (result "
+                             "messages and printf lines) on a pseudo-terminal, for cfkit console."),
 ) -> None:
     """Serve the simulated drones, camera and motion capture in real time.
 
-    Run the simulated world in real time: CRTP per drone over UDP (stock cflib connects), the observer's AI-deck
+    Run the simulated world in real time: CRTP per drone over UDP (and with --serial over a pseudo-terminal; stock
+    cflib connects to either), the observer's AI-deck
     streaming CPX frames with the LEDs the target really shows, and motion capture of both drones, with optional
     faults. Prints its endpoints as URIs, then serves until Ctrl-C (or SIGTERM); a server that fails on an error
     it did not expect ends the command (exit code 1)."""
@@ -170,7 +175,7 @@ def serve(
                          loss=loss, latency_ms=latency, camera_drop_every_s=camera_drop_every, mocap_hz=mocap_hz,
                          mocap_dropout_every_s=mocap_dropout_every, mocap_dropout_s=mocap_dropout_duration,
                          mocap_frame_loss=mocap_frame_loss, battery=battery, onboard_model=onboard_model,
-                         gap8_fps=gap8_fps, inprocess=False)
+                         gap8_fps=gap8_fps, serial=serial, gap8_uart=gap8_uart, inprocess=False)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

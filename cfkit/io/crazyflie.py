@@ -1,4 +1,4 @@
-"""The Crazyflie port through stock cflib: `radio://`, `udp://`, `usb://`, any cflib URI, and `simlink://`.
+"""The Crazyflie port through stock cflib: `radio://`, `udp://`, `usb://`, `serial://`, any cflib URI, `simlink://`.
 
 `CflibLink` implements `cfkit.io.ports.CrazyflieLink` with cflib's own `Crazyflie` class. What cflib does not
 give, it adds: a connect that cannot hang the caller (cflib's `SyncCrazyflie.open_link` waits forever when the
@@ -43,7 +43,7 @@ WHAT = "Crazyflie"
 
 # URI scheme -> module whose `register_driver()` adds a cflib link driver for it. Imported only when a URI of
 # that scheme is opened, so library code never imports the simulator unless the URI asks for it.
-EXTRA_DRIVERS = {"simlink": "cfkit.sim.cflib_driver"}
+EXTRA_DRIVERS = {"simlink": "cfkit.sim.cflib_driver", "serial": "cfkit.io.serial_link"}
 
 # The background log block behind `state()`: 4 + 4 + 4 + 4 + 4 + 2 = 22 of the 26 bytes a block may carry.
 STATE_VARIABLES = (
@@ -155,7 +155,8 @@ class CflibLink:
     """One Crazyflie through stock cflib.
 
     Args:
-        uri: any cflib URI (`radio://0/80/2M/E7E7E7E7E7`, `udp://127.0.0.1:19850`, `simlink://target`, ...).
+        uri: any cflib URI (`radio://0/80/2M/E7E7E7E7E7`, `udp://127.0.0.1:19850`, `serial://ttyUSB0`,
+            `simlink://target`, ...).
         cache_dir: cflib's TOC cache (default `default_cache_dir()`); created on open.
         state_period_ms: period of the background log block (state estimate, battery, supervisor), ms.
         stale_after_s: `state()` raises `LinkTimeout` when the latest log packet is older than this, s.

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration as CameraCalibrationMsg
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.message import Message
@@ -62,6 +63,8 @@ TOPIC_GROUND_TRUTH = "/sim/ground_truth"
 TOPIC_PREDICTION = "/observer/prediction"
 TOPIC_SERVO = "/observer/servo"
 TOPIC_TRACKING_ERROR = "/track/error"
+TOPIC_GAP8_RESULT = "/gap8/result"  # `cfkit console`: the result messages read off the GAP8's UART
+TOPIC_GAP8_CONSOLE = "/gap8/console"  # ... and its printf lines
 CAMERA_FRAME = "observer/camera"
 WORLD_FRAME = "world"
 
@@ -98,6 +101,8 @@ SCHEMAS: dict[str, type[Message]] = {
     TOPIC_PREDICTION: PredictionMsg,
     TOPIC_SERVO: ServoState,
     TOPIC_TRACKING_ERROR: TrackingError,
+    TOPIC_GAP8_RESULT: PredictionMsg,
+    TOPIC_GAP8_CONSOLE: Log,
 }
 
 FLUSH_INTERVAL_NS = 1_000_000_000
@@ -252,6 +257,13 @@ def prediction_message(frame_id: int, u: float, v: float, confidence: float, led
     """`cfkit.Prediction` of one frame (`time_ns`: the frame's capture time)."""
     message = PredictionMsg(frame_id=int(frame_id), u=float(u), v=float(v), confidence=float(confidence),
                             led_probability=float(led_probability), model=model, inference_time=float(inference_s))
+    _timestamp(message, time_ns)
+    return message
+
+
+def log_message(text: str, name: str, time_ns: int) -> Log:
+    """A `foxglove.Log` line at level INFO from `name` (a device's console)."""
+    message = Log(level=Log.Level.INFO, message=text, name=name)
     _timestamp(message, time_ns)
     return message
 

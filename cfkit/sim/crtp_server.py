@@ -4,8 +4,9 @@ The wire format is cflib's UDP driver's (0.1.32+) and CrazySim's: one datagram i
 come from the address cflib sent to, and a bare null packet (`0xFF`, cflib's scan probe) is answered so that
 `cflib.crtp.scan_interfaces()` finds the drone. Ports follow CrazySim: drone i at `base_port + i` (19850+).
 
-`CrazyflieService` puts it together on a running `SimRuntime`: one firmware per drone, its UDP server, and
-its in-process `simlink://` endpoint. `python -m cfkit.sim.crtp_server` runs one from the command line.
+`CrazyflieService` puts it together on a running `SimRuntime`: one firmware per drone, its UDP server, its
+in-process `simlink://` endpoint and, on request, a pseudo-terminal for cflib's serial driver (`serial_server.py`).
+`python -m cfkit.sim.crtp_server` runs one from the command line.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from cfkit.sim.crtp import Port, is_null
 from cfkit.sim.health import ServiceHealth
 from cfkit.sim.link_faults import DelayLine, LinkFaults, OrderedDelay
 from cfkit.sim.runtime import SimRuntime
+from cfkit.sim.serial_server import CrtpSerialServer
 
 logger = logging.getLogger(__name__)
 
@@ -217,6 +219,7 @@ class CrazyflieService:
         udp: serve over UDP.
         inprocess: register the `simlink://` endpoints.
         namespace: prefix of the in-process names, so several services can live in one process.
+        serial: also serve each drone on a pseudo-terminal (`serial:///dev/pts/N`).
     """
 
     def __init__(
@@ -230,10 +233,12 @@ class CrazyflieService:
         udp: bool = True,
         inprocess: bool = True,
         namespace: str = "",
+        serial: bool = False,
     ):
         self.runtime = runtime
         self.crazyflies: dict[str, SimCrazyflie] = {}
         self.servers: dict[str, CrtpUdpServer] = {}
+        self.serial_servers: dict[str, CrtpSerialServer] = {}
         self.simlink_uris: dict[str, str] = {}
         configs = configs or {}
         try:
@@ -244,6 +249,10 @@ class CrazyflieService:
                     server = CrtpUdpServer(cf, host, base_port + i if base_port else 0, faults)
                     server.start()
                     self.servers[role] = server
+                if serial:
+                    serial_server = CrtpSerialServer(cf)
+                    serial_server.start()
+                    self.serial_servers[role] = serial_server
                 if inprocess:
                     name = f"{namespace}-{role}" if namespace else role
                     self.simlink_uris[role] = cflib_driver.register_endpoint(name, cf, faults)
@@ -255,15 +264,20 @@ class CrazyflieService:
         """Role -> `udp://host:port`."""
         return {role: server.uri for role, server in self.servers.items()}
 
+    def serial_endpoints(self) -> dict[str, str]:
+        """Role -> `serial:///dev/pts/N` (empty unless served over serial)."""
+        return {role: server.uri for role, server in self.serial_servers.items()}
+
     def check(self) -> None:
-        """Raise `ServiceFailed` if a UDP server stopped on an unexpected error."""
-        for server in self.servers.values():
+        """Raise `ServiceFailed` if a UDP or serial server stopped on an unexpected error."""
+        for server in (*self.servers.values(), *self.serial_servers.values()):
             server.check()
 
     def close(self) -> None:
         """Stop the servers and unregister the in-process endpoints (connected clients see the link lost)."""
-        for server in self.servers.values():
+        for server in (*self.servers.values(), *self.serial_servers.values()):
             server.stop()
+        self.serial_servers = {}
         for uri in self.simlink_uris.values():
             cflib_driver.unregister_endpoint(uri)
         self.servers = {}

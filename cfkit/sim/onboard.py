@@ -4,7 +4,8 @@
   rendered at that instant, with its own sensor noise), feeds it to the integer network, decodes it with
   integers and sends the 16-byte result message to the STM32 app, as CPX APP packets do. A frame's result
   arrives one inference time (`1 / fps`, the GAP8's frame period) after its capture, and the next capture
-  follows at once (the real app captures into a second buffer while the cluster works).
+  follows at once (the real app captures into a second buffer while the cluster works). Like the real app it
+  prints a line every `REPORT_EVERY` frames (frames so far, time per frame) to its console, if it has one.
 - `ServoApp` stands for `firmware_app/stm32/src/cfk_servo_app.c` inside the simulated Crazyflie firmware: the
   same `cfkservo.*` parameters and logs, a 100 Hz loop reading the state estimate, feeding the queued results
   to the **C servo core** (`firmware_app/stm32/core/cfk_servo.c`) and sending its setpoints to the commander
@@ -38,6 +39,7 @@ log = logging.getLogger(__name__)
 CONTROL_PERIOD_S = 0.01  # the STM32 app's loop: 100 Hz
 QUEUE_LENGTH = 4  # the app's FreeRTOS queue of results
 GAP8_FPS = 21.0  # the paper's measured onboard rate
+REPORT_EVERY = 64  # main.c's: a console line every so many frames
 
 # Parameter name -> (field of cfk_servo_params_t, parameter type), as cfk_servo_app.c declares them
 _PARAMS = {
@@ -206,10 +208,12 @@ class Gap8App:
         send: takes each 16-byte result (the CPX link to the STM32 app).
         fps: the GAP8's frame rate, Hz (its inference time is `1 / fps`).
         clock: world time now, s.
+        console: takes each line the app prints (its UART's printf), newline included; None: no console.
     """
 
     def __init__(self, infer: Callable[[np.ndarray, int], bytes], capture: Callable[[], np.ndarray],
-                 send: Callable[[bytes], None], fps: float = GAP8_FPS, clock: Callable[[], float] = time.monotonic):
+                 send: Callable[[bytes], None], fps: float = GAP8_FPS, clock: Callable[[], float] = time.monotonic,
+                 console: Callable[[str], None] | None = None):
         if not 0 < fps <= 100:
             raise ValueError(f"the GAP8 frame rate must be within 0-100 fps, got {fps}")
         self.infer = infer
@@ -217,6 +221,7 @@ class Gap8App:
         self.send = send
         self.period_s = 1.0 / fps
         self.clock = clock
+        self.console = console
         self.frames = 0
         self.late = 0  # frames whose inference took longer on this host than on the GAP8
         self._stop = threading.Event()
@@ -235,7 +240,7 @@ class Gap8App:
             self._thread = None
 
     def _run(self) -> None:
-        next_capture = self.clock()
+        next_capture = report_start = self.clock()
         while not self._stop.is_set():
             wait = next_capture - self.clock()
             if wait > 0 and self._stop.wait(wait):
@@ -254,4 +259,8 @@ class Gap8App:
                 return
             self.send(message)
             next_capture = max(done, self.clock())
+            if self.console is not None and self.frames % REPORT_EVERY == 0:
+                us = round((next_capture - report_start) / REPORT_EVERY * 1e6)
+                self.console(f"cfkit: {self.frames} frames, {us} us/frame\n")
+                report_start = next_capture
 

@@ -3,7 +3,10 @@
 One `SimWorld` (both drones on the floor of a room), stepped in real time by a `SimRuntime`, and around it:
 
 - a simulated Crazyflie firmware per drone answering CRTP on `udp://HOST:<base_port + i>` (0 observer,
-  1 target, the CrazySim port scheme) and, in this process, on `simlink://<name>` through the cflib driver;
+  1 target, the CrazySim port scheme), in this process on `simlink://<name>` through the cflib driver and,
+  with `serial`, on a pseudo-terminal for cflib's serial driver (`serial:///dev/pts/N`);
+- with an onboard model and `gap8_uart`, the GAP8's UART (its result messages and printf lines) on a
+  pseudo-terminal, for `cfkit console`;
 - the observer's AI-deck streaming CPX frames on `tcp://HOST:<camera_port>`: each frame is rendered from the
   world at the instant it is sent, with the LEDs the target really shows (`led.bitmask` written over CRTP)
   and the exposure of the observer's `camera.exposure` parameter;
@@ -38,6 +41,7 @@ from cfkit.sim.crtp_server import BASE_PORT, ROLES, CrazyflieService
 from cfkit.sim.link_faults import LinkFaults
 from cfkit.sim.mocap_server import MocapDropouts, MocapServer
 from cfkit.sim.onboard import Gap8App, OnboardCores, ServoApp
+from cfkit.sim.pty_port import PtyPort
 from cfkit.sim.runtime import SimRuntime
 from cfkit.sim.world import SimWorld
 
@@ -82,6 +86,8 @@ class ServeConfig:
             network (`model_int8.bin`, or a `cfkit export` directory); None: a stock observer. `serve` needs
             an `onboard` loader to run it.
         gap8_fps: the simulated GAP8's inference rate, Hz.
+        serial: also serve each drone on a pseudo-terminal (`serial:///dev/pts/N`, cflib's serial driver).
+        gap8_uart: offer the GAP8's UART byte stream on a pseudo-terminal (needs `onboard_model`).
     """
 
     drones: int = 2
@@ -109,6 +115,8 @@ class ServeConfig:
     rate_hz: float = 100.0
     onboard_model: Path | None = None
     gap8_fps: float = 21.0
+    serial: bool = False
+    gap8_uart: bool = False
 
     def __post_init__(self) -> None:
         from cfkit.sim.environments import environment_names
@@ -142,6 +150,8 @@ class ServeConfig:
             object.__setattr__(self, "onboard_model", Path(self.onboard_model))
         if not 0 < self.gap8_fps <= 100:
             raise ConfigError(f"--gap8-fps must be within 0-100, got {self.gap8_fps}")
+        if self.gap8_uart and self.onboard_model is None:
+            raise ConfigError("--gap8-uart needs --onboard-model: the GAP8 app it carries runs only with one")
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -156,6 +166,8 @@ class SimEndpoints:
     Attributes:
         crazyflies: role -> `udp://host:port`.
         simlink: role -> `simlink://name` (this process only; empty without `inprocess`).
+        serial: role -> `serial:///dev/pts/N` (empty without `serial`).
+        gap8_uart: the pseudo-terminal carrying the GAP8's UART (`/dev/pts/N`; empty without `gap8_uart`).
         camera: `tcp://host:port` of the observer's AI-deck.
         mocap: `sim://host:port` of the motion capture.
         config: what runs.
@@ -182,6 +194,8 @@ class SimEndpoints:
     firmware: dict[str, SimCrazyflie] = field(default_factory=dict)
     gap8: Gap8App | None = None
     servo_app: ServoApp | None = None
+    serial: dict[str, str] = field(default_factory=dict)
+    gap8_uart: str = ""
 
     def check(self) -> None:
         """Raise `ServiceFailed` if any part stopped on an unexpected error (the caller then stops them all)."""
@@ -193,6 +207,8 @@ class SimEndpoints:
     def describe(self) -> list[str]:
         """One `name uri` line per endpoint, copy-pasteable."""
         lines = [f"{role} {uri}" for role, uri in self.crazyflies.items()]
+        lines += [f"{role}-serial {uri}" for role, uri in self.serial.items()]
+        lines += [f"gap8-uart {self.gap8_uart}"] if self.gap8_uart else []
         lines += [f"camera {self.camera}", f"mocap {self.mocap}"]
         return lines
 
@@ -242,20 +258,28 @@ def serve(config: ServeConfig, onboard: OnboardLoader | None = None) -> Iterator
         with runtime.lock:
             return {role: getattr(world, role).pose for role in roles}
 
-    gap8, servo_app = None, None
+    gap8, servo_app, uart = None, None, None
     if config.onboard_model is not None:
         if onboard is None:
             raise ConfigError("--onboard-model needs the onboard cores: pass serve() a loader (onboard=)")
-        gap8, servo_app = _onboard_apps(onboard(config.onboard_model), config, world, runtime, firmware)
+        uart = PtyPort() if config.gap8_uart else None
+        try:
+            gap8, servo_app = _onboard_apps(onboard(config.onboard_model), config, world, runtime, firmware, uart)
+        except BaseException:
+            if uart is not None:
+                uart.close()
+            raise
     info = {"environment": env.name, "flight_min": [float(v) for v in env.flight_min],
             "flight_max": [float(v) for v in env.flight_max], "simulated": True}
     dropouts = MocapDropouts(every_s=config.mocap_dropout_every_s, duration_s=config.mocap_dropout_s,
                              whole_frames=config.mocap_whole_frames, frame_loss=config.mocap_frame_loss,
                              seed=config.seed)
     with contextlib.ExitStack() as stack:
+        if uart is not None:
+            stack.callback(uart.close)
         service = CrazyflieService(runtime, config.host, config.base_port, roles=roles, faults=faults,
                                    configs=dict.fromkeys(roles, firmware), inprocess=config.inprocess,
-                                   namespace=config.namespace)
+                                   namespace=config.namespace, serial=config.serial)
         stack.callback(service.close)
         camera = AideckServer(frame_source, host=config.host, port=config.camera_port, fps=config.fps,
                               jpeg=config.camera_jpeg, drop_every_s=config.camera_drop_every_s)
@@ -281,12 +305,15 @@ def serve(config: ServeConfig, onboard: OnboardLoader | None = None) -> Iterator
             crazyflies=service.endpoints(), simlink=dict(service.simlink_uris), camera=camera.uri, mocap=mocap.uri,
             config=config, world=world, runtime=runtime, service=service, camera_server=camera, mocap_server=mocap,
             firmware=dict(service.crazyflies), gap8=gap8, servo_app=servo_app,
+            serial=service.serial_endpoints(), gap8_uart=uart.path if uart is not None else "",
         )
 
 
 def _onboard_apps(cores: OnboardCores, config: ServeConfig, world: SimWorld, runtime: SimRuntime,
-                  firmware: SimCrazyflieConfig) -> tuple[Gap8App, ServoApp]:
+                  firmware: SimCrazyflieConfig, uart: PtyPort | None) -> tuple[Gap8App, ServoApp]:
     """The observer's GAP8 and STM32 apps: its firmware is built here, with the servo app in it.
+
+    With `uart`, the GAP8's UART is on it too: every result message and printf line, as a sniffer sees them.
 
     Raises:
         ConfigError: the network does not fit the camera.
@@ -307,7 +334,17 @@ def _onboard_apps(cores: OnboardCores, config: ServeConfig, world: SimWorld, run
             scene = world.scene()
         return world.scene_renderer.render(scene, rng)
 
-    gap8 = Gap8App(cores.infer, capture, servo_app.receive, fps=config.gap8_fps,
-                   clock=lambda: runtime.now_ns() / 1e9)
+    send, console = servo_app.receive, None
+    if uart is not None:
+        def send(message: bytes) -> None:
+            servo_app.receive(message)
+            uart.write(message)
+
+        def console(line: str) -> None:
+            uart.write(line.encode())
+
+        console(f"cfkit: {cores.name} net\n")  # main.c's first line (lost unless a listener is there already)
+    gap8 = Gap8App(cores.infer, capture, send, fps=config.gap8_fps, clock=lambda: runtime.now_ns() / 1e9,
+                   console=console)
     log.info("observer runs the onboard apps: %s network, GAP8 at %g fps", cores.name, config.gap8_fps)
     return gap8, servo_app

@@ -18,7 +18,8 @@ What is scaled down, and why (`TINY`: the command, a pattern of its example, wha
 | `replay` | `--serve` | (the default `REC.rrd`) | serving lasts until Ctrl-C |
 
 Parsed and checked, not run (`PARSE_ONLY`): `demo` (minutes), `sim serve` (serves until Ctrl-C), `record` (its
-example flies real drones) and `fly-track` (30 s of real-time flight; `tests/track/test_fly_track.py` flies it);
+example flies real drones), `fly-track` (30 s of real-time flight; `tests/track/test_fly_track.py` flies it) and
+`console` (its example reads a real serial port; `tests/deploy/test_console.py` reads a simulated one);
 their outputs count as produced, and an example that reads one of them (`track-report`) is parsed and checked
 too. A file a user brings (`USER_FILES`: the cut-off recording `cfkit recover` repairs) is made from an earlier
 example's output.
@@ -39,8 +40,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 # The order in which the help pages' examples run: every command, where it stands in the pipeline.
 PIPELINE = ("sim envs", "sim preview", "sim generate", "sim serve", "demo", "record", "info", "recover", "split",
-            "train", "eval", "viz dataset", "viz run", "replay", "export", "fly-track", "track-report")
-PARSE_ONLY = {"demo", "sim serve", "record", "fly-track"}
+            "train", "eval", "viz dataset", "viz run", "replay", "export", "fly-track", "console", "track-report")
+PARSE_ONLY = {"demo", "sim serve", "record", "fly-track", "console"}
 TINY = {
     "sim preview": [(r"--count \d+", "--count 2")],
     "sim generate": [(r"--sequences \d+", "--sequences 2"), (r"--duration \d+", "--duration 4"),
