@@ -31,7 +31,8 @@ __version__ = "0.1.0"
 _API = {
     "generate": "cfkit.record.generate", "GenerateConfig": "cfkit.record.generate",
     "open_recording": "cfkit.io.recording_reader",
-    "build_dataset": "cfkit.dataset.build", "SplitConfig": "cfkit.dataset.recipe", "load_recipe": "cfkit.dataset.recipe",
+    "build_dataset": "cfkit.dataset.build",
+    "SplitConfig": "cfkit.dataset.recipe", "load_recipe": "cfkit.dataset.recipe",
     "open_dataset": "cfkit.dataset.format",
     "train": "cfkit.learn.train", "TrainConfig": "cfkit.learn.config",
     "evaluate": "cfkit.learn.evaluate",
@@ -41,17 +42,20 @@ _API = {
 __all__ = ["__version__", *_API]
 
 if TYPE_CHECKING:  # for type checkers and editors; at run time `__getattr__` imports them
-    from cfkit.dataset.build import build_dataset
-    from cfkit.dataset.format import open_dataset
-    from cfkit.dataset.recipe import SplitConfig, load_recipe
-    from cfkit.deploy.export import ExportConfig, export_run
-    from cfkit.io.recording_reader import open_recording
-    from cfkit.learn.config import TrainConfig
-    from cfkit.learn.evaluate import evaluate
-    from cfkit.learn.predict import FloatPredictor
-    from cfkit.learn.run import load_trained
-    from cfkit.learn.train import train
-    from cfkit.record.generate import GenerateConfig, generate
+    from cfkit.dataset.build import build_dataset as build_dataset
+    from cfkit.dataset.format import open_dataset as open_dataset
+    from cfkit.dataset.recipe import SplitConfig as SplitConfig
+    from cfkit.dataset.recipe import load_recipe as load_recipe
+    from cfkit.deploy.export import ExportConfig as ExportConfig
+    from cfkit.deploy.export import export_run as export_run
+    from cfkit.io.recording_reader import open_recording as open_recording
+    from cfkit.learn.config import TrainConfig as TrainConfig
+    from cfkit.learn.evaluate import evaluate as evaluate
+    from cfkit.learn.predict import FloatPredictor as FloatPredictor
+    from cfkit.learn.run import load_trained as load_trained
+    from cfkit.learn.train import train as train
+    from cfkit.record.generate import GenerateConfig as GenerateConfig
+    from cfkit.record.generate import generate as generate
 
 
 def __getattr__(name: str) -> Any:

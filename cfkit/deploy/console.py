@@ -3,9 +3,10 @@
 During onboard tracking the GAP8 sends each frame's 16-byte result (`cfkit.deploy.message`) to the STM32 over
 its UART and `printf`s debug lines on the same wire (`firmware_app/gap8/app/main.c`). A USB-serial adapter on
 the AI-deck's UART shows both; `ConsoleParser` tells them apart: a byte that starts no message (not the magic
-0xCF) while no message is in progress belongs to a text line, ended by `\\n` (at most `MAX_LINE` bytes); a message is parsed by the
-firmware's own algorithm (`message.StreamParser`), which resynchronises on the next magic after garbage or a bad
-CRC. Bytes that are neither a good message nor a line of printable UTF-8 text are dropped and counted.
+0xCF) while no message is in progress belongs to a text line, ended by `\\n` (at most `MAX_LINE` bytes); a
+message is parsed by the firmware's own algorithm (`message.StreamParser`), which resynchronises on the next
+magic after garbage or a bad CRC. Bytes that are neither a good message nor a line of printable UTF-8 text are
+dropped and counted.
 
 `read_console` logs both to MCAP with the host's receive time (`/gap8/result` as `cfkit.Prediction`,
 `/gap8/console` as `foxglove.Log`) through the recording writer, so the file is crash-safe like a recording
