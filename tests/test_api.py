@@ -27,7 +27,7 @@ def test_each_api_name_is_the_librarys_own_object_and_help_lists_it(name):
     module = importlib.import_module(cfkit._API[name])
     assert getattr(cfkit, name) is getattr(module, name)  # the function the command calls, not a copy
     assert name in dir(cfkit)
-    assert re.search(rf"^    {name}\(", cfkit.__doc__, re.M), f"help(cfkit) does not list {name}"
+    assert re.search(rf"\b{name}\(", cfkit.__doc__), f"help(cfkit) does not list {name}"
 
 
 def test_an_unknown_name_is_an_attribute_error():

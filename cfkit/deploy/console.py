@@ -135,6 +135,18 @@ def _writer(out: Path, port: str, baud: int):
     return RecordingWriter(out, metadata)
 
 
+def _log(writer, event: Event, now_ns: int) -> None:
+    """One event into the MCAP file, stamped with the host's receive time."""
+    from cfkit.io.recording import TOPIC_GAP8_CONSOLE, TOPIC_GAP8_RESULT, log_message, prediction_message
+
+    if isinstance(event, str):
+        writer.write(TOPIC_GAP8_CONSOLE, log_message(event, CONSOLE_NAME, now_ns), now_ns, now_ns)
+    else:
+        writer.write(TOPIC_GAP8_RESULT, prediction_message(
+            event.frame_id, event.u_px, event.v_px, event.confidence, event.led_probability, CONSOLE_NAME, 0.0,
+            now_ns), now_ns, now_ns, sequence=event.frame_id)
+
+
 def read_console(port: str, baud: int = DEFAULT_BAUD, out: str | Path | None = None,
                  on_event: Callable[[Event], None] | None = None, stop: threading.Event | None = None,
                  seconds: float | None = None, clock: Callable[[], int] = time.time_ns) -> ConsoleSummary:
@@ -154,16 +166,14 @@ def read_console(port: str, baud: int = DEFAULT_BAUD, out: str | Path | None = N
         OutputError: `out` exists or cannot be written.
         LinkLost: the port went away (what was read is in `out`, finished).
     """
-    from cfkit.io.recording import TOPIC_GAP8_CONSOLE, TOPIC_GAP8_RESULT, log_message, prediction_message
-
     parser = ConsoleParser()
-    writer = _writer(Path(out), port, baud) if out is not None else None
-    if writer is not None:
-        writer.open()
     began = time.monotonic()
     lost = ""
-    try:
-        with _open_port(port, baud) as device:
+    with _open_port(port, baud) as device:  # before the file: a port that does not open leaves nothing behind
+        writer = _writer(Path(out), port, baud) if out is not None else None
+        if writer is not None:
+            writer.open()
+        try:
             while not (stop is not None and stop.is_set()):
                 if seconds is not None and time.monotonic() - began >= seconds:
                     break
@@ -177,23 +187,18 @@ def read_console(port: str, baud: int = DEFAULT_BAUD, out: str | Path | None = N
                 now_ns = clock()
                 for event in parser.feed(data):
                     if writer is not None:
-                        if isinstance(event, str):
-                            writer.write(TOPIC_GAP8_CONSOLE, log_message(event, CONSOLE_NAME, now_ns), now_ns, now_ns)
-                        else:
-                            writer.write(TOPIC_GAP8_RESULT, prediction_message(
-                                event.frame_id, event.u_px, event.v_px, event.confidence, event.led_probability,
-                                CONSOLE_NAME, 0.0, now_ns), now_ns, now_ns, sequence=event.frame_id)
+                        _log(writer, event, now_ns)
                     if on_event is not None:
                         on_event(event)
-        summary = ConsoleSummary(parser.messages, parser.lines, parser.malformed_bytes, parser.results.bad_crc,
-                                 time.monotonic() - began)
-        if writer is not None:
-            writer.add_metadata(METADATA_NAME, {"messages": summary.messages, "lines": summary.lines,
-                                                "malformed_bytes": summary.malformed_bytes,
-                                                "bad_crc": summary.bad_crc})
-    finally:
-        if writer is not None:
-            writer.close()
+            summary = ConsoleSummary(parser.messages, parser.lines, parser.malformed_bytes, parser.results.bad_crc,
+                                     time.monotonic() - began)
+            if writer is not None:
+                writer.add_metadata(METADATA_NAME, {"messages": summary.messages, "lines": summary.lines,
+                                                    "malformed_bytes": summary.malformed_bytes,
+                                                    "bad_crc": summary.bad_crc})
+        finally:
+            if writer is not None:
+                writer.close()
     if lost:
         raise LinkLost("GAP8 console", port, lost)
     return summary

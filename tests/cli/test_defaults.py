@@ -31,6 +31,7 @@ CLI_OWNED = {
     ("cfkit train", "--out"): "TrainConfig.out is required; the command needs it unless --dry-run",
     ("cfkit train", "--dry-run"): "another mode of the command",
     ("cfkit replay", "--model"): "no predictions unless asked",
+    ("cfkit console", "--out"): "None: print only, log nothing",
     ("cfkit replay", "--save"): "None: cfkit.viz.replay.default_output unless --serve",
     ("cfkit export", "--force"): "replace the output directory",
     ("cfkit fly-track", "--camera"): "FlightConfig.camera is required; empty: none (onboard mode)",
