@@ -183,6 +183,7 @@ class CflibLink:
         self.send_timeout_s = send_timeout_s
         self._cf = None
         self._sender: DeadlineWorker | None = None
+        self._opener: threading.Thread | None = None  # the thread in cflib's open_link
         self._error_handler: threading.Thread | None = None
         self._lost: str | None = None
         self._closing = False
@@ -245,7 +246,8 @@ class CflibLink:
         self._state = None
         deadline = time.monotonic() + timeout_s
         # cflib's open_link returns at once over UDP, but a radio driver may block in USB: never on our thread.
-        threading.Thread(target=cf.open_link, args=(self.uri,), name="cfkit-cflib-open", daemon=True).start()
+        self._opener = threading.Thread(target=cf.open_link, args=(self.uri,), name="cfkit-cflib-open", daemon=True)
+        self._opener.start()
         progress.wait(max(0.0, deadline - time.monotonic()))
         if stage["failed"] is not None or not progress.is_set():
             self._teardown()
@@ -351,6 +353,13 @@ class CflibLink:
             logger.warning("cflib's send to %s is stuck: leaving the link without closing it", self.uri)
         else:
             self._close_link(cf, deadline)
+            # A connect given up on (its deadline passed on a slow machine) may still be inside cflib's open_link,
+            # which starts the driver and cflib's incoming thread after our close: close once more when it ends.
+            opener = self._opener
+            if opener is not None:
+                opener.join(max(0.0, deadline - time.monotonic()))
+                if not opener.is_alive() and (cf.link is not None or cf.incoming.is_alive()):
+                    self._close_link(cf, deadline)
         from cflib.crazyflie.param import _ExtendedTypeFetcher
 
         # A connect cut short while fetching extended parameter types leaves cflib's fetcher thread waiting on
