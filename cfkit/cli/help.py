@@ -17,7 +17,7 @@ from typer.core import TyperArgument, TyperGroup
 METAVARS: dict[str | tuple[str, str], str] = {
     ("demo", "--out"): "DIR", ("record", "--out"): "FILE.mcap", ("fly-track", "--out"): "FILE.mcap",
     ("split", "--out"): "DATASET", ("train", "--out"): "RUN", ("export", "--out"): "DIR",
-    ("preview", "--out"): "FILE.png", ("generate", "--out"): "DIR",
+    ("preview", "--out"): "FILE.png", ("generate", "--out"): "DIR", ("console", "--out"): "FILE.mcap",
     # arguments, by parameter name
     "run_dir": "RUN", "dataset_dir": "DATASET", "directory": "DATASET", "recording": "FILE.mcap",
     "source": "FILE.mcap", "destination": "COPY.mcap", "files": "FILE.mcap...", "inputs": "RECORDING...",
@@ -36,7 +36,7 @@ METAVARS: dict[str | tuple[str, str], str] = {
                      "--mocap-dropout-duration"), "SECONDS"),
     **dict.fromkeys(("--distance", "--height", "--amplitude-y", "--amplitude-z"), "METRES"),
     **dict.fromkeys(("--fps", "--mocap-hz", "--gap8-fps"), "HZ"),
-    "--latency": "MS",
+    "--latency": "MS", "--gap8-console": "SERIAL_PORT", "port": "SERIAL_PORT", "--baud": "BAUD", "--gap8-baud": "BAUD",
 }
 
 

@@ -79,6 +79,10 @@ def fly_track_command(
                               "metadata."),
     connect_timeout: float = option(TRACK, "connect_timeout_s", "--connect-timeout", help="Deadline of each "
                                     "link's connect, s."),
+    gap8_console: str = option(TRACK, "gap8_console", "--gap8-console", help="Onboard mode: serial port on the "
+                               "GAP8's UART (/dev/ttyUSB0, or cfkit sim serve --gap8-uart's); its results and "
+                               "printf lines are recorded too, as cfkit console logs them."),
+    gap8_baud: int = option(TRACK, "gap8_baud", "--gap8-baud", help="Baud rate of --gap8-console."),
 ) -> None:
     """Fly the tracking experiment (paper section V-E): the target flies a scripted trajectory, the observer keeps it
     centred by visual servoing on the network's detections, moving on the vertical plane orthogonal to its camera
@@ -97,6 +101,7 @@ def fly_track_command(
         time_constant_s=time_constant, min_confidence=min_confidence, land_after_s=land_after, led_mode=led_mode,
         seed=seed, bodies=parse_bodies(bodies), geofence=parse_geofence(geofence) if geofence else None,
         simulated=simulated, calibration=calibration, environment=environment, connect_timeout_s=connect_timeout,
+        gap8_console=gap8_console, gap8_baud=gap8_baud,
         options=effective_metadata(),
     )
     with live_viewer(rerun) as viewer, quiet_cflib(), live_status(tracking_table) as on_status:

@@ -112,7 +112,12 @@ def describe(event: Event) -> str:
             f"confidence {event.confidence:.3f}")
 
 
-def _open_port(port: str, baud: int):
+def open_port(port: str, baud: int = DEFAULT_BAUD):
+    """The serial port, opened with pyserial (a 0.1 s read timeout, so a reader notices a stop request).
+
+    Raises:
+        ConfigError: it does not open (no such device, busy, not a serial port, a bad baud rate).
+    """
     import serial
 
     try:
@@ -147,6 +152,31 @@ def _log(writer, event: Event, now_ns: int) -> None:
             now_ns), now_ns, now_ns, sequence=event.frame_id)
 
 
+def _counts(parser: ConsoleParser) -> dict[str, int]:
+    return {"messages": parser.messages, "lines": parser.lines, "malformed_bytes": parser.malformed_bytes,
+            "bad_crc": parser.results.bad_crc}
+
+
+def _pump(device, parser: ConsoleParser, writer, on_event: Callable[[Event], None] | None,
+          done: Callable[[], bool], clock: Callable[[], int]) -> str:
+    """Read `device` until `done()`; each event to `writer` (if any) and `on_event`. Returns why the port was
+    lost ("" if it was not)."""
+    while not done():
+        try:
+            data = device.read(4096)
+        except OSError as exc:  # serial.SerialException among them: the adapter was unplugged
+            return str(exc) or type(exc).__name__
+        if not data:
+            continue
+        now_ns = clock()
+        for event in parser.feed(data):
+            if writer is not None:
+                _log(writer, event, now_ns)
+            if on_event is not None:
+                on_event(event)
+    return ""
+
+
 def read_console(port: str, baud: int = DEFAULT_BAUD, out: str | Path | None = None,
                  on_event: Callable[[Event], None] | None = None, stop: threading.Event | None = None,
                  seconds: float | None = None, clock: Callable[[], int] = time.time_ns) -> ConsoleSummary:
@@ -168,37 +198,68 @@ def read_console(port: str, baud: int = DEFAULT_BAUD, out: str | Path | None = N
     """
     parser = ConsoleParser()
     began = time.monotonic()
-    lost = ""
-    with _open_port(port, baud) as device:  # before the file: a port that does not open leaves nothing behind
+
+    def done() -> bool:
+        return (stop is not None and stop.is_set()) or (seconds is not None and time.monotonic() - began >= seconds)
+
+    with open_port(port, baud) as device:  # before the file: a port that does not open leaves nothing behind
         writer = _writer(Path(out), port, baud) if out is not None else None
         if writer is not None:
             writer.open()
         try:
-            while not (stop is not None and stop.is_set()):
-                if seconds is not None and time.monotonic() - began >= seconds:
-                    break
-                try:
-                    data = device.read(4096)
-                except OSError as exc:  # serial.SerialException among them: the adapter was unplugged
-                    lost = str(exc) or type(exc).__name__
-                    break
-                if not data:
-                    continue
-                now_ns = clock()
-                for event in parser.feed(data):
-                    if writer is not None:
-                        _log(writer, event, now_ns)
-                    if on_event is not None:
-                        on_event(event)
-            summary = ConsoleSummary(parser.messages, parser.lines, parser.malformed_bytes, parser.results.bad_crc,
-                                     time.monotonic() - began)
+            lost = _pump(device, parser, writer, on_event, done, clock)
             if writer is not None:
-                writer.add_metadata(METADATA_NAME, {"messages": summary.messages, "lines": summary.lines,
-                                                    "malformed_bytes": summary.malformed_bytes,
-                                                    "bad_crc": summary.bad_crc})
+                writer.add_metadata(METADATA_NAME, _counts(parser))
         finally:
             if writer is not None:
                 writer.close()
     if lost:
         raise LinkLost("GAP8 console", port, lost)
-    return summary
+    return ConsoleSummary(parser.messages, parser.lines, parser.malformed_bytes, parser.results.bad_crc,
+                          time.monotonic() - began)
+
+
+class ConsoleTap:
+    """The GAP8's UART read into a flight's recording on a thread of its own (`cfkit fly-track --gap8-console`).
+
+    The port is opened by the caller before any link (a wrong port fails at once); `start` begins reading into
+    the writer, `stop` ends it and adds the counts as the `cfkit.console` metadata record. A port that goes away
+    mid-flight ends the reading with a warning, never the flight: the console is a witness, not a link.
+
+    Args:
+        device: the open port (`open_port`).
+        clock: host time, ns (the recording's clock).
+    """
+
+    def __init__(self, device, clock: Callable[[], int] = time.time_ns):
+        self.device = device
+        self.clock = clock
+        self.parser = ConsoleParser()
+        self.lost = ""
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._writer = None
+
+    def start(self, writer) -> None:
+        """Read into `writer` (an open `RecordingWriter`) until `stop`."""
+        self._writer = writer
+        self._thread = threading.Thread(target=self._run, name="cfkit-gap8-console", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import logging
+
+        self.lost = _pump(self.device, self.parser, self._writer, None, self._stop.is_set, self.clock)
+        if self.lost:
+            logging.getLogger(__name__).warning("the GAP8 console went away: %s", self.lost)
+
+    def stop(self) -> dict[str, int]:
+        """End the reading (idempotent; within the port's 0.1 s read timeout) and record the counts."""
+        self._stop.set()
+        if self._thread is None:
+            return _counts(self.parser)
+        self._thread.join(2.0)
+        self._thread = None
+        counts = _counts(self.parser)
+        self._writer.add_metadata(METADATA_NAME, {**counts, "lost": self.lost})
+        return counts

@@ -54,6 +54,9 @@ class TrackConfig(FlightConfig):
         min_confidence: detections below this confidence count as "not seen".
         settle_s: after the approach, the servo holds the observer this long before the target starts, s.
         servo_log_ms: onboard mode: period of the `cfkservo` log blocks, ms.
+        gap8_console: onboard mode: the serial port on the GAP8's UART (a USB-serial adapter on the AI-deck);
+            its result messages and printf lines are recorded too (`/gap8/result`, `/gap8/console`). "": none.
+        gap8_baud: that port's baud rate.
     """
 
     model: Path | None = None
@@ -79,6 +82,8 @@ class TrackConfig(FlightConfig):
     min_confidence: float = 0.2
     settle_s: float = 1.0
     servo_log_ms: int = 20
+    gap8_console: str = ""
+    gap8_baud: int = 115200
 
     def optional_links(self) -> tuple[str, ...]:
         # The deployed GAP8 app sends its results to the STM32, not images to the host: onboard, the camera
@@ -96,6 +101,10 @@ class TrackConfig(FlightConfig):
             raise ConfigError("--model RUN is required in ground mode (the network that localizes the target)")
         if self.mode == "onboard" and self.int8:
             raise ConfigError("--int8 is a ground-mode option: onboard, the drone runs its own integer network")
+        if self.gap8_console and self.mode != "onboard":
+            raise ConfigError("--gap8-console is an onboard-mode option: in ground mode the GAP8 streams images")
+        if not self.gap8_baud > 0:
+            raise ConfigError(f"--gap8-baud must be positive, got {self.gap8_baud}")
         if self.trajectory not in TRAJECTORIES:
             raise ConfigError(f"unknown trajectory {self.trajectory!r}; choose from {', '.join(TRAJECTORIES)}")
         if not 0 < self.duration_s <= MAX_DURATION_S:

@@ -35,6 +35,7 @@ Besides the recording contract, the file holds `/observer/prediction`, `/observe
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 
 from cfkit.flight.control import FlightControl, handle_interrupts
@@ -85,11 +86,17 @@ def fly_track(
     calibration = check_local_inputs(config)
     if config.mode == "ground" and predictor is None:  # a bad --model fails here, before any link opens
         predictor = make_predictor(config.model, (calibration.height, calibration.width), config.int8, config.blob)
-    ports = ports or make_ports(config)
-    control = control or FlightControl()
-    view = TrackListener(listener, config.mode == "ground") if listener is not None else None
-    with handle_interrupts(control):
-        mission = TrackMission(config, predictor, show=view is not None)
-        flight = Flight(config, mission, ports, view, on_status, control)
-        flight.run()
-        return mission.result(flight)
+    with contextlib.ExitStack() as stack:
+        console = None
+        if config.gap8_console:  # a wrong port fails here too, before any link opens
+            from cfkit.deploy.console import open_port
+
+            console = stack.enter_context(open_port(config.gap8_console, config.gap8_baud))
+        ports = ports or make_ports(config)
+        control = control or FlightControl()
+        view = TrackListener(listener, config.mode == "ground") if listener is not None else None
+        with handle_interrupts(control):
+            mission = TrackMission(config, predictor, show=view is not None, console=console)
+            flight = Flight(config, mission, ports, view, on_status, control)
+            flight.run()
+            return mission.result(flight)

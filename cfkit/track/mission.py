@@ -83,13 +83,16 @@ class TrackMission:
         config: the flight.
         predictor: ground mode: the network (default: `make_predictor` from `config.model`, at the checks).
         show: ground mode: hand every prediction to the flight's listener (a `TrackListener`).
+        console: onboard mode: the open serial port on the GAP8's UART, recorded during the flight.
     """
 
     name = "cfkit fly-track"
     main_phase = "tracking"
 
-    def __init__(self, config: TrackConfig, predictor: FramePredictor | None = None, show: bool = False):
+    def __init__(self, config: TrackConfig, predictor: FramePredictor | None = None, show: bool = False,
+                 console=None):
         self.config = config
+        self.console = console
         self.duration_s = config.duration_s
         self.led_mode = config.led_mode
         self.seed = config.seed
@@ -143,7 +146,7 @@ class TrackMission:
                 raise ConfigError(f"the observer at {config.observer} has no {APP_PARAM} parameter: flash the "
                                   "cfkit servo app (firmware_app/stm32, docs/deploy.md), or start the simulator "
                                   "with --onboard-model") from None
-            self.driver = OnboardApp(flight, self.params, plan.plane.yaw_rad, config.servo_log_ms)
+            self.driver = OnboardApp(flight, self.params, plan.plane.yaw_rad, config.servo_log_ms, self.console)
         return Preflight(c, seen.T_body_camera, limits, states, exposure, environment,
                          {TRACK_METADATA: self._metadata()})
 

@@ -39,10 +39,17 @@ class OnboardApp:
         params: the servo's parameters (written to the app).
         yaw_rad: the yaw the app holds (its plane's), for the records.
         log_ms: period of the app's log blocks, ms.
+        console: the open serial port on the GAP8's UART (`cfkit.deploy.console.open_port`): its result messages
+            and printf lines are recorded while the app runs. None: not watched.
     """
 
-    def __init__(self, flight: Flight, params: ServoParams, yaw_rad: float, log_ms: int):
+    def __init__(self, flight: Flight, params: ServoParams, yaw_rad: float, log_ms: int, console=None):
         self.flight = flight
+        self.console = None
+        if console is not None:
+            from cfkit.deploy.console import ConsoleTap
+
+            self.console = ConsoleTap(console, flight.clock.time_ns)
         self.params = params
         self.yaw_rad = yaw_rad
         self.log_ms = log_ms
@@ -74,6 +81,8 @@ class OnboardApp:
             for name, value in values.items():
                 link.set_param(f"cfkservo.{name}", value)
             link.set_param(APP_PARAM, 1)
+            if self.console is not None:
+                self.console.start(self.flight.recorder.writer)
         except LinkLost as exc:
             self.flight.mark_lost("observer", exc.reason or str(exc))
         except CfkitError as exc:
@@ -81,7 +90,10 @@ class OnboardApp:
         self.servo_mode = Mode.HOVER
 
     def stop(self) -> None:
-        """Nothing runs on the ground: the app is disengaged before the landing (`before_land`)."""
+        """Stop reading the GAP8's console, if watched; the app itself is disengaged before the landing
+        (`before_land`)."""
+        if self.console is not None:
+            self.console.stop()
 
     def _on_a(self, timestamp_ms: int, values: dict) -> None:
         self._samples.put((self.flight.clock.time_ns(), values))  # cflib's thread: the control loop records them

@@ -73,7 +73,7 @@ def test_stock_cflib_flies_a_drone_on_a_pseudo_terminal(serial_sim, tmp_path):
     assert service.serial_servers["target"].malformed == 0
 
 
-def test_noise_on_the_port_is_dropped_and_counted_and_the_drone_still_answers(serial_sim, tmp_path):
+def test_noise_on_the_port_is_dropped_and_counted_and_the_drone_still_answers(serial_sim, tmp_path, capsys):
     _, service = serial_sim
     server = service.serial_servers["target"]
     path = server.uri.removeprefix("serial://")
@@ -90,6 +90,9 @@ def test_noise_on_the_port_is_dropped_and_counted_and_the_drone_still_answers(se
         link.set_param("led.bitmask", 5)
         assert link.get_param("led.bitmask") == "5"
     server.check()
+    # cflib's serial path prints its connect steps and, as the port closes, a traceback: not on our stdout.
+    out = capsys.readouterr().out
+    assert "Connecting to UART" not in out and "Traceback" not in out and "Driver closed" not in out
 
 
 def test_a_path_that_is_no_serial_port_is_refused_by_name(tmp_path):

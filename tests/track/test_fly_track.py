@@ -89,9 +89,12 @@ def test_the_ground_loop_keeps_the_target_in_view_on_a_slow_sweep(tracking_run, 
 
 def test_onboard_the_simulated_observer_runs_the_int8_network_and_the_c_servo(tracking_run, tmp_path):
     out = tmp_path / "onboard.mcap"
-    with simulator(env="mocap-lab", onboard_model=tracking_run) as sim:
+    # The target over cflib's serial driver on a pseudo-terminal, the GAP8's UART sniffed on another.
+    with simulator(env="mocap-lab", onboard_model=tracking_run, serial=True, gap8_uart=True) as sim:
         view = watch_view(sim)
-        result = fly_track(track_config(sim, out, tracking_run, mode="onboard"), on_status=view)
+        config = track_config(sim, out, tracking_run, mode="onboard", target=sim.serial["target"],
+                              gap8_console=sim.gap8_uart)
+        result = fly_track(config, on_status=view)
         assert all(landed(sim, role) for role in ROLES)
         assert len(view.seen) > 10 and all(visible for visible, _ in view.seen)
         assert sim.gap8.frames > 50  # the simulated GAP8 app ran the network on its own captures
@@ -99,8 +102,15 @@ def test_onboard_the_simulated_observer_runs_the_int8_network_and_the_c_servo(tr
     assert result.reason == COMPLETED and np.median(load_run(out).error_m) < 0.15
     # The simulated GAP8 runs the integer network on the host: 21 fps on a fast one, about 6 on a slow 2-core CPU.
     assert result.latencies_ms == [] and result.confident > 0.8 * result.predictions > 25
-    servo = [m.decode() for m in open_recording(out).messages(rec.TOPIC_SERVO)]
+    recording = open_recording(out)
+    servo = [m.decode() for m in recording.messages(rec.TOPIC_SERVO)]
     assert {s.source for s in servo} == {"onboard"} and any(s.mode == Mode.TRACK for s in servo)
+    # What the GAP8 sent the STM32, read off its UART: consecutive frames, as many as the app counted.
+    results = [m.decode() for m in recording.messages(rec.TOPIC_GAP8_RESULT)]
+    ids = [r.frame_id for r in results]
+    assert len(ids) > 25 and ids == list(range(ids[0], ids[0] + len(ids)))
+    console = recording.metadata()["cfkit.console"]
+    assert int(console["messages"]) == len(ids) and console["malformed_bytes"] == "0" and console["lost"] == ""
 
 
 def test_ctrl_c_during_tracking_lands_both_drones_and_leaves_a_valid_file(tracking_run, tmp_path):
