@@ -36,7 +36,7 @@ METAVARS: dict[str | tuple[str, str], str] = {
                      "--mocap-dropout-duration"), "SECONDS"),
     **dict.fromkeys(("--distance", "--height", "--amplitude-y", "--amplitude-z"), "METRES"),
     **dict.fromkeys(("--fps", "--mocap-hz", "--gap8-fps"), "HZ"),
-    "--latency": "MS", "--gap8-console": "SERIAL_PORT", "port": "SERIAL_PORT", "--baud": "BAUD", "--gap8-baud": "BAUD",
+    "--latency": "MS", "--gap8-console": "DEVICE", "port": "DEVICE", "--baud": "BAUD", "--gap8-baud": "BAUD",
 }
 
 

@@ -23,7 +23,7 @@ def register(app: typer.Typer) -> None:
 def record_command(
     config_file: Path = config_option(),  # read by its callback, before the other options
     target: str = typer.Option(..., "--target", autocompletion=completion.drone_uris,
-                               help="Target drone's cflib URI (radio://..., udp://..., simlink://...)."),
+                               help="Target drone's cflib URI (radio://..., udp://..., serial://..., simlink://...)."),
     observer: str = typer.Option(..., "--observer", autocompletion=completion.drone_uris,
                                  help="Observer drone's cflib URI (the one with the AI-deck)."),
     camera: str = typer.Option(..., "--camera", autocompletion=completion.camera_uris,
