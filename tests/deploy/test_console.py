@@ -93,3 +93,35 @@ def test_a_port_that_does_not_open_is_one_line_and_exit_code_2(tmp_path, capsys)
     assert main(["console", str(tmp_path / "ttyNONE"), "--out", str(tmp_path / "x.mcap")]) == 2
     assert "cannot open the serial port" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_port_that_goes_away_is_a_lost_link_and_the_file_is_finished(tmp_path):
+    import pytest
+
+    from cfkit.errors import LinkLost
+
+    uart = PtyPort()
+    out = tmp_path / "gap8.mcap"
+    message = ResultMessage(3, 16 * 100, 16 * 120, 30000, 40000)
+
+    seen = threading.Event()
+
+    def on_event(event) -> None:
+        seen.set()
+        uart.close()  # the adapter pulled out, right after the first message
+
+    def send_until_seen() -> None:  # pyserial flushes what came before it opened the port: send until read
+        while not seen.wait(0.05):
+            uart.write(encode(message))
+
+    sender = threading.Thread(target=send_until_seen, daemon=True)
+    sender.start()
+    try:
+        with pytest.raises(LinkLost, match="GAP8 console"):
+            read_console(uart.path, out=out, on_event=on_event, seconds=20.0)
+    finally:
+        seen.set()
+        sender.join()
+    recording = Recording(out)
+    assert recording.clean
+    assert {m.decode().frame_id for m in recording.messages(TOPIC_GAP8_RESULT)} == {3}
