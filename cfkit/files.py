@@ -134,7 +134,7 @@ def _fsync(path: Path) -> None:
 
 def write_text_atomic(path: Path, text: str) -> None:
     """`path.write_text(text)` through `replace_atomic`."""
-    replace_atomic(path, lambda tmp: tmp.write_text(text))
+    replace_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:

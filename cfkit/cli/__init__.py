@@ -59,7 +59,7 @@ def _stderr_console():
 
 
 def _register() -> None:
-    from cfkit.cli import console, demo, export, learn, record, recordings, sim, split, track, viz
+    from cfkit.cli import console, demo, export, learn, record, recordings, sim, split, sweep, track, viz
 
     app.add_typer(sim.app, name="sim")
     demo.register(app)
@@ -71,6 +71,7 @@ def _register() -> None:
     export.register(app)
     track.register(app)
     console.register(app)
+    sweep.register(app)
 
 
 _register()

@@ -18,6 +18,7 @@ METAVARS: dict[str | tuple[str, str], str] = {
     ("demo", "--out"): "DIR", ("record", "--out"): "FILE.mcap", ("fly-track", "--out"): "FILE.mcap",
     ("split", "--out"): "DATASET", ("train", "--out"): "RUN", ("export", "--out"): "DIR",
     ("preview", "--out"): "FILE.png", ("generate", "--out"): "DIR", ("console", "--out"): "FILE.mcap",
+    ("sweep", "--out"): "DIR", ("report", "--out"): "DIR", "grid": "GRID.yaml", "sweep_dir": "SWEEP_DIR",
     # arguments, by parameter name
     "run_dir": "RUN", "dataset_dir": "DATASET", "directory": "DATASET", "recording": "FILE.mcap",
     "source": "FILE.mcap", "destination": "COPY.mcap", "files": "FILE.mcap...", "inputs": "RECORDING...",
@@ -36,7 +37,8 @@ METAVARS: dict[str | tuple[str, str], str] = {
                      "--mocap-dropout-duration"), "SECONDS"),
     **dict.fromkeys(("--distance", "--height", "--amplitude-y", "--amplitude-z"), "METRES"),
     **dict.fromkeys(("--fps", "--mocap-hz", "--gap8-fps"), "HZ"),
-    "--latency": "MS", "--gap8-console": "DEVICE", "port": "DEVICE", "--baud": "BAUD", "--gap8-baud": "BAUD",
+    "--latency": "MS", "--address": "ADDRESS", "--gap8-console": "DEVICE", "port": "DEVICE", "--baud": "BAUD",
+    "--gap8-baud": "BAUD",
 }
 
 

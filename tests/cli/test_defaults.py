@@ -32,6 +32,9 @@ CLI_OWNED = {
     ("cfkit train", "--dry-run"): "another mode of the command",
     ("cfkit replay", "--model"): "no predictions unless asked",
     ("cfkit console", "--out"): "None: print only, log nothing",
+    ("cfkit sweep", "--dataset"): "None: the grid file's dataset",
+    ("cfkit sweep", "--epochs"): "None: the grid file's epochs",
+    ("cfkit sweep", "--seeds"): "None: every seed of the grid file",
     ("cfkit replay", "--save"): "None: cfkit.viz.replay.default_output unless --serve",
     ("cfkit export", "--force"): "replace the output directory",
     ("cfkit fly-track", "--camera"): "FlightConfig.camera is required; empty: none (onboard mode)",
@@ -47,7 +50,7 @@ CLI_OWNED = {
     ("cfkit sim generate", "--force"): "replace the output directory",
     ("cfkit sim serve", "--seconds"): "how long the command serves",
     **dict.fromkeys([(c, "--config") for c in ("cfkit record", "cfkit train", "cfkit fly-track",
-                                               "cfkit sim generate")], "no file: every option's own default"),
+                                               "cfkit sim generate", "cfkit sweep")], "no file: every option's own default"),
     ("cfkit viz dataset", "--save"): "None: cfkit.viz.dataset.default_output unless --serve",
     ("cfkit viz run", "--save"): "None: cfkit.viz.run.default_output unless --serve",
 }

@@ -18,9 +18,10 @@ What is scaled down, and why (`TINY`: the command, a pattern of its example, wha
 | `replay` | `--serve` | (the default `REC.rrd`) | serving lasts until Ctrl-C |
 
 Parsed and checked, not run (`PARSE_ONLY`): `demo` (minutes), `sim serve` (serves until Ctrl-C), `record` (its
-example flies real drones), `fly-track` (30 s of real-time flight; `tests/track/test_fly_track.py` flies it) and
-`console` (its example reads a real serial port; `tests/deploy/test_console.py` reads a simulated one);
-their outputs count as produced, and an example that reads one of them (`track-report`) is parsed and checked
+example flies real drones), `fly-track` (30 s of real-time flight; `tests/track/test_fly_track.py` flies it),
+`console` (its example reads a real serial port; `tests/deploy/test_console.py` reads a simulated one) and
+`sweep` (hours of training; `tests/sweep/test_sweep.py` runs tiny grids); their outputs count as produced, and
+an example that reads one of them (`track-report`, `report`) is parsed and checked
 too. A file a user brings (`USER_FILES`: the cut-off recording `cfkit recover` repairs) is made from an earlier
 example's output.
 """
@@ -40,8 +41,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 # The order in which the help pages' examples run: every command, where it stands in the pipeline.
 PIPELINE = ("sim envs", "sim preview", "sim generate", "sim serve", "demo", "record", "info", "recover", "split",
-            "train", "eval", "viz dataset", "viz run", "replay", "export", "fly-track", "console", "track-report")
-PARSE_ONLY = {"demo", "sim serve", "record", "fly-track", "console"}
+            "train", "eval", "sweep", "report", "viz dataset", "viz run", "replay", "export", "fly-track", "console",
+            "track-report")
+PARSE_ONLY = {"demo", "sim serve", "record", "fly-track", "console", "sweep"}
 TINY = {
     "sim preview": [(r"--count \d+", "--count 2")],
     "sim generate": [(r"--sequences \d+", "--sequences 2"), (r"--duration \d+", "--duration 4"),
@@ -138,6 +140,7 @@ def test_every_command_has_an_example_and_a_place_in_the_pipeline():
 def test_every_example_runs_as_written(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "datasets").symlink_to(ROOT / "datasets")
+    (tmp_path / "experiments").symlink_to(ROOT / "experiments")
     virtual: set[Path] = set()  # what the parse-only examples would have written
     done: set[tuple[str, ...]] = set()
     used: set[str] = set()

@@ -1,0 +1,230 @@
+"""The grid file of `cfkit sweep`: what to train, on what, with which seeds.
+
+```yaml
+dataset: ../data/sim-mini          # a dataset directory, or
+recipe: ../datasets/sim-mini.yaml  # a recipe: generated and split into OUT/dataset first
+seeds: 10                          # training seeds 0-9 (or a list: [0, 3, 7])
+train: {epochs: 40, subset_seed: 0}  # options of every row (any `cfkit train` option, by its TrainConfig name)
+rows:                              # rows by hand: a name, a strategy, its options
+  - {name: BAS-30, strategy: bas, labeled_fraction: 0.3}
+  - {name: LED-P-30, strategy: ledp, labeled_fraction: 0.3, lambda: 0.001, base: BAS-30}
+grid:                              # and/or the product of these lists, one row each (named from its values)
+  strategy: [bas, ledp]
+  lambda: [0.01, 0.001]
+  labeled_fraction: [0.1, 0.3]
+```
+
+Relative paths are relative to the grid file's folder. `lambda` is `lam`. A grid row of `ledp` is paired with
+the `bas` row of the same other options (the paper's BAS: LED-P's batches with lambda 0); `lambda` applies to
+`ledp` rows only (the others train with 0). Every trial of one seed sees the same labelled subset
+(`subset_seed`, default 0) and initialisation across rows, so a row and its base differ only in the pretext.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import itertools
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cfkit.errors import ConfigError, InputError
+from cfkit.files import read_yaml
+from cfkit.learn.config import STRATEGIES, TrainConfig
+
+KEYS = ("dataset", "recipe", "seeds", "train", "rows", "grid")
+# TrainConfig fields a grid may set; `dataset`, `out` and `seed` are the sweep's own.
+OPTIONS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("dataset", "out", "seed", "augment"))
+ALIASES = {"lambda": "lam"}
+LABELS = {"ledp": "LED-P", "bas": "BAS", "bas-tl": "BAS-TL", "bas-tl-steps": "BAS-TL-STEPS", "ub": "UB",
+          "dummy": "DUMMY"}
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    """One row of the table: a name, the `TrainConfig` options of its runs and the row it is compared with."""
+
+    name: str
+    options: dict = field(default_factory=dict)
+    base: str | None = None
+
+    @property
+    def strategy(self) -> str:
+        return self.options.get("strategy", "ledp")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One run of a sweep: a row trained with one seed."""
+
+    row: SweepRow
+    seed: int
+
+    @property
+    def id(self) -> str:
+        """Its folder under `OUT/trials/`: the row's name in lower case, dashes for the rest, and the seed."""
+        return f"{slug(self.row.name)}-s{self.seed}"
+
+
+def slug(name: str) -> str:
+    """`LED-P-30 lambda 0.001` -> `led-p-30-lambda-0.001`."""
+    return re.sub(r"[^a-z0-9.]+", "-", name.lower()).strip("-")
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A parsed grid file (`load_sweep`)."""
+
+    rows: tuple[SweepRow, ...]
+    seeds: tuple[int, ...]
+    dataset: Path | None = None
+    recipe: Path | None = None
+
+    def __post_init__(self) -> None:
+        if (self.dataset is None) == (self.recipe is None):
+            raise ConfigError("a sweep needs a dataset or a recipe (one of the two)")
+        if not self.rows:
+            raise ConfigError("a sweep needs at least one row (rows: or grid:)")
+        if not self.seeds:
+            raise ConfigError("a sweep needs at least one seed")
+        names = [r.name for r in self.rows]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ConfigError(f"row names must differ: {', '.join(twice)} appear more than once")
+        ids = [slug(n) for n in names]
+        if len(set(ids)) != len(ids):
+            raise ConfigError("two row names make the same trial folder name (they differ only in case or "
+                              "punctuation)")
+        for row in self.rows:
+            if row.base is not None and row.base not in names:
+                raise ConfigError(f"row {row.name!r} is compared with {row.base!r}, which is no row of the sweep")
+
+    def trials(self) -> list[Trial]:
+        """Every (row, seed), seed by seed with the paired rows first: a stopped sweep has whole pairs."""
+        paired = {r.name for r in self.rows if r.base} | {r.base for r in self.rows if r.base}
+        order = sorted(self.rows, key=lambda r: r.name not in paired)
+        return [Trial(row, seed) for seed in self.seeds for row in order]
+
+    def to_dict(self) -> dict:
+        """What `OUT/sweep.json` holds: enough to know every trial the sweep should have."""
+        return {"dataset": str(self.dataset) if self.dataset else None,
+                "recipe": str(self.recipe) if self.recipe else None, "seeds": list(self.seeds),
+                "rows": [{"name": r.name, "options": r.options, "base": r.base} for r in self.rows]}
+
+
+def row_name(options: dict) -> str:
+    """A grid row's name from its values: `LED-P-30 lambda 0.001`, `BAS-30`, `UB`, `LED-P-n120 lambda 0.01`."""
+    strategy = options.get("strategy", "ledp")
+    name = LABELS[strategy]
+    if options.get("labeled_fraction") is not None:
+        name += f"-{options['labeled_fraction'] * 100:g}"
+    if options.get("labeled") is not None:
+        name += f"-n{options['labeled']}"
+    if strategy == "ledp" and options.get("lam") is not None:
+        name += f" lambda {options['lam']:g}"
+    extra = {k: v for k, v in options.items() if k not in ("strategy", "labeled_fraction", "labeled", "lam")}
+    return name + "".join(f" {k} {v}" for k, v in sorted(extra.items()))
+
+
+def _options(path: Path, data: object, where: str) -> dict:
+    """A mapping of train options checked by name (aliases resolved), or an InputError naming the bad key."""
+    if not isinstance(data, dict):
+        raise InputError(path, f"{where} must be a mapping of option names to values")
+    options = {}
+    for key, value in data.items():
+        name = ALIASES.get(str(key), str(key).replace("-", "_"))
+        if name not in OPTIONS:
+            close = difflib.get_close_matches(name, [*OPTIONS, *ALIASES], n=2)
+            hint = f"; did you mean {' or '.join(close)}?" if close else f"; valid: {', '.join(OPTIONS)}"
+            raise InputError(path, f"unknown train option {key!r} in {where}{hint}")
+        options[name] = value
+    return options
+
+
+def _grid_rows(path: Path, grid: object, common: dict) -> list[dict]:
+    """The product of a `grid:` mapping of lists; `lam` kept for ledp rows only, duplicates dropped."""
+    if not isinstance(grid, dict) or not grid:
+        raise InputError(path, "grid: must map option names to lists of values")
+    axes = _options(path, grid, "grid")
+    for name, values in axes.items():
+        if not isinstance(values, list) or not values:
+            raise InputError(path, f"grid: {name} must be a non-empty list")
+    rows, seen = [], set()
+    for values in itertools.product(*axes.values()):
+        options = {**common, **dict(zip(axes, values, strict=True))}
+        if options.get("strategy", "ledp") != "ledp":
+            options.pop("lam", None)
+        key = tuple(sorted((k, repr(v)) for k, v in options.items()))
+        if key not in seen:
+            seen.add(key)
+            rows.append(options)
+    return rows
+
+
+def _pair(rows: list[SweepRow]) -> list[SweepRow]:
+    """Each unpaired ledp row gets the bas row of the same other options as its base, if the sweep has one."""
+    def rest(options: dict) -> tuple:
+        return tuple(sorted((k, repr(v)) for k, v in options.items() if k not in ("strategy", "lam")))
+
+    bas = {rest(r.options): r.name for r in rows if r.strategy == "bas"}
+    return [dataclasses.replace(r, base=bas.get(rest(r.options))) if r.strategy == "ledp" and r.base is None else r
+            for r in rows]
+
+
+def _seeds(path: Path, value: object) -> tuple[int, ...]:
+    if isinstance(value, bool) or not isinstance(value, int | list):
+        raise InputError(path, "seeds: must be a count (10: seeds 0-9) or a list of seeds")
+    if isinstance(value, int):
+        if value < 1:
+            raise InputError(path, "seeds: must be at least 1")
+        return tuple(range(value))
+    if not value or not all(isinstance(s, int) and not isinstance(s, bool) for s in value):
+        raise InputError(path, "seeds: must be a non-empty list of integers")
+    return tuple(value)
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and check a grid file (see the module docstring).
+
+    Raises:
+        InputError: missing or unreadable file, an unknown key or option (with the closest names), bad values.
+    """
+    path = Path(path)
+    data = read_yaml(path, "sweep grid")
+    if not isinstance(data, dict):
+        raise InputError(path, "a sweep grid is a mapping (dataset or recipe, seeds, train, rows, grid)")
+    for key in data:
+        if key not in KEYS:
+            close = difflib.get_close_matches(str(key), KEYS, n=1)
+            hint = f"; did you mean {close[0]}?" if close else f"; valid keys: {', '.join(KEYS)}"
+            raise InputError(path, f"unknown key {key!r}{hint}")
+    common = _options(path, data.get("train", {}), "train")
+    rows: list[SweepRow] = []
+    for i, entry in enumerate(data.get("rows") or []):
+        if not isinstance(entry, dict) or "name" not in entry:
+            raise InputError(path, f"rows[{i}] must be a mapping with a name")
+        entry = dict(entry)
+        name, base = str(entry.pop("name")), entry.pop("base", None)
+        rows.append(SweepRow(name, {**common, **_options(path, entry, f"row {name!r}")},
+                             str(base) if base is not None else None))
+    if "grid" in data:
+        rows += [SweepRow(row_name({k: v for k, v in o.items() if k not in common}), o)
+                 for o in _grid_rows(path, data["grid"], common)]
+    rows = _pair(rows)
+    folder = path.parent
+    try:
+        sweep = Sweep(tuple(rows), _seeds(path, data.get("seeds", 1)),
+                      dataset=folder / data["dataset"] if data.get("dataset") else None,
+                      recipe=folder / data["recipe"] if data.get("recipe") else None)
+        for row in sweep.rows:  # each row's options as TrainConfig checks them, before anything trains
+            if row.strategy not in STRATEGIES:
+                raise ConfigError(f"row {row.name!r}: unknown strategy {row.strategy!r}; choose from "
+                                  f"{', '.join(STRATEGIES)}")
+            try:
+                TrainConfig(dataset="-", out="-", **row.options)
+            except (ConfigError, TypeError) as exc:
+                raise ConfigError(f"row {row.name!r}: {exc}") from None
+    except ConfigError as exc:
+        raise InputError(path, str(exc)) from None
+    return sweep

@@ -1,0 +1,331 @@
+"""Running a sweep: every trial an ordinary run directory, here on a process pool or on a Ray cluster.
+
+`OUT/` holds `sweep.json` (the sweep as parsed: every trial it should have), `trials/<id>/` (one run directory
+each: `cfkit train`, then `cfkit eval` on `Q`), `dataset/` when the grid names a recipe, and `results.csv`: one
+row per trial that ended (`status` done or failed, with its one-line error), rewritten whole (atomically) as
+trials end, so a stopped sweep keeps every finished row. Running the same sweep again skips the trials that are
+done, continues those stopped part way from their checkpoints, and retries the failed ones.
+
+Backends: `local`, `jobs` trials at a time on this machine, each in a fresh process (spawn) on its share of the
+cores (one at a time: in this process); `ray`, each trial a Ray task asking for its CPUs (and a GPU with
+`device: cuda`), on a local Ray started here or on the cluster at `address` (`auto`: the one this machine is part
+of). Every node must see the dataset and `OUT` at the same path (a shared file system).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from cfkit.errors import CfkitError, ConfigError, Interrupted
+from cfkit.files import write_text_atomic
+from cfkit.sweep.grid import Sweep, Trial
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("local", "ray")
+RESULTS_FILE = "results.csv"
+SWEEP_FILE = "sweep.json"
+TRIALS_DIR = "trials"
+DATASET_DIR = "dataset"
+FIGURES = ("p30", "p20", "p10", "rho_u", "rho_v", "gross_error_rate", "median_error_px", "led_auc")
+COLUMNS = ("trial", "row", "base", "seed", "status", "error", "strategy", "lam", "labeled_fraction", "labeled",
+           "subset_seed", "epochs", "mode", "variant", "options", *FIGURES, "stalled", "train_s",
+           "dataset_manifest_sha256")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """What a worker needs to run one trial (plain values: it crosses process and machine boundaries)."""
+
+    trial: str
+    row: str
+    base: str | None
+    seed: int
+    options: dict
+    dataset: str
+    out: str
+    threads: int = 0  # torch threads; 0: leave torch's default
+
+
+def run_trial(spec: TrialSpec) -> dict:
+    """Train (or continue) and evaluate one trial; returns its `results.csv` row. Never raises for a trial that
+    fails (its row says why), except `Interrupted` (Ctrl-C), which stops the sweep."""
+    import torch
+
+    from cfkit.learn.config import TrainConfig
+    from cfkit.learn.evaluate import evaluate
+    from cfkit.learn.run import is_run, is_trained, read_eval
+    from cfkit.learn.train import run_stalled, train
+
+    if spec.threads:
+        torch.set_num_threads(spec.threads)
+    out = Path(spec.out)
+    options = spec.options
+    row = {"trial": spec.trial, "row": spec.row, "base": spec.base or "", "seed": spec.seed, "status": "done",
+           "error": "", **{k: options.get(k, "") for k in ("strategy", "lam", "labeled_fraction", "labeled",
+                                                              "subset_seed", "epochs", "mode", "variant")},
+           "options": json.dumps(options, sort_keys=True)}
+    started = time.perf_counter()
+    try:
+        config = TrainConfig(dataset=spec.dataset, out=str(out), seed=spec.seed, **options)
+        row.update(strategy=config.strategy, lam=config.lam, epochs=config.epochs, mode=config.mode,
+                   variant=config.variant, subset_seed="" if config.subset_seed is None else config.subset_seed)
+        if not is_trained(out):
+            resume = is_run(out)  # stopped part way: continue from its last finished epoch
+            if not resume and out.exists():
+                shutil.rmtree(out)  # made but not begun: nothing to keep
+            train(config, resume=resume)
+        figures = read_eval(out) or {}
+        if any(k not in figures for k in FIGURES):
+            figures = evaluate(out, spec.dataset)
+        row.update({k: figures[k] for k in (*FIGURES, "dataset_manifest_sha256")})
+        stalled = run_stalled(out)
+        row["stalled"] = "" if stalled is None else stalled
+    except Interrupted:
+        raise
+    except CfkitError as exc:
+        row.update(status="failed", error=str(exc))
+    except Exception as exc:  # a bug in one trial must not stop the others: recorded, and logged in full
+        log.exception("trial %s failed", spec.trial)
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+    row["train_s"] = round(time.perf_counter() - started, 1)
+    return row
+
+
+def read_results(out: Path) -> list[dict]:
+    """The rows of `OUT/results.csv` (none if it does not exist)."""
+    from cfkit.files import read_text
+
+    path = Path(out) / RESULTS_FILE
+    if not path.is_file():
+        return []
+    return list(csv.DictReader(io.StringIO(read_text(path, "sweep results"))))
+
+
+def write_results(out: Path, rows: list[dict]) -> None:
+    """`OUT/results.csv`, whole, atomically, in trial order."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    text = buffer.getvalue()
+    write_text_atomic(Path(out) / RESULTS_FILE, text)
+
+
+@dataclass
+class SweepProgress:
+    """Where a sweep stands, for a progress display."""
+
+    total: int
+    done: int = 0
+    failed: int = 0
+    running: int = 0
+    skipped: int = 0  # done by an earlier run of the sweep
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """How a sweep ended."""
+
+    out: Path
+    results: Path
+    done: int
+    failed: int
+    skipped: int
+    failures: dict[str, str]  # trial -> its error
+
+
+def prepare_dataset(sweep: Sweep, out: Path) -> Path:
+    """The sweep's dataset: its `dataset` (checked), or its `recipe` generated and split into `OUT/dataset` (once).
+
+    Raises:
+        InputError: the dataset is missing or damaged, the recipe unreadable.
+        ConfigError: a recipe without a `generate` block (it splits real recordings).
+    """
+    from cfkit.dataset.build import build_dataset
+    from cfkit.dataset.format import open_dataset
+    from cfkit.dataset.recipe import load_recipe
+    from cfkit.record.generate import GenerateConfig, generate
+
+    if sweep.dataset is not None:
+        open_dataset(sweep.dataset)  # a missing or damaged dataset fails here, not in every trial
+        return sweep.dataset
+    recipe = load_recipe(sweep.recipe)
+    if not recipe.generate:
+        raise ConfigError(f"the recipe {sweep.recipe} has no generate block to simulate its recordings: split "
+                          "your recordings with it (cfkit split) and name the dataset in the grid (dataset:)")
+    recordings, dataset = out / "recordings", out / DATASET_DIR
+    if not (dataset / "manifest.json").is_file():
+        if not any(recordings.glob("*.mcap")):
+            options = {k: tuple(v) if isinstance(v, list) else v for k, v in recipe.generate.items()}
+            generate(GenerateConfig(out=recordings, workers=min(2, default_jobs()), **options))
+        build_dataset([recordings], recipe, dataset, force=True)
+    return dataset
+
+
+def _specs(sweep: Sweep, out: Path, dataset: Path, threads: int, trials: list[Trial]) -> list[TrialSpec]:
+    return [TrialSpec(t.id, t.row.name, t.row.base, t.seed, dict(t.row.options), str(dataset),
+                      str(out / TRIALS_DIR / t.id), threads) for t in trials]
+
+
+def default_jobs() -> int:
+    """One trial per core on a CPU (at 96x96 two one-thread runs train 1.8x faster than one two-thread run on 2
+    cores); one at a time on a GPU, which one run of this network already fills."""
+    import torch
+
+    return 1 if torch.cuda.is_available() else len(os.sched_getaffinity(0))
+
+
+def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int | None = None,
+              address: str | None = None, on_progress: Callable[[SweepProgress], None] | None = None) -> SweepResult:
+    """Run every trial of `sweep` not yet done into `out` (see the module docstring).
+
+    Args:
+        sweep: the grid (`load_sweep`).
+        out: the sweep directory; created, or continued if it holds this sweep.
+        backend: `local` or `ray`.
+        jobs: trials at a time (local; default one per core) or CPUs per trial on Ray (default 1).
+        address: Ray: a cluster's address (`auto`: the one this machine is in); None: a local Ray.
+        on_progress: called as trials start and end.
+
+    Raises:
+        ConfigError: an unknown backend, `jobs` below 1, `out` holding another sweep, Ray not installed.
+        Interrupted: Ctrl-C; every finished trial is in results.csv and rerunning continues the sweep.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1, got {jobs}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _claim(out, sweep)
+    dataset = prepare_dataset(sweep, out)
+    trials = sweep.trials()
+    previous = {r["trial"]: r for r in read_results(out)}
+    finished = {t: r for t, r in previous.items() if r.get("status") == "done"}
+    todo = [t for t in trials if t.id not in finished]
+    progress = SweepProgress(total=len(trials), skipped=len(trials) - len(todo))
+    rows = dict(finished)
+    order = [t.id for t in trials]
+
+    def record(row: dict) -> None:
+        rows[row["trial"]] = row
+        progress.running -= 1
+        progress.done += row["status"] == "done"
+        progress.failed += row["status"] == "failed"
+        write_results(out, [rows[t] for t in order if t in rows])
+        if on_progress is not None:
+            on_progress(progress)
+
+    def started(count: int = 1) -> None:
+        progress.running += count
+        if on_progress is not None:
+            on_progress(progress)
+
+    if on_progress is not None:
+        on_progress(progress)
+    if todo:
+        if backend == "ray":
+            _run_ray(_specs(sweep, out, dataset, 0, todo), jobs or 1, address, started, record)
+        else:
+            _run_local(sweep, out, dataset, todo, jobs or default_jobs(), started, record)
+    failures = {t: rows[t]["error"] for t in order if t in rows and rows[t]["status"] == "failed"}
+    return SweepResult(out, out / RESULTS_FILE, progress.done, progress.failed, progress.skipped, failures)
+
+
+def _claim(out: Path, sweep: Sweep) -> None:
+    """Write `OUT/sweep.json`, or check that the one there is this sweep's (a rerun continues it)."""
+    from cfkit.files import read_json
+
+    path = out / SWEEP_FILE
+    wanted = sweep.to_dict()
+    if path.is_file():
+        held = read_json(path, "sweep file")
+        if held != json.loads(json.dumps(wanted)):
+            raise ConfigError(f"{out} holds another sweep ({SWEEP_FILE} differs): choose another --out, or delete "
+                              "it to start afresh")
+        return
+    text = json.dumps(wanted, indent=2) + "\n"
+    write_text_atomic(path, text)
+
+
+def _use_threads(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _run_local(sweep: Sweep, out: Path, dataset: Path, todo: list[Trial], jobs: int,
+               started: Callable[[int], None], record: Callable[[dict], None]) -> None:
+    """`jobs` trials at a time: in this process if 1, else each in a spawned worker with its share of threads."""
+    import multiprocessing
+
+    import torch
+
+    if jobs == 1:
+        for spec in _specs(sweep, out, dataset, 0, todo):
+            started(1)
+            record(run_trial(spec))
+        return
+    threads = max(1, torch.get_num_threads() // jobs)
+    specs = _specs(sweep, out, dataset, threads, todo)
+    # spawn: torch's thread pools do not survive fork. Leaving the block (Ctrl-C) terminates the workers, whose
+    # train() saves its last finished epoch on the SIGINT they get too.
+    with multiprocessing.get_context("spawn").Pool(jobs, initializer=_use_threads, initargs=(threads,)) as pool:
+        started(min(jobs, len(specs)))
+        for i, row in enumerate(pool.imap_unordered(run_trial, specs)):
+            record(row)
+            if i + jobs < len(specs):
+                started(1)
+
+
+def _run_ray(specs: list[TrialSpec], cpus: int, address: str | None, started: Callable[[int], None],
+             record: Callable[[dict], None]) -> None:
+    """Each trial a Ray task of `cpus` CPUs (and one GPU where it trains on cuda)."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--backend ray needs Ray: pip install 'cfkit[sweep]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(num_cpus=max(cpus, len(os.sched_getaffinity(0))), include_dashboard=False,
+                     log_to_driver=False)
+    try:
+        task = ray.remote(run_trial)
+        pending = [task.options(num_cpus=cpus, num_gpus=1 if s.options.get("device") == "cuda" else 0)
+                   .remote(_with_threads(s, cpus)) for s in specs]
+        started(len(pending))
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                record(ray.get(ready[0]))
+        except KeyboardInterrupt:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise Interrupted("sweep stopped: the finished trials are in results.csv; run it again to go on") \
+                from None
+        except ray.exceptions.RayTaskError as exc:
+            cause = exc.as_instanceof_cause()
+            if isinstance(cause, Interrupted):
+                raise Interrupted("sweep stopped: run it again to go on") from None
+            raise
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _with_threads(spec: TrialSpec, threads: int) -> TrialSpec:
+    """The spec a Ray task runs: torch limited to the CPUs the task asked for."""
+    return TrialSpec(**{**asdict(spec), "threads": threads})

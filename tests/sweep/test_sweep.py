@@ -1,0 +1,143 @@
+"""`cfkit sweep` and `cfkit report` on the tiny dataset: grids parsed and paired, trials run here and on a local
+Ray, a rerun that trains nothing, a failed trial that stops nothing, and Table I read back from results.csv."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from cfkit.cli import main
+from cfkit.errors import InputError
+from cfkit.sweep.grid import load_sweep
+from cfkit.sweep.report import build_report
+from cfkit.sweep.runner import RESULTS_FILE, read_results, run_sweep
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def grid_file(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "grid.yaml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def tiny_grid(tmp_path: Path, dataset: Path, rows: str, seeds: int = 2) -> Path:
+    return grid_file(tmp_path, f"dataset: {dataset}\nseeds: {seeds}\ntrain: {{epochs: 1, subset_seed: 0, batch: 32}}\n"
+                               f"rows:\n{rows}")
+
+
+def test_a_grid_is_the_product_of_its_lists_and_each_ledp_row_is_paired_with_its_bas(tmp_path):
+    sweep = load_sweep(grid_file(tmp_path, "dataset: data\nseeds: [3, 5]\ntrain: {epochs: 2}\n"
+                                           "rows: [{name: UB, strategy: ub}]\n"
+                                           "grid: {strategy: [bas, ledp], lambda: [0.01, 0.001], "
+                                           "labeled_fraction: [0.1, 0.3]}\n"))
+    names = [r.name for r in sweep.rows]
+    # In the product's order; bas ignores lambda: one BAS row per share, and four LED-P rows.
+    assert names == ["UB", "BAS-10", "BAS-30", "LED-P-10 lambda 0.01", "LED-P-30 lambda 0.01",
+                     "LED-P-10 lambda 0.001", "LED-P-30 lambda 0.001"]
+    bases = {r.name: r.base for r in sweep.rows}
+    assert bases["LED-P-30 lambda 0.001"] == "BAS-30" and bases["LED-P-10 lambda 0.01"] == "BAS-10"
+    assert bases["UB"] is None and all(r.options["epochs"] == 2 for r in sweep.rows)
+    assert sweep.dataset == tmp_path / "data"  # relative to the grid file
+    trials = sweep.trials()
+    assert len(trials) == 14 and [t.seed for t in trials[:7]] == [3] * 7
+    assert trials[-1].id == "ub-s5"  # the paired rows first within a seed
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("dataset: d\nrows: [{name: A, strategy: ledp, lamda: 0.1}]\n", "unknown train option 'lamda'.*did you mean lam"),
+    ("dataset: d\nrow: []\n", "unknown key 'row'; did you mean rows"),
+    ("dataset: d\nrows: [{name: A, strategy: bas, lambda: 0.1}]\n", "row 'A': --lambda applies to ledp only"),
+    ("dataset: d\nrows: [{name: A, strategy: ledp, base: B}]\n", "compared with 'B', which is no row"),
+    ("rows: [{name: A, strategy: ub}]\n", "needs a dataset or a recipe"),
+    ("dataset: d\nseeds: 0\nrows: [{name: A, strategy: ub}]\n", "seeds: must be at least 1"),
+    ("dataset: d\nrows: [{name: A, strategy: ub}, {name: A, strategy: bas}]\n", "A appear more than once"),
+])
+def test_a_bad_grid_is_one_line_naming_what_is_wrong(tmp_path, text, message):
+    with pytest.raises(InputError, match=message):
+        load_sweep(grid_file(tmp_path, text))
+
+
+def test_the_shipped_grids_parse():
+    for path in sorted((ROOT / "experiments").glob("*.yaml")):
+        sweep = load_sweep(path)
+        assert sweep.trials(), path
+        assert all(r.base for r in sweep.rows if r.strategy == "ledp"), f"{path}: an LED-P row without its BAS"
+
+
+def test_a_sweep_runs_resumes_records_a_failure_and_reports(tiny_dataset, tmp_path, capsys):
+    rows = ("  - {name: DUMMY, strategy: dummy, epochs: 1}\n"
+            "  - {name: BAS, strategy: bas, labeled: 60}\n"
+            "  - {name: LED-P, strategy: ledp, labeled: 60, lambda: 0.001, base: BAS}\n"
+            "  - {name: UB, strategy: ub}\n"
+            "  - {name: TOO-MANY, strategy: bas, labeled: 100000}\n")  # more labels than T_l holds: fails
+    grid = tiny_grid(tmp_path, tiny_dataset, rows)
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(grid), "--out", str(out), "--jobs", "1"]) == 1  # a failed trial: exit 1
+    err = capsys.readouterr().err
+    assert "failed: too-many-s0:" in err and "Traceback" not in err
+    results = read_results(out)
+    assert [r["trial"] for r in results] == ["bas-s0", "led-p-s0", "dummy-s0", "ub-s0", "too-many-s0",
+                                             "bas-s1", "led-p-s1", "dummy-s1", "ub-s1", "too-many-s1"]
+    done = [r for r in results if r["status"] == "done"]
+    assert len(done) == 8 and all(0.0 <= float(r["p30"]) <= 1.0 for r in done)
+    assert {r["trial"] for r in results if r["status"] == "failed"} == {"too-many-s0", "too-many-s1"}
+    assert all("labelled" in r["error"] or "labeled" in r["error"] for r in results if r["status"] == "failed")
+    assert (out / "trials" / "led-p-s1" / "eval.json").is_file()  # an ordinary run directory
+    led = next(r for r in done if r["trial"] == "led-p-s1")
+    assert led["base"] == "BAS" and float(led["lam"]) == 0.001 and led["seed"] == "1"
+
+    # Again: nothing trains (the finished trials are skipped), the failures are retried and fail again.
+    weights = out / "trials" / "bas-s0" / "model.pt"
+    before = weights.stat().st_mtime_ns
+    sweep = load_sweep(grid)
+    result = run_sweep(sweep, out, jobs=1)
+    assert (result.skipped, result.done, result.failed) == (8, 0, 2) and weights.stat().st_mtime_ns == before
+
+    report = build_report(out)
+    table = report.markdown
+    assert "| LED-P | T_l + T_u (LED) | 0.001 | 2 |" in table and "| BAS | T_l (LED-P's batches) | 0 | 2 |" in table
+    assert "LED-P minus BAS (its paired base), over 2 seeds in P30" in table
+    assert "Failed: too-many-s0" in table
+    paired = report.paired[0]
+    p30 = {(r["row"], r["seed"]): float(r["p30"]) for r in done}
+    expected = ((p30["LED-P", "0"] - p30["BAS", "0"]) + (p30["LED-P", "1"] - p30["BAS", "1"])) / 2
+    assert paired["mean"] == pytest.approx(expected)  # from results.csv alone
+    for name in ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf"):
+        assert (out / "report" / name).is_file(), name
+    with open(out / "report" / "table.csv", encoding="utf-8") as f:
+        assert [r["row"] for r in csv.DictReader(f)] == ["BAS", "LED-P", "DUMMY", "UB"]
+    assert main(["report", str(out)]) == 2 and "--force" in capsys.readouterr().err  # never overwritten silently
+    assert main(["report", str(out), "--force"]) == 0
+
+
+def test_a_rerun_into_the_directory_of_another_sweep_is_refused(tiny_dataset, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    first = tiny_grid(tmp_path, tiny_dataset, "  - {name: DUMMY, strategy: dummy}\n", seeds=1)
+    assert main(["sweep", str(first), "--out", str(out)]) == 0
+    other = tiny_grid(tmp_path, tiny_dataset, "  - {name: DUMMY, strategy: dummy}\n", seeds=2)
+    assert main(["sweep", str(other), "--out", str(out)]) == 2
+    assert "holds another sweep" in capsys.readouterr().err
+    assert json.loads((out / "sweep.json").read_text())["seeds"] == [0]
+
+
+def test_the_report_says_which_trials_are_missing(tiny_dataset, tmp_path):
+    out = tmp_path / "sweep"
+    grid = tiny_grid(tmp_path, tiny_dataset, "  - {name: DUMMY, strategy: dummy}\n", seeds=2)
+    run_sweep(load_sweep(grid), out, jobs=1)
+    results = (out / RESULTS_FILE).read_text().splitlines()
+    (out / RESULTS_FILE).write_text("\n".join(results[:2]) + "\n")  # as if stopped after the first trial
+    assert build_report(out).missing == ["dummy-s1"]
+
+
+def test_the_ray_backend_runs_the_same_trials_as_the_pool(tiny_dataset, tmp_path):
+    rows = "  - {name: DUMMY, strategy: dummy}\n  - {name: UB, strategy: ub, epochs: 1}\n"
+    grid = tiny_grid(tmp_path, tiny_dataset, rows, seeds=1)
+    local = run_sweep(load_sweep(grid), tmp_path / "local", jobs=1)
+    on_ray = run_sweep(load_sweep(grid), tmp_path / "ray", backend="ray", jobs=1)
+    assert (local.done, on_ray.done, on_ray.failed) == (2, 2, 0)
+    figures = [{r["trial"]: r["p30"] for r in read_results(d)} for d in (tmp_path / "local", tmp_path / "ray")]
+    assert figures[0] == figures[1]  # seeded: the same runs, wherever they ran
