@@ -50,7 +50,8 @@ CLI_OWNED = {
     ("cfkit sim generate", "--force"): "replace the output directory",
     ("cfkit sim serve", "--seconds"): "how long the command serves",
     **dict.fromkeys([(c, "--config") for c in ("cfkit record", "cfkit train", "cfkit fly-track",
-                                               "cfkit sim generate", "cfkit sweep")], "no file: every option's own default"),
+                                               "cfkit sim generate", "cfkit sweep")],
+                    "no file: every option's own default"),
     ("cfkit viz dataset", "--save"): "None: cfkit.viz.dataset.default_output unless --serve",
     ("cfkit viz run", "--save"): "None: cfkit.viz.run.default_output unless --serve",
 }
