@@ -258,8 +258,9 @@ def _sensitivity_figure(rows: list[RowSummary], path: Path) -> bool:
     return True
 
 
-def expected_trials(sweep_dir: Path) -> list[str] | None:
-    """Every trial id the sweep should have, from its `sweep.json` (None without one)."""
+def read_sweep(sweep_dir: Path):
+    """The sweep of `sweep_dir/sweep.json` (None without one): which trials it should have, its rows' order."""
+    from cfkit.errors import ConfigError
     from cfkit.sweep.grid import Sweep, SweepRow
 
     path = sweep_dir / SWEEP_FILE
@@ -267,11 +268,10 @@ def expected_trials(sweep_dir: Path) -> list[str] | None:
         return None
     data = read_json(path, "sweep file")
     try:
-        sweep = Sweep(tuple(SweepRow(r["name"], r["options"], r["base"]) for r in data["rows"]),
-                      tuple(data["seeds"]), dataset=Path(data["dataset"] or data["recipe"]))
-    except (KeyError, TypeError) as exc:
+        return Sweep(tuple(SweepRow(r["name"], r["options"], r["base"]) for r in data["rows"]),
+                     tuple(data["seeds"]), dataset=Path(data["dataset"] or data["recipe"]))
+    except (KeyError, TypeError, ConfigError) as exc:
         raise InputError(path, f"not a sweep file ({exc})") from None
-    return [t.id for t in sweep.trials()]
 
 
 def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bool = False) -> Report:
@@ -293,9 +293,12 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bo
     if existing and not force:
         raise OutputExists(existing[0], "add --force to write the report again")
     out.mkdir(parents=True, exist_ok=True)
-    expected = expected_trials(sweep_dir)
+    sweep = read_sweep(sweep_dir)
     done = {r["trial"] for r in results if r.get("status") == "done"}
-    missing = [t for t in expected if t not in done and t not in failed] if expected is not None else []
+    missing = [t.id for t in sweep.trials() if t.id not in done and t.id not in failed] if sweep else []
+    if sweep is not None:  # the grid file's order of rows, not the order in which trials ran
+        order = {r.name: i for i, r in enumerate(sweep.rows)}
+        rows.sort(key=lambda r: order.get(r.name, len(order)))
     paired = paired_statistics(rows)
     cells = table_rows(rows)
     markdown = _markdown(cells, paired, missing, failed)

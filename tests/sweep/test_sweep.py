@@ -109,7 +109,7 @@ def test_a_sweep_runs_resumes_records_a_failure_and_reports(tiny_dataset, tmp_pa
     for name in ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf"):
         assert (out / "report" / name).is_file(), name
     with open(out / "report" / "table.csv", encoding="utf-8") as f:
-        assert [r["row"] for r in csv.DictReader(f)] == ["BAS", "LED-P", "DUMMY", "UB"]
+        assert [r["row"] for r in csv.DictReader(f)] == ["DUMMY", "BAS", "LED-P", "UB"]  # the grid's order
     assert main(["report", str(out)]) == 2 and "--force" in capsys.readouterr().err  # never overwritten silently
     assert main(["report", str(out), "--force"]) == 0
 
