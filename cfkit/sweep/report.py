@@ -6,7 +6,8 @@ an LED-P row between its BAS row (0 %) and the upper bound UB (100 %), from the 
 base (each LED-P row with its BAS: the paper's BAS trains on LED-P's batches with lambda 0) the report gives the
 paired difference in P30 over the seeds both finished (mean, 95 % CI, one-sided Wilcoxon signed-rank p, the
 power for a 5-point effect) and the paper's own unpaired one-sided Mann-Whitney U p. Written as `table.md`,
-`table.tex`, `table.csv` and `paired.csv`, with `table1.png`/`.pdf` (P30 per row with its CI) and, where LED-P
+`table.tex`, `table.csv` and `paired.csv`, with `table1.png`/`.pdf` (P30 per row with its CI), `subsets.png`/`.pdf`
+(P30 on the LED-on and LED-off frames and per exposure; the Markdown has them as a second table) and, where LED-P
 rows differ in lambda, `sensitivity.png`/`.pdf` (P30 against lambda for each labelled share, the paper's Fig. 5).
 """
 
@@ -23,11 +24,11 @@ import numpy as np
 
 from cfkit.errors import InputError, OutputExists
 from cfkit.files import read_json, write_text_atomic
-from cfkit.sweep.runner import FIGURES, RESULTS_FILE, SWEEP_FILE, read_results
+from cfkit.sweep.runner import FIGURES, RESULTS_FILE, SUBSET_FIGURES, SUBSETS, SWEEP_FILE, read_results
 
 REPORT_DIR = "report"
-FILES = ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf", "sensitivity.png",
-         "sensitivity.pdf")
+FILES = ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf", "subsets.png",
+         "subsets.pdf", "sensitivity.png", "sensitivity.pdf")
 TRAINING_SETS = {"dummy": "T_l (mean)", "bas-tl": "T_l", "bas-tl-steps": "T_l", "bas": "T_l (LED-P's batches)",
                  "ledp": "T_l + T_u (LED)", "ub": "T_l + T_u (all labelled)"}
 UB_GAP = 0.02  # P+30 is undefined unless UB stands this far above the base (P30 as a fraction)
@@ -77,7 +78,7 @@ def summarize(results: Iterable[dict]) -> tuple[list[RowSummary], dict[str, str]
             continue
         row = rows.setdefault(r["row"], RowSummary(r["row"], r["strategy"], r.get("lam", ""),
                                                    r.get("labeled_fraction", ""), r.get("base") or None))
-        row.by_seed[int(r["seed"])] = {k: _number(r.get(k, "")) for k in FIGURES}
+        row.by_seed[int(r["seed"])] = {k: _number(r.get(k, "")) for k in (*FIGURES, *SUBSET_FIGURES)}
     return list(rows.values()), failed
 
 
@@ -154,9 +155,31 @@ def table_rows(rows: list[RowSummary]) -> list[list[str]]:
     return cells
 
 
-def _markdown(cells: list[list[str]], paired: list[dict], missing: list[str], failed: dict[str, str]) -> str:
-    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    lines += ["| " + " | ".join(c) + " |" for c in cells]
+DETAIL_HEADER = ("model", "P10 [%]", "P20 [%]", "P30 [%]", "gross [%]", "LED on / off P30 [%]",
+                 "dark / normal / bright P30 [%]")
+
+
+def detail_rows(rows: list[RowSummary]) -> list[list[str]]:
+    """The finer figures of each row: P10, P20, P30, gross errors, P30 by LED state and by exposure (means)."""
+    def mean(row: RowSummary, figure: str) -> str:
+        values = row.values(figure)
+        values = values[np.isfinite(values)]
+        return f"{values.mean() * 100:.1f}" if values.size else "-"
+
+    return [[r.name, _cell(r.values("p10")), _cell(r.values("p20")), _cell(r.values("p30")),
+             _cell(r.values("gross_error_rate")), " / ".join(mean(r, f"p30_{s}") for s in SUBSETS[:2]),
+             " / ".join(mean(r, f"p30_{s}") for s in SUBSETS[2:])] for r in rows]
+
+
+def _table(header: tuple[str, ...], cells: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(c) + " |" for c in cells)]
+
+
+def _markdown(cells: list[list[str]], details: list[list[str]], paired: list[dict], missing: list[str],
+              failed: dict[str, str]) -> str:
+    lines = _table(HEADER, cells)
+    lines.append("")
+    lines += _table(DETAIL_HEADER, details)
     lines.append("")
     lines.append("Means over the seeds ± the half-width of the 95 % confidence interval (Student t).")
     for p in paired:
@@ -214,6 +237,30 @@ def _table_figure(rows: list[RowSummary], path: Path) -> None:
     ax.invert_yaxis()
     ax.set_xlabel("P30 on Q [%] (mean, 95 % CI; grey: seeds)")
     ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    for suffix in (".png", ".pdf"):
+        fig.savefig(path.with_suffix(suffix), dpi=150)
+    plt.close(fig)
+
+
+def _subsets_figure(rows: list[RowSummary], path: Path) -> None:
+    """Bars of each row's mean P30 on the LED-on and LED-off frames and on each exposure's frames."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6.4, 1.2 * len(rows) + 2), 4.0))
+    width = 0.8 / len(SUBSETS)
+    for i, subset in enumerate(SUBSETS):
+        means = [float(np.nanmean(r.values(f"p30_{subset}"))) if np.isfinite(r.values(f"p30_{subset}")).any()
+                 else 0.0 for r in rows]
+        ax.bar(np.arange(len(rows)) + (i - (len(SUBSETS) - 1) / 2) * width, np.array(means) * 100, width,
+               label=subset.replace("_", " "))
+    ax.set_xticks(range(len(rows)), [r.name for r in rows], rotation=20, ha="right")
+    ax.set_ylabel("P30 on Q [%] (mean over the seeds)")
+    ax.legend(fontsize=8, ncol=3)
+    ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     for suffix in (".png", ".pdf"):
         fig.savefig(path.with_suffix(suffix), dpi=150)
@@ -301,13 +348,14 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bo
         rows.sort(key=lambda r: order.get(r.name, len(order)))
     paired = paired_statistics(rows)
     cells = table_rows(rows)
-    markdown = _markdown(cells, paired, missing, failed)
+    markdown = _markdown(cells, detail_rows(rows), paired, missing, failed)
     figures_by_row = [[r.name, r.strategy, r.lam, r.labeled_fraction, len(r.by_seed),
-                       *(x for k in FIGURES for x in _ci(r.values(k)))] for r in rows]
+                       *(x for k in (*FIGURES, *SUBSET_FIGURES) for x in _ci(r.values(k)))] for r in rows]
     texts = {
         "table.md": markdown, "table.tex": _latex(cells),
         "table.csv": _csv(["row", "strategy", "lam", "labeled_fraction", "seeds",
-                           *(f"{k}_{s}" for k in FIGURES for s in ("mean", "ci95"))], figures_by_row),
+                           *(f"{k}_{s}" for k in (*FIGURES, *SUBSET_FIGURES) for s in ("mean", "ci95"))],
+                          figures_by_row),
         "paired.csv": _csv(list(paired[0]) if paired else ["row", "base"],
                            [list(p.values()) for p in paired]),
     }
@@ -316,7 +364,8 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bo
         write_text_atomic(out / name, text)
         files.append(out / name)
     _table_figure(rows, out / "table1.png")
-    files += [out / "table1.png", out / "table1.pdf"]
+    _subsets_figure(rows, out / "subsets.png")
+    files += [out / "table1.png", out / "table1.pdf", out / "subsets.png", out / "subsets.pdf"]
     if _sensitivity_figure(rows, out / "sensitivity.png"):
         files += [out / "sensitivity.png", out / "sensitivity.pdf"]
     return Report(markdown, rows, paired, missing, failed, files)

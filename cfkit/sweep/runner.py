@@ -37,8 +37,11 @@ SWEEP_FILE = "sweep.json"
 TRIALS_DIR = "trials"
 DATASET_DIR = "dataset"
 FIGURES = ("p30", "p20", "p10", "rho_u", "rho_v", "gross_error_rate", "median_error_px", "led_auc")
+# P30 on the frames of each LED state and exposure (eval.json's `subsets`), as `p30_<subset>`
+SUBSETS = ("led_on", "led_off", "exposure_dark", "exposure_normal", "exposure_bright")
+SUBSET_FIGURES = tuple(f"p30_{name}" for name in SUBSETS)
 COLUMNS = ("trial", "row", "base", "seed", "status", "error", "strategy", "lam", "labeled_fraction", "labeled",
-           "subset_seed", "epochs", "mode", "variant", "options", *FIGURES, "stalled", "train_s",
+           "subset_seed", "epochs", "mode", "variant", "options", *FIGURES, *SUBSET_FIGURES, "stalled", "train_s",
            "dataset_manifest_sha256")
 
 
@@ -88,6 +91,8 @@ def run_trial(spec: TrialSpec) -> dict:
         if any(k not in figures for k in FIGURES):
             figures = evaluate(out, spec.dataset)
         row.update({k: figures[k] for k in (*FIGURES, "dataset_manifest_sha256")})
+        subsets = figures.get("subsets", {})
+        row.update({f"p30_{name}": subsets[name]["p30"] for name in SUBSETS if name in subsets})
         stalled = run_stalled(out)
         row["stalled"] = "" if stalled is None else stalled
     except Interrupted:

@@ -106,7 +106,8 @@ def test_a_sweep_runs_resumes_records_a_failure_and_reports(tiny_dataset, tmp_pa
     p30 = {(r["row"], r["seed"]): float(r["p30"]) for r in done}
     expected = ((p30["LED-P", "0"] - p30["BAS", "0"]) + (p30["LED-P", "1"] - p30["BAS", "1"])) / 2
     assert paired["mean"] == pytest.approx(expected)  # from results.csv alone
-    for name in ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf"):
+    assert "| LED on / off P30 [%] |" in table and 0.0 <= float(led["p30_led_on"]) <= 1.0
+    for name in ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf", "subsets.png"):
         assert (out / "report" / name).is_file(), name
     with open(out / "report" / "table.csv", encoding="utf-8") as f:
         assert [r["row"] for r in csv.DictReader(f)] == ["DUMMY", "BAS", "LED-P", "UB"]  # the grid's order
@@ -141,3 +142,32 @@ def test_the_ray_backend_runs_the_same_trials_as_the_pool(tiny_dataset, tmp_path
     assert (local.done, on_ray.done, on_ray.failed) == (2, 2, 0)
     figures = [{r["trial"]: r["p30"] for r in read_results(d)} for d in (tmp_path / "local", tmp_path / "ray")]
     assert figures[0] == figures[1]  # seeded: the same runs, wherever they ran
+
+
+def test_the_report_is_made_from_results_csv_alone(tmp_path):
+    """A hand-written results.csv (no sweep.json, no run directories): P+30, the paired statistics and the
+    sensitivity figure come out of it."""
+    from cfkit.sweep.runner import COLUMNS, write_results
+
+    p30 = {("BAS-30", 0): 0.50, ("BAS-30", 1): 0.60, ("UB", 0): 0.90, ("UB", 1): 0.90,
+           ("LED-P-30 lambda 0.01", 0): 0.55, ("LED-P-30 lambda 0.01", 1): 0.70,
+           ("LED-P-30 lambda 0.001", 0): 0.52, ("LED-P-30 lambda 0.001", 1): 0.62}
+    strategy = {"BAS-30": "bas", "UB": "ub", "LED-P-30 lambda 0.01": "ledp", "LED-P-30 lambda 0.001": "ledp"}
+    rows = []
+    for (row, seed), value in p30.items():
+        lam = row.rsplit(" ", 1)[1] if strategy[row] == "ledp" else "0.0"
+        rows.append({**dict.fromkeys(COLUMNS, ""), "trial": f"{row}-s{seed}", "row": row, "seed": seed,
+                     "status": "done", "strategy": strategy[row], "lam": lam, "labeled_fraction": 0.3,
+                     "base": "BAS-30" if strategy[row] == "ledp" else "", "p30": value, "rho_u": 0.5,
+                     "rho_v": 0.5, "median_error_px": 3.0, "led_auc": 0.6})
+    out = tmp_path / "sweep"
+    out.mkdir()
+    write_results(out, rows)
+    report = build_report(out)
+    # P+30 from the means: LED-P-30 lambda 0.01 at 0.625, BAS-30 at 0.55, UB at 0.90 -> 21.4 %.
+    line = next(x for x in report.markdown.splitlines() if x.startswith("| LED-P-30 lambda 0.01 |"))
+    assert line.split(" | ")[1:4] == ["T_l + T_u (LED)", "0.01", "2"] and line.split(" | ")[7] == "21.4"
+    paired = {p["row"]: p for p in report.paired}
+    assert paired["LED-P-30 lambda 0.01"]["mean"] == pytest.approx(0.075)
+    assert paired["LED-P-30 lambda 0.001"]["mean"] == pytest.approx(0.02)
+    assert (out / "report" / "sensitivity.png").is_file() and report.missing == []
