@@ -46,12 +46,14 @@ echo "== STM32 core, Cortex-M4F (hard float, single precision)"
 arm=(arm-none-eabi-gcc "${flags[@]}" -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -Os -fno-math-errno
      -I"$here/stm32/core" -I"$here/common")
 "${arm[@]}" -c "$here/stm32/core/cfk_servo.c" -o "$out/cfk_servo.m4.o"
+"${arm[@]}" -c "$here/stm32/core/cfk_track.c" -o "$out/cfk_track.m4.o"
 "${arm[@]}" -c "$here/common/cfk_msg.c" -o "$out/cfk_msg.m4.o"
-if arm-none-eabi-nm -u "$out/cfk_servo.m4.o" "$out/cfk_msg.m4.o" | grep -E '__aeabi_d|__aeabi_[fi]2d|__aeabi_l2d'; then
+if arm-none-eabi-nm -u "$out/cfk_servo.m4.o" "$out/cfk_track.m4.o" "$out/cfk_msg.m4.o" | grep -E '__aeabi_d|__aeabi_[fi]2d|__aeabi_l2d'; then
   echo "cross_smoke: the STM32 core computes in double precision (software-emulated on the Cortex-M4F)" >&2
   exit 1
 fi
-"${arm[@]}" --specs=nano.specs --specs=nosys.specs "$here/stm32/core/cfk_servo.c" "$here/common/cfk_msg.c" \
+"${arm[@]}" --specs=nano.specs --specs=nosys.specs "$here/stm32/core/cfk_servo.c" "$here/stm32/core/cfk_track.c" \
+  "$here/common/cfk_msg.c" \
   "$here/stm32/core/api_check.c" -lm -o "$out/api_check.m4.elf"
-arm-none-eabi-size "$out/cfk_servo.m4.o" "$out/cfk_msg.m4.o"
+arm-none-eabi-size "$out/cfk_servo.m4.o" "$out/cfk_track.m4.o" "$out/cfk_msg.m4.o"
 echo "cross_smoke: ok"

@@ -43,7 +43,8 @@ FAST_FLAGS = ("-O2",)
 # Per target: (sources, include directories) relative to firmware_app/, and libraries to link.
 TARGETS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
     "gap8": (("gap8/core/cfk_net.c", "common/cfk_msg.c"), ("gap8/core", "common"), ()),
-    "stm32": (("stm32/core/cfk_servo.c", "common/cfk_msg.c"), ("stm32/core", "common"), ("-lm",)),
+    "stm32": (("stm32/core/cfk_servo.c", "stm32/core/cfk_track.c", "common/cfk_msg.c"), ("stm32/core", "common"),
+              ("-lm",)),
 }
 API_CHECKS = {"gap8": "gap8/core/api_check.c", "stm32": "stm32/core/api_check.c"}
 SIGMOID_LUT_HEADER = "gap8/core/cfk_sigmoid_lut.h"
@@ -358,7 +359,24 @@ def msg_parse(library: str | Path, stream: bytes) -> tuple[list[tuple[int, ...]]
     return found, (parser.messages, parser.bad_crc, parser.skipped_bytes)
 
 
-# ---- the STM32 servo core ----
+# ---- the STM32 servo core and its tracker ----
+
+class TrackParamsC(ctypes.Structure):
+    """Mirror of `cfk_track_params_t`."""
+
+    _fields_ = [("meas_noise", ctypes.c_float), ("accel_psd", ctypes.c_float), ("init_speed", ctypes.c_float),
+                ("gate", ctypes.c_float), ("max_misses", ctypes.c_uint32), ("confirm_frames", ctypes.c_uint32)]
+
+
+class _TrackAxis(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_float) for name in ("p", "v", "p00", "p01", "p11")]
+
+
+class TrackC(ctypes.Structure):
+    """Mirror of `cfk_track_t` (public in cfk_track.h)."""
+
+    _fields_ = [("status", ctypes.c_uint8), ("hits", ctypes.c_uint32), ("misses", ctypes.c_uint32),
+                ("last_ms", ctypes.c_uint32), ("d2", ctypes.c_float), ("axis", _TrackAxis * 2)]
 
 class ServoParamsC(ctypes.Structure):
     """Mirror of `cfk_servo_params_t`."""
@@ -403,7 +421,70 @@ def _servo_library(path: str) -> ctypes.CDLL:
     lib.cfk_servo_update.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoStateC), ctypes.POINTER(ServoSetpointC)]
     lib.cfk_servo_prediction_from_msg.argtypes = [ctypes.POINTER(_Msg), ctypes.c_uint32,
                                                   ctypes.POINTER(ServoPredictionC)]
+    lib.cfk_track_struct_size.restype = ctypes.c_size_t
+    lib.cfk_track_default_params.argtypes = [ctypes.POINTER(TrackParamsC)]
+    lib.cfk_track_reset.argtypes = [ctypes.POINTER(TrackC), ctypes.POINTER(TrackParamsC)]
+    lib.cfk_track_step.restype = ctypes.c_uint8
+    lib.cfk_track_step.argtypes = [ctypes.POINTER(TrackC), ctypes.POINTER(TrackParamsC), ctypes.c_uint32,
+                                   ctypes.c_float, ctypes.c_float, ctypes.c_int]
+    if ctypes.sizeof(TrackC) != lib.cfk_track_struct_size():
+        raise BuildError(f"{path}: cfk_track_t no longer matches its ctypes mirror")
     return lib
+
+
+def _fill(struct: ctypes.Structure, values: dict) -> None:
+    """Set a C struct's fields from a dict; a nested struct's from a nested dict."""
+    for name, value in values.items():
+        if isinstance(value, dict):
+            _fill(getattr(struct, name), value)
+        else:
+            setattr(struct, name, value)
+
+
+def _as_dict(struct: ctypes.Structure) -> dict:
+    """A C struct's fields as a dict (nested structs as nested dicts, arrays as lists)."""
+    out = {}
+    for name, _ in struct._fields_:
+        value = getattr(struct, name)
+        if isinstance(value, ctypes.Structure):
+            value = _as_dict(value)
+        elif isinstance(value, ctypes.Array):
+            value = [_as_dict(v) if isinstance(v, ctypes.Structure) else v for v in value]
+        out[name] = value
+    return out
+
+
+class TrackCore:
+    """The C tracker (`cfk_track_t`) on its own, through ctypes.
+
+    Args:
+        library: path of a shared library built by `build("stm32", ...)`.
+        params: `cfk_track_params_t` fields; None takes `cfk_track_default_params`.
+    """
+
+    def __init__(self, library: str | Path, params: dict | None = None):
+        self.lib = _servo_library(str(library))
+        self.params = TrackParamsC()
+        self.lib.cfk_track_default_params(ctypes.byref(self.params))
+        _fill(self.params, params or {})
+        self.track = TrackC()
+        self.lib.cfk_track_reset(ctypes.byref(self.track), ctypes.byref(self.params))
+
+    @staticmethod
+    def default_params(library: str | Path) -> dict:
+        """`cfk_track_default_params` as a dict."""
+        p = TrackParamsC()
+        _servo_library(str(library)).cfk_track_default_params(ctypes.byref(p))
+        return _as_dict(p)
+
+    def step(self, time_ms: int, u: float, v: float, confident: bool) -> int:
+        """`cfk_track_step`: the outcome (`cfk_track_outcome_t`)."""
+        return int(self.lib.cfk_track_step(ctypes.byref(self.track), ctypes.byref(self.params),
+                                           int(time_ms) & 0xFFFFFFFF, u, v, int(confident)))
+
+    def state(self) -> dict:
+        """`cfk_track_t` as a dict (`axis` a list of two: u, v)."""
+        return _as_dict(self.track)
 
 
 class ServoCore:

@@ -32,3 +32,17 @@ def run_ops(library: str, params: dict, ops: list[tuple[str, dict, dict | None]]
         else:
             out.append(core.update(state, prediction))
     return out
+
+
+def run_track_scenario(library: str, scenario: dict) -> list[dict]:
+    """The C tracker's outcome and state after every frame of a test-vector scenario."""
+    core = ccore.TrackCore(library, scenario["params"])
+    out = []
+    for f in scenario["frames"]:
+        outcome = core.step(f["time_ms"], f["u"], f["v"], f["confident"])
+        out.append({"outcome": outcome, **core.state()})
+    return out
+
+
+def track_default_params(library: str) -> dict:
+    return ccore.TrackCore.default_params(library)

@@ -1,15 +1,18 @@
 /*
- * Calls every public function of the STM32 core (cfk_servo.h, cfk_msg.h) once, so that any build (host,
+ * Calls every public function of the STM32 core (cfk_servo.h, cfk_track.h, cfk_msg.h) once, so that any build (host,
  * Cortex-M4F) notices a broken API. Exit status 0 when every result is as expected; prints nothing.
  */
 #include <stdint.h>
 
 #include "cfk_msg.h"
 #include "cfk_servo.h"
+#include "cfk_track.h"
 
 int main(void)
 {
     static cfk_servo_t servo;
+    static cfk_track_t track;
+    cfk_track_params_t track_params;
     cfk_servo_params_t params;
     cfk_servo_state_t state = {1000u, 0.0f, 1.0f, 1.5f, 0.0f};
     cfk_servo_prediction_t prediction;
@@ -41,6 +44,16 @@ int main(void)
     cfk_servo_update(&servo, &state, &sp);
     /* 40 px right of centre at yaw 0: move right (-y), 0.16 m/s */
     failures += sp.mode != CFK_SERVO_TRACK || sp.vy > -0.15f || sp.vy < -0.17f || sp.vz != 0.0f;
+
+    failures += cfk_track_struct_size() != sizeof(cfk_track_t);
+    cfk_track_default_params(&track_params);
+    track_params.confirm_frames = 2u;
+    cfk_track_reset(&track, &track_params);
+    failures += cfk_track_step(&track, &track_params, 0u, 100.0f, 100.0f, 1) != CFK_TRACK_ACQUIRING;
+    failures += cfk_track_step(&track, &track_params, 50u, 101.0f, 100.0f, 1) != CFK_TRACK_ACCEPTED;
+    /* 200 px away in 50 ms: far beyond the gate */
+    failures += cfk_track_step(&track, &track_params, 100u, 300.0f, 100.0f, 1) != CFK_TRACK_REJECTED;
+    failures += track.status != CFK_TRACK_CONFIRMED || track.axis[0].p > 110.0f;
 
     params.land_after_ms = 100u;
     cfk_servo_set_params(&servo, &params);
