@@ -62,6 +62,9 @@ def fly_track_command(
     min_confidence: float = option(
         TRACK, "min_confidence", "--min-confidence", help="Detections below this count as not seen (the position "
         "map's peak; a perfect network gives 0.2-0.8, by where the target falls in its 8-px cell)."),
+    tracker: str = option(TRACK, "tracker", "--tracker", help="What the servo steers on: kalman (a gated "
+                          "constant-velocity filter on the detections; a confident jump beyond its gate holds the "
+                          "observer) or none (the newest confident detection)."),
     land_after: float = option(TRACK, "land_after_s", "--land-after", help="Land when the target stays unseen this "
                                "long, s."),
     led_mode: str = option(TRACK, "led_mode", "--led-mode", help="Target LEDs: on, off, toggle or independent."),
@@ -98,7 +101,8 @@ def fly_track_command(
         target=target, observer=observer, camera=camera, mocap=mocap, out=out if out is not None else default_out(),
         model=model, mode=mode, int8=int8, blob=blob, trajectory=trajectory, duration_s=duration,
         distance_m=distance, height_m=height, amplitude_y_m=amplitude_y, amplitude_z_m=amplitude_z, period_s=period,
-        time_constant_s=time_constant, min_confidence=min_confidence, land_after_s=land_after, led_mode=led_mode,
+        time_constant_s=time_constant, min_confidence=min_confidence, tracker=tracker, land_after_s=land_after,
+        led_mode=led_mode,
         seed=seed, bodies=parse_bodies(bodies), geofence=parse_geofence(geofence) if geofence else None,
         simulated=simulated, calibration=calibration, environment=environment, connect_timeout_s=connect_timeout,
         gap8_console=gap8_console, gap8_baud=gap8_baud,

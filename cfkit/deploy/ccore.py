@@ -384,7 +384,8 @@ class ServoParamsC(ctypes.Structure):
     _fields_ = [("k_lateral", ctypes.c_float), ("k_vertical", ctypes.c_float), ("max_speed", ctypes.c_float),
                 ("target_u", ctypes.c_float), ("target_v", ctypes.c_float), ("min_confidence", ctypes.c_float),
                 ("hover_after_ms", ctypes.c_uint32), ("land_after_ms", ctypes.c_uint32),
-                ("land_speed", ctypes.c_float), ("landed_height", ctypes.c_float)]
+                ("land_speed", ctypes.c_float), ("landed_height", ctypes.c_float), ("tracker", ctypes.c_uint8),
+                ("track", TrackParamsC)]
 
 
 class ServoStateC(ctypes.Structure):
@@ -500,8 +501,7 @@ class ServoCore:
         self._servo = ctypes.create_string_buffer(self.lib.cfk_servo_struct_size())
         p = ServoParamsC()
         self.lib.cfk_servo_default_params(ctypes.byref(p))
-        for name, value in (params or {}).items():
-            setattr(p, name, value)
+        _fill(p, params or {})
         self.lib.cfk_servo_init(self._servo, ctypes.byref(p))
 
     @staticmethod
@@ -509,7 +509,7 @@ class ServoCore:
         """`cfk_servo_default_params` as a dict."""
         p = ServoParamsC()
         _servo_library(str(library)).cfk_servo_default_params(ctypes.byref(p))
-        return {name: getattr(p, name) for name, _ in ServoParamsC._fields_}
+        return _as_dict(p)
 
     def engage(self, state: dict) -> None:
         self.lib.cfk_servo_engage(self._servo, ctypes.byref(ServoStateC(**state)))
@@ -518,8 +518,7 @@ class ServoCore:
         """`cfk_servo_set_params` with the defaults overridden by `params` (what the app does every tick)."""
         p = ServoParamsC()
         self.lib.cfk_servo_default_params(ctypes.byref(p))
-        for name, value in params.items():
-            setattr(p, name, value)
+        _fill(p, params)
         self.lib.cfk_servo_set_params(self._servo, ctypes.byref(p))
 
     def on_message(self, data: bytes, arrival_ms: int) -> dict | None:

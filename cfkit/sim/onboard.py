@@ -22,6 +22,7 @@ and the command that serves the world passes it in.
 
 from __future__ import annotations
 
+import copy
 import logging
 import queue
 import threading
@@ -41,13 +42,26 @@ QUEUE_LENGTH = 4  # the app's FreeRTOS queue of results
 GAP8_FPS = 21.0  # the paper's measured onboard rate
 REPORT_EVERY = 64  # main.c's: a console line every so many frames
 
-# Parameter name -> (field of cfk_servo_params_t, parameter type), as cfk_servo_app.c declares them
+# Parameter name -> (field of cfk_servo_params_t, `track.` for its cfk_track_params_t, parameter type), as
+# cfk_servo_app.c declares them
 _PARAMS = {
     "klat": ("k_lateral", PARAM_FLOAT), "kvert": ("k_vertical", PARAM_FLOAT), "vmax": ("max_speed", PARAM_FLOAT),
     "tu": ("target_u", PARAM_FLOAT), "tv": ("target_v", PARAM_FLOAT), "minconf": ("min_confidence", PARAM_FLOAT),
     "hoverms": ("hover_after_ms", PARAM_UINT32), "landms": ("land_after_ms", PARAM_UINT32),
     "landv": ("land_speed", PARAM_FLOAT), "landz": ("landed_height", PARAM_FLOAT),
+    "track": ("tracker", PARAM_UINT8), "trnoise": ("track.meas_noise", PARAM_FLOAT),
+    "tracc": ("track.accel_psd", PARAM_FLOAT), "trvel": ("track.init_speed", PARAM_FLOAT),
+    "trgate": ("track.gate", PARAM_FLOAT), "trmiss": ("track.max_misses", PARAM_UINT32),
+    "trconf": ("track.confirm_frames", PARAM_UINT32),
 }
+
+
+def _field(params: dict, path: str) -> tuple[dict, str]:
+    """The dict holding a `_PARAMS` field (`track.x` lives in the nested `track` dict) and its key."""
+    *outer, key = path.split(".")
+    for name in outer:
+        params = params[name]
+    return params, key
 
 
 class ServoCore(Protocol):
@@ -108,7 +122,7 @@ class ServoApp:
 
     def reset(self) -> None:
         """Power-on state (the firmware's reboot)."""
-        self.params = dict(self.defaults)
+        self.params = copy.deepcopy(self.defaults)
         self.enable = 0
         self.engaged = False
         self.engage_ms = 0
@@ -130,7 +144,8 @@ class ServoApp:
     def param_vars(self) -> list[ParamVar]:
         entries = [ParamVar("cfkservo", "enable", PARAM_UINT8, 0, on_write=self._on_enable)]
         for name, (field, kind) in _PARAMS.items():
-            entries.append(ParamVar("cfkservo", name, kind, self.defaults[field],
+            holder, key = _field(self.defaults, field)
+            entries.append(ParamVar("cfkservo", name, kind, holder[key],
                                     on_write=lambda value, field=field: self._on_param(field, value)))
         return entries
 
@@ -138,7 +153,8 @@ class ServoApp:
         self.enable = int(value)
 
     def _on_param(self, field: str, value: float) -> None:
-        self.params[field] = value
+        holder, key = _field(self.params, field)
+        holder[key] = value
 
     # ------------------------------------------------------------------ wiring
 

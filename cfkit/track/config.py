@@ -13,6 +13,7 @@ from cfkit.track.servo import ServoParams
 from cfkit.track.trajectories import TRAJECTORIES
 
 MODES = ("ground", "onboard")
+TRACKERS = ("kalman", "none")  # what the servo steers on: the filter of cfkit.track.tracker, or the raw peak
 OUT_DIR = Path("runs") / "fly-track"  # where a flight without --out is recorded
 
 
@@ -52,6 +53,8 @@ class TrackConfig(FlightConfig):
         hover_after_s: hover when the newest confident detection is older than this, s.
         land_after_s: land (both drones) when it is older than this: the target stays lost, s.
         min_confidence: detections below this confidence count as "not seen".
+        tracker: `kalman`: the servo steers on the gated Kalman filter of `cfkit.track.tracker`; `none`: on the
+            newest confident peak.
         settle_s: after the approach, the servo holds the observer this long before the target starts, s.
         servo_log_ms: onboard mode: period of the `cfkservo` log blocks, ms.
         gap8_console: onboard mode: the serial port on the GAP8's UART (a USB-serial adapter on the AI-deck);
@@ -80,6 +83,7 @@ class TrackConfig(FlightConfig):
     hover_after_s: float = 0.75
     land_after_s: float = 5.0
     min_confidence: float = 0.2
+    tracker: str = "none"  # as ServoParams.tracker (a test keeps them equal); a constant for the CLI's help
     settle_s: float = 1.0
     servo_log_ms: int = 20
     gap8_console: str = ""
@@ -105,6 +109,8 @@ class TrackConfig(FlightConfig):
             raise ConfigError("--gap8-console is an onboard-mode option: in ground mode the GAP8 streams images")
         if not self.gap8_baud > 0:
             raise ConfigError(f"--gap8-baud must be positive, got {self.gap8_baud}")
+        if self.tracker not in TRACKERS:
+            raise ConfigError(f"unknown --tracker {self.tracker!r}; choose from {', '.join(TRACKERS)}")
         if self.trajectory not in TRAJECTORIES:
             raise ConfigError(f"unknown trajectory {self.trajectory!r}; choose from {', '.join(TRAJECTORIES)}")
         if not 0 < self.duration_s <= MAX_DURATION_S:
@@ -136,4 +142,5 @@ class TrackConfig(FlightConfig):
             k_vertical_mps_per_px=self.distance_m / (fy_px * self.time_constant_s),
             max_speed_mps=self.max_speed_mps, target_u_px=cx_px, target_v_px=cy_px,
             min_confidence=self.min_confidence, hover_after_s=self.hover_after_s, land_after_s=self.land_after_s,
+            tracker=self.tracker == "kalman",
         )

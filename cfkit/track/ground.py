@@ -167,7 +167,7 @@ class GroundLoop:
         latency_s = (sent_ns - frame.capture_time_ns) / 1e9 if frame is not None else 0.0
         if frame is not None:
             self.latencies_ms.append(latency_s * 1000.0)
-        last = self.servo._last_valid
+        last = self.servo.last_valid
         age = state.time_s - last.time_s if last is not None else float("nan")
         notify = self.flight.notify
         self.flight.recorder.writer.write(rec.TOPIC_SERVO, rec.servo_message(

@@ -160,6 +160,11 @@ class TrackMission:
             "k_lateral": f"{p.k_lateral_mps_per_px:.6g}", "k_vertical": f"{p.k_vertical_mps_per_px:.6g}",
             "max_speed_mps": f"{p.max_speed_mps:g}", "min_confidence": f"{p.min_confidence:g}",
             "hover_after_s": f"{p.hover_after_s:g}", "land_after_s": f"{p.land_after_s:g}",
+            "tracker": "kalman" if p.tracker else "none", **({
+                "track_meas_noise_px": f"{p.track.meas_noise_px:g}",
+                "track_accel_psd_px2_per_s3": f"{p.track.accel_psd_px2_per_s3:g}",
+                "track_gate_chi2": f"{p.track.gate_chi2:g}", "track_max_misses": str(p.track.max_misses),
+                "track_confirm_frames": str(p.track.confirm_frames)} if p.tracker else {}),
         }
 
     # ------------------------------------------------------------------ the flight

@@ -77,7 +77,10 @@ class OnboardApp:
             values = {"klat": p.k_lateral_mps_per_px, "kvert": p.k_vertical_mps_per_px, "vmax": p.max_speed_mps,
                       "tu": p.target_u_px, "tv": p.target_v_px, "minconf": p.min_confidence,
                       "hoverms": round(p.hover_after_s * 1000), "landms": round(p.land_after_s * 1000),
-                      "landv": p.land_speed_mps, "landz": p.landed_height_m}
+                      "landv": p.land_speed_mps, "landz": p.landed_height_m, "track": int(p.tracker),
+                      "trnoise": p.track.meas_noise_px, "tracc": p.track.accel_psd_px2_per_s3,
+                      "trvel": p.track.init_speed_px_per_s, "trgate": p.track.gate_chi2,
+                      "trmiss": p.track.max_misses, "trconf": p.track.confirm_frames}
             for name, value in values.items():
                 link.set_param(f"cfkservo.{name}", value)
             link.set_param(APP_PARAM, 1)

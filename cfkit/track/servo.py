@@ -20,15 +20,21 @@ States: IDLE (not engaged: no setpoint) -> `engage()` -> HOVER (hold the positio
 <-> TRACK (a prediction with confidence >= `min_confidence` is at most `hover_after_s` = 0.75 s old) ->
 LAND (no such prediction for `land_after_s`: hold x, y and descend at `land_speed_mps`) -> LANDED (height
 <= `landed_height_m`: stop the motors). LAND and LANDED are final until the next `engage()`.
+
+With `ServoParams.tracker` the predictions go through the Kalman filter of `cfkit.track.tracker`: the servo
+steers on the filter's image point, only a confirmed track's accepted peaks count as seeing the target, and a
+confident peak beyond the gate holds the position (HOVER) until the track accepts one again, instead of chasing
+it. The filter takes millisecond times, as the C core does: seconds are rounded to ms.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 from cfkit.deploy.message import ResultMessage
+from cfkit.track.tracker import Outcome, TargetTracker, TrackerParams
 
 
 class Mode(IntEnum):
@@ -67,6 +73,9 @@ class ServoParams:
         land_after_s: land when it is older than this, s.
         land_speed_mps: descent speed while landing, m/s.
         landed_height_m: height at which landing ends and the motors stop, m.
+        tracker: steer on the Kalman filter of `cfkit.track.tracker` (gated, with track confirmation) instead
+            of the newest confident peak.
+        track: the filter's parameters.
     """
 
     k_lateral_mps_per_px: float = 0.004
@@ -79,6 +88,8 @@ class ServoParams:
     land_after_s: float = 5.0
     land_speed_mps: float = 0.3
     landed_height_m: float = 0.1
+    tracker: bool = False
+    track: TrackerParams = field(default_factory=TrackerParams)
 
 
 @dataclass(frozen=True)
@@ -147,6 +158,9 @@ class ServoController:
         self._hold = (0.0, 0.0, 0.0)
         self._engage_time_s = 0.0
         self._last_valid: Prediction | None = None
+        self.tracker = TargetTracker(self.params.track)
+        self.held = False  # the tracker rejected the newest confident peak: hold, do not chase
+        self.last_outcome = Outcome.IDLE
 
     def engage(self, state: ObserverState) -> None:
         """Start: hold the current position and yaw until a confident prediction arrives."""
@@ -155,16 +169,44 @@ class ServoController:
         self._hold = (state.x_m, state.y_m, state.z_m)
         self._engage_time_s = state.time_s
         self._last_valid = None
+        self.tracker.reset()
+        self.held = False
+        self.last_outcome = Outcome.IDLE
         self.mode = Mode.HOVER
 
     def disengage(self) -> None:
         """Stop commanding (the caller hands control back, e.g. to a pilot or a high-level landing)."""
         self.mode = Mode.IDLE
 
+    @property
+    def last_valid(self) -> Prediction | None:
+        """The prediction it steers on (with the tracker: the filter's point, at the last accepted peak's time)."""
+        return self._last_valid
+
     def on_prediction(self, prediction: Prediction) -> None:
-        """Take a prediction from the GAP8; only confident ones count as seeing the target."""
-        if prediction.confidence >= self.params.min_confidence:
+        """Take a prediction from the GAP8; only confident ones (with the tracker: accepted ones) count as
+        seeing the target."""
+        confident = prediction.confidence >= self.params.min_confidence
+        if not self.params.tracker:
+            if confident:
+                self._last_valid = prediction
+            return
+        self.last_outcome = self.tracker.step(round(prediction.time_s * 1000), prediction.u_px, prediction.v_px,
+                                              confident)
+        if self.last_outcome == Outcome.ACCEPTED:
             self._last_valid = prediction
+            self.held = False
+        elif self.last_outcome == Outcome.REJECTED:
+            self.held = True
+        if self.last_outcome in (Outcome.ACCEPTED, Outcome.COASTED):
+            # Steer on the filter's point; the age stays that of the last accepted peak.
+            u, v = self.tracker.position
+            self._last_valid = replace(self._last_valid, u_px=u, v_px=v)
+
+    def _steerable(self) -> bool:
+        if self._last_valid is None:
+            return False
+        return not self.params.tracker or (self.tracker.confirmed and not self.held)
 
     def update(self, state: ObserverState, prediction: Prediction | None = None) -> Setpoint:
         """One control tick."""
@@ -179,7 +221,7 @@ class ServoController:
             if age_s > p.land_after_s:
                 self.mode = Mode.LAND
                 self._hold = (state.x_m, state.y_m, state.z_m)
-            elif last is not None and age_s <= p.hover_after_s:
+            elif self._steerable() and age_s <= p.hover_after_s:
                 self.mode = Mode.TRACK
                 return self._track(last)
             else:

@@ -16,13 +16,15 @@ from dataclasses import asdict, fields
 from pathlib import Path
 
 from cfkit.track.servo import ObserverState, Prediction, ServoController, ServoParams
+from cfkit.track.tracker import TrackerParams
+from tests.track.track_scenarios import C_NAMES, c_params
 
 VECTORS = Path(__file__).resolve().parents[2] / "firmware_app/stm32/test_vectors/servo.json"
 FORMAT_VERSION = 1
 
 
 def _params(**overrides) -> dict:
-    """Params in the C core's units (ms)."""
+    """Params in the C core's units (ms); `track` a `TrackerParams`."""
     p = {f.name: getattr(ServoParams(), f.name) for f in fields(ServoParams)}
     p.update(overrides)
     return {
@@ -30,7 +32,7 @@ def _params(**overrides) -> dict:
         "max_speed": p["max_speed_mps"], "target_u": p["target_u_px"], "target_v": p["target_v_px"],
         "min_confidence": p["min_confidence"], "hover_after_ms": round(p["hover_after_s"] * 1000),
         "land_after_ms": round(p["land_after_s"] * 1000), "land_speed": p["land_speed_mps"],
-        "landed_height": p["landed_height_m"],
+        "landed_height": p["landed_height_m"], "tracker": int(p["tracker"]), "track": c_params(p["track"]),
     }
 
 
@@ -39,7 +41,9 @@ def _to_python(params: dict) -> ServoParams:
                        max_speed_mps=params["max_speed"], target_u_px=params["target_u"],
                        target_v_px=params["target_v"], min_confidence=params["min_confidence"],
                        hover_after_s=params["hover_after_ms"] / 1000, land_after_s=params["land_after_ms"] / 1000,
-                       land_speed_mps=params["land_speed"], landed_height_m=params["landed_height"])
+                       land_speed_mps=params["land_speed"], landed_height_m=params["landed_height"],
+                       tracker=bool(params["tracker"]),
+                       track=TrackerParams(**{name: params["track"][c] for name, c in C_NAMES.items()}))
 
 
 def _state(t_ms: int, x: float, y: float, z: float, yaw: float) -> dict:
@@ -60,7 +64,7 @@ def _scenarios() -> list[dict]:
         t = 10 + 50 * i
         pred = _pred(t - 3, 160 + 90 * math.cos(i / 6), 160 + 60 * math.sin(i / 5), 0.9, i) if i % 2 == 0 else None
         ops.append({"op": "update", "state": _state(t, 0.01 * i, -0.02 * i, 1 + 0.005 * i, 0.6), "prediction": pred})
-    out.append({"name": "track-moving-target", "params": _params(), "ops": ops})
+    out.append({"name": "track-moving-target", "params": _params(tracker=False), "ops": ops})
 
     # Far off-centre: the speed saturates; yaw pi/2 maps lateral motion onto world x.
     ops = [{"op": "engage", "state": _state(0, 1, 2, 1.2, math.pi / 2)}]
@@ -68,7 +72,7 @@ def _scenarios() -> list[dict]:
         t = 100 + 100 * i
         pred = _pred(t - 7, u, v, 0.95, i)
         ops.append({"op": "update", "state": _state(t, 1, 2, 1.2, math.pi / 2), "prediction": pred})
-    out.append({"name": "saturation-and-yaw", "params": _params(max_speed_mps=0.4), "ops": ops})
+    out.append({"name": "saturation-and-yaw", "params": _params(max_speed_mps=0.4, tracker=False), "ops": ops})
 
     # Predictions stop for about 2.3 s: track, hover after 750 ms (holding where it was), track again.
     ops = [{"op": "engage", "state": _state(0, 0, 0, 1, -0.3)}]
@@ -81,7 +85,7 @@ def _scenarios() -> list[dict]:
         t = 20 * i + 5 + 1300
         pred = _pred(t - 2, 170, 150, 0.8, i) if i % 3 == 0 else None
         ops.append({"op": "update", "state": _state(t, 0.5, 0.4, 1.1, -0.3), "prediction": pred})
-    out.append({"name": "dropout-hover-resume", "params": _params(), "ops": ops})
+    out.append({"name": "dropout-hover-resume", "params": _params(tracker=False), "ops": ops})
 
     # Predictions keep coming but with low confidence: the target is lost -> hover -> land -> stop.
     ops = [{"op": "engage", "state": _state(0, 0.2, 0.1, 0.8, 0.0)}]
@@ -92,7 +96,7 @@ def _scenarios() -> list[dict]:
             z -= 0.047
         pred = _pred(t - 4, 200, 120, 0.9 if i < 5 else 0.3, i)
         ops.append({"op": "update", "state": _state(t, 0.2, 0.1, z, 0.0), "prediction": pred})
-    out.append({"name": "target-lost-lands", "params": _params(land_after_s=1.5), "ops": ops})
+    out.append({"name": "target-lost-lands", "params": _params(land_after_s=1.5, tracker=False), "ops": ops})
 
     # Disengage mid-track and engage again (fresh state: no stale prediction carried over).
     ops = [{"op": "engage", "state": _state(0, 0, 0, 1, 1.0)}]
@@ -104,7 +108,29 @@ def _scenarios() -> list[dict]:
     ops.append({"op": "engage", "state": _state(130, 0.3, 0.3, 1.4, -1.0)})
     ops.append({"op": "update", "state": _state(140, 0.3, 0.3, 1.4, -1.0)})
     ops.append({"op": "update", "state": _state(150, 0.3, 0.3, 1.4, -1.0), "prediction": _pred(149, 300, 10, 0.9, 100)})
-    out.append({"name": "disengage-and-engage-again", "params": _params(min_confidence=0.5), "ops": ops})
+    out.append({"name": "disengage-and-engage-again", "params": _params(min_confidence=0.5, tracker=False), "ops": ops})
+
+    # The tracker on: the same circling target, steered on the filter's point (acquired after N frames).
+    moving = out[0]["ops"]
+    out.append({"name": "tracker-moving-target", "params": _params(tracker=True), "ops": moving})
+
+    # The tracker on: a hovering target; a one-frame confident jump holds the position instead of chasing it,
+    # the next peak on the target resumes; a jump that stays drops the track after K rejections, and N peaks
+    # there acquire it again; unconfident frames coast; engaging again starts with no track.
+    ops = [{"op": "engage", "state": _state(0, 0.0, 0.0, 1.0, 0.2)}]
+    spots = [(170, 150)] * 12 + [(300, 40)] + [(171, 151)] * 4 + [(40, 280)] * 10 + [(41, 281)] * 2
+    for i, (u, v) in enumerate(spots):
+        t = 40 * i + 10
+        confidence = 0.1 if 25 <= i < 27 else 0.9
+        ops.append({"op": "update", "state": _state(t + 3, 0.01 * i, -0.005 * i, 1.0, 0.2),
+                    "prediction": {**_pred(t, u + 0.5 * (i % 3), v - 0.3 * (i % 2), 0.9, i),
+                                   "confidence": confidence}})
+        ops.append({"op": "update", "state": _state(t + 20, 0.01 * i, -0.005 * i, 1.0, 0.2)})
+    ops.append({"op": "engage", "state": _state(2000, 0.1, 0.1, 1.2, 0.2)})
+    ops.append({"op": "update", "state": _state(2010, 0.1, 0.1, 1.2, 0.2), "prediction": _pred(2005, 40, 280, 0.9,
+                                                                                              99)})
+    out.append({"name": "tracker-jump-holds-then-reacquires",
+                "params": _params(tracker=True, track=TrackerParams(max_misses=4, confirm_frames=3)), "ops": ops})
     return out
 
 

@@ -26,9 +26,10 @@ class Eyes:
     name = "eyes"
 
 
-def ground_loop(**params):
+def ground_loop(tracker: bool = False, **params):
+    """A ground loop on a fake flight; without the tracker unless asked (these tests steer on single peaks)."""
     flight = fake_flight(height_m=1.0, airborne=True, tracking_timeout_s=100.0)
-    loop = GroundLoop(flight, Eyes(), ServoParams(**params), yaw_rad=0.0, show=False)
+    loop = GroundLoop(flight, Eyes(), ServoParams(tracker=tracker, **params), yaw_rad=0.0, show=False)
     loop.engage()
     return flight, loop
 
@@ -76,6 +77,32 @@ def test_without_detections_the_observer_holds_its_position_then_the_target_coun
     assert {message.kind for message in servo if message.mode == Mode.HOVER} == {SetpointKind.POSITION}
 
 
+@pytest.mark.parametrize("tracker", [True, False])
+def test_a_confident_jump_beyond_the_gate_holds_the_observer_instead_of_chasing(tracker):
+    flight, loop = ground_loop(tracker=tracker, k_lateral_mps_per_px=0.01)
+    link = flight.links["observer"]
+    for _ in range(5):  # the target, a little right of centre: acquired, and followed
+        flight.clock.advance(TICK_S)
+        see(flight, loop, 170.0, 160.0)
+    name, (velocity, _) = link.calls[-1]
+    assert name == "send_velocity_setpoint" and velocity[1] < 0 and loop.servo_mode == Mode.TRACK
+    held_at = link.position.copy()
+    flight.clock.advance(TICK_S)
+    see(flight, loop, 20.0, 300.0, confidence=0.95)  # a confident peak 140 px left and 140 px down
+    flight.clock.advance(TICK_S)
+    loop.tick()
+    name, args = link.calls[-1]
+    if tracker:
+        assert loop.servo_mode == Mode.HOVER and name == "send_position_setpoint"
+        assert np.allclose(args[0], held_at)  # holds where it was
+    else:  # the raw servo chases it: left (+y, up to the speed bound) and down
+        assert loop.servo_mode == Mode.TRACK and name == "send_velocity_setpoint"
+        assert args[0][1] > 0.4 and args[0][2] < 0
+    flight.clock.advance(TICK_S)
+    see(flight, loop, 170.0, 160.0)
+    assert loop.servo_mode == Mode.TRACK and link.calls[-1][0] == "send_velocity_setpoint"
+
+
 def test_no_state_from_the_observer_ends_the_flight():
     flight, loop = ground_loop()
     flight.links["observer"].dead = True
@@ -86,7 +113,8 @@ def test_no_state_from_the_observer_ends_the_flight():
 
 
 APP_PARAMS = {f"cfkservo.{name}": 0.0 for name in ("klat", "kvert", "vmax", "tu", "tv", "minconf", "hoverms",
-                                                   "landms", "landv", "landz", "enable")}
+                                                   "landms", "landv", "landz", "track", "trnoise", "tracc", "trvel",
+                                                   "trgate", "trmiss", "trconf", "enable")}
 
 
 def onboard_app(params: dict | None = None):

@@ -11,8 +11,10 @@ import pytest
 from cfkit.deploy import ccore
 from cfkit.deploy.message import ResultMessage
 from cfkit.track.servo import Mode, ObserverState, Prediction, ServoController, ServoParams, SetpointKind
+from cfkit.track.tracker import Outcome, TrackerParams
 from tests.track import cworkers
 from tests.track.servo_scenarios import VECTORS, build_vectors
+from tests.track.track_scenarios import c_params
 
 
 def _at(t, x=0.0, y=0.0, z=1.0, yaw=0.0):
@@ -20,7 +22,8 @@ def _at(t, x=0.0, y=0.0, z=1.0, yaw=0.0):
 
 
 def test_image_error_moves_the_observer_towards_the_target_at_constant_yaw():
-    servo = ServoController(ServoParams(k_lateral_mps_per_px=0.01, k_vertical_mps_per_px=0.02, max_speed_mps=5))
+    servo = ServoController(ServoParams(k_lateral_mps_per_px=0.01, k_vertical_mps_per_px=0.02, max_speed_mps=5,
+                                        tracker=False))
     servo.engage(_at(0.0))
     # target 20 px right of and 10 px below the centre, observer facing world +x
     sp = servo.update(_at(0.01), Prediction(0.01, 180, 170, 0.9))
@@ -37,7 +40,8 @@ def test_image_error_moves_the_observer_towards_the_target_at_constant_yaw():
 
 
 def test_speed_is_clamped_as_a_vector():
-    servo = ServoController(ServoParams(k_lateral_mps_per_px=0.1, k_vertical_mps_per_px=0.1, max_speed_mps=0.5))
+    servo = ServoController(ServoParams(k_lateral_mps_per_px=0.1, k_vertical_mps_per_px=0.1, max_speed_mps=0.5,
+                                        tracker=False))
     servo.engage(_at(0.0))
     sp = servo.update(_at(0.01), Prediction(0.0, 0, 0, 1.0))  # top-left corner: equal components
     assert math.hypot(sp.vy_mps, sp.vz_mps) == pytest.approx(0.5)
@@ -45,7 +49,7 @@ def test_speed_is_clamped_as_a_vector():
 
 
 def test_hover_after_750_ms_without_a_prediction_then_resume():
-    servo = ServoController()
+    servo = ServoController(ServoParams(tracker=False))
     servo.engage(_at(0.0))
     assert servo.update(_at(0.0)).kind == SetpointKind.POSITION  # nothing seen yet: hold
     assert servo.update(_at(0.1), Prediction(0.1, 100, 160, 0.9)).mode == Mode.TRACK
@@ -72,6 +76,44 @@ def test_low_confidence_means_lost_and_lost_for_long_means_land_then_stop():
     assert servo.update(_at(3.1, z=0.5)).kind == SetpointKind.STOP
     servo.disengage()
     assert servo.update(_at(3.2)).kind == SetpointKind.NONE
+
+
+def test_with_the_tracker_a_confident_jump_beyond_the_gate_holds_the_position_instead_of_chasing():
+    servo = ServoController(ServoParams(k_lateral_mps_per_px=0.01, tracker=True,
+                                        track=TrackerParams(confirm_frames=3, max_misses=3)))
+    servo.engage(_at(0.0))
+    modes = [servo.update(_at(0.05 * i + 0.01), Prediction(0.05 * i, 180, 160, 0.9)).mode for i in range(1, 4)]
+    assert modes == [Mode.HOVER, Mode.HOVER, Mode.TRACK]  # acquired on the third persistent peak
+    sp = servo.update(_at(0.21, x=0.05), Prediction(0.2, 181, 160, 0.9))
+    assert sp.mode == Mode.TRACK and sp.err_u_px == pytest.approx(servo.tracker.position[0] - 160.0)
+    assert 20.0 < sp.err_u_px < 21.0  # the filter's point, not the raw 21 px
+    jump = servo.update(_at(0.26, x=0.06), Prediction(0.25, 20, 300, 0.95))  # confident, far off
+    assert servo.last_outcome == Outcome.REJECTED
+    assert jump.mode == Mode.HOVER and jump.kind == SetpointKind.POSITION and jump.x_m == 0.06  # held here
+    assert servo.update(_at(0.3, x=0.07)).x_m == 0.06
+    back = servo.update(_at(0.31, x=0.07), Prediction(0.3, 181, 160, 0.9))
+    assert back.mode == Mode.TRACK and back.vy_mps < 0  # the target again: tracking resumes at once
+    # A jump that stays: K rejections drop the track; it is followed only after N peaks there.
+    t, modes = 0.3, []
+    for _ in range(3 + 3):
+        t += 0.05
+        modes.append(servo.update(_at(t + 0.01), Prediction(t, 20, 300, 0.95)).mode)
+    assert modes == [Mode.HOVER] * 5 + [Mode.TRACK]
+    assert servo.update(_at(t + 0.02)).err_u_px == pytest.approx(-140.0, abs=0.5)
+
+
+def test_with_the_tracker_unconfident_frames_coast_on_the_filter_then_land_as_before():
+    servo = ServoController(ServoParams(land_after_s=1.0, tracker=True,
+                                        track=TrackerParams(confirm_frames=1, max_misses=4)))
+    servo.engage(_at(0.0))
+    for i in range(1, 11):  # moving right at 100 px/s
+        servo.update(_at(0.05 * i), Prediction(0.05 * i, 160 + 5 * i, 160, 0.9))
+    coast = servo.update(_at(0.55), Prediction(0.55, 0, 0, 0.05))
+    assert servo.last_outcome == Outcome.COASTED and coast.mode == Mode.TRACK
+    assert coast.err_u_px == pytest.approx(55.0, abs=1.5)  # predicted on, not the stale 50 px
+    modes = [servo.update(_at(0.55 + 0.05 * i), Prediction(0.55 + 0.05 * i, 0, 0, 0.05)).mode for i in range(1, 4)]
+    assert servo.last_outcome == Outcome.DROPPED and modes[-1] == Mode.HOVER
+    assert servo.update(_at(1.6)).mode == Mode.LAND  # 1 s after the last accepted peak
 
 
 def test_predictions_from_gap8_messages():
@@ -109,6 +151,8 @@ def test_c_and_python_defaults_agree(stm32_asan, sanitized_stm32):
                             ("min_confidence", "min_confidence"), ("land_speed", "land_speed_mps"),
                             ("landed_height", "landed_height_m")):
         assert c[c_name] == pytest.approx(py[py_name], rel=1e-6), c_name
+    assert c["tracker"] == int(py["tracker"])
+    assert c["track"] == pytest.approx(c_params(py["track"]), rel=1e-6)
 
 
 def test_c_core_survives_the_millisecond_clock_wrap(stm32_asan, sanitized_stm32):
@@ -122,7 +166,7 @@ def test_c_core_survives_the_millisecond_clock_wrap(stm32_asan, sanitized_stm32)
                                                  "confidence": 0.9, "led": 0.5, "frame_id": 1}),
            ("update", state(before_wrap + 700), None),  # 600 ms later, after the wrap: still tracking
            ("update", state(before_wrap + 900), None)]  # 800 ms: hover
-    got = sanitized_stm32.submit(cworkers.run_ops, stm32_asan, {}, ops).result(timeout=60)
+    got = sanitized_stm32.submit(cworkers.run_ops, stm32_asan, {"tracker": 0}, ops).result(timeout=60)
     assert [g["mode"] for g in got] == [Mode.TRACK, Mode.TRACK, Mode.HOVER]
 
 

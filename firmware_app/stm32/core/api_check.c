@@ -25,6 +25,7 @@ int main(void)
 
     failures += cfk_servo_struct_size() != sizeof(cfk_servo_t);
     cfk_servo_default_params(&params);
+    params.tracker = 0u; /* one prediction steers at once; the tracker is checked on its own below */
     cfk_servo_init(&servo, &params);
     cfk_servo_update(&servo, &state, &sp);
     failures += sp.kind != CFK_SP_NONE;

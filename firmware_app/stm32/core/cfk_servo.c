@@ -25,6 +25,9 @@ void cfk_servo_init(cfk_servo_t *s, const cfk_servo_params_t *params)
     s->hold_x = s->hold_y = s->hold_z = 0.0f;
     s->engage_ms = 0;
     s->predictions = s->valid_predictions = 0;
+    cfk_track_reset(&s->track, &s->params.track);
+    s->held = 0;
+    s->last_outcome = CFK_TRACK_IDLE;
 }
 
 void cfk_servo_set_params(cfk_servo_t *s, const cfk_servo_params_t *params)
@@ -48,6 +51,9 @@ void cfk_servo_engage(cfk_servo_t *s, const cfk_servo_state_t *state)
     s->engage_ms = state->time_ms;
     s->have_valid = 0;
     s->predictions = s->valid_predictions = 0;
+    cfk_track_reset(&s->track, &s->params.track);
+    s->held = 0;
+    s->last_outcome = CFK_TRACK_IDLE;
     s->mode = CFK_SERVO_HOVER;
 }
 
@@ -58,12 +64,40 @@ void cfk_servo_disengage(cfk_servo_t *s)
 
 void cfk_servo_on_prediction(cfk_servo_t *s, const cfk_servo_prediction_t *prediction)
 {
+    const int confident = prediction->confidence >= s->params.min_confidence;
     s->predictions++;
-    if (prediction->confidence >= s->params.min_confidence) {
+    if (!s->params.tracker) {
+        if (confident) {
+            s->last_valid = *prediction;
+            s->have_valid = 1;
+            s->valid_predictions++;
+        }
+        return;
+    }
+    s->last_outcome = cfk_track_step(&s->track, &s->params.track, prediction->time_ms, prediction->u,
+                                     prediction->v, confident);
+    if (s->last_outcome == CFK_TRACK_ACCEPTED) {
         s->last_valid = *prediction;
         s->have_valid = 1;
         s->valid_predictions++;
+        s->held = 0;
+    } else if (s->last_outcome == CFK_TRACK_REJECTED) {
+        s->held = 1;
     }
+    if (s->last_outcome == CFK_TRACK_ACCEPTED || s->last_outcome == CFK_TRACK_COASTED) {
+        /* Steer on the filter's point; the age stays that of the last accepted peak. */
+        s->last_valid.u = s->track.axis[0].p;
+        s->last_valid.v = s->track.axis[1].p;
+    }
+}
+
+/* A prediction to steer on: the newest confident one, or with the tracker a confirmed track not held. */
+static int steerable(const cfk_servo_t *s)
+{
+    if (!s->have_valid) {
+        return 0;
+    }
+    return !s->params.tracker || (s->track.status == CFK_TRACK_CONFIRMED && !s->held);
 }
 
 static void clear(cfk_servo_setpoint_t *sp, uint8_t mode, uint8_t kind)
@@ -111,7 +145,7 @@ void cfk_servo_update(cfk_servo_t *s, const cfk_servo_state_t *state, cfk_servo_
         if (age > p->land_after_ms) {
             s->mode = CFK_SERVO_LAND;
             hold_here(s, state);
-        } else if (s->have_valid && age <= p->hover_after_ms) {
+        } else if (steerable(s) && age <= p->hover_after_ms) {
             s->mode = CFK_SERVO_TRACK;
             track(s, sp);
             return;

@@ -11,6 +11,9 @@
  * States: IDLE -> engage -> HOVER <-> TRACK (a prediction with confidence >= min_confidence at most
  * hover_after_ms old) -> LAND (none for land_after_ms: hold x, y, descend) -> LANDED (z <= landed_height:
  * stop). Positions m and yaw rad in the world frame; times ms of a wrapping uint32 clock.
+ * With params.tracker set, the predictions go through the tracker of cfk_track.h: the servo steers on the
+ * filter's image point, counts only a confirmed track's accepted peaks as seeing the target, and holds its
+ * position (HOVER) from a peak beyond the gate until the track accepts one again, instead of chasing it.
  */
 #ifndef CFK_SERVO_H
 #define CFK_SERVO_H
@@ -19,6 +22,7 @@
 #include <stdint.h>
 
 #include "cfk_msg.h"
+#include "cfk_track.h"
 
 typedef enum {
     CFK_SERVO_IDLE = 0,
@@ -47,6 +51,8 @@ typedef struct {
     uint32_t land_after_ms;
     float land_speed;      /* m/s */
     float landed_height;   /* m */
+    uint8_t tracker;       /* 1: steer on cfk_track's filter, 0: on the newest confident peak */
+    cfk_track_params_t track;
 } cfk_servo_params_t;
 
 typedef struct {
@@ -81,11 +87,15 @@ typedef struct {
     uint32_t engage_ms;
     cfk_servo_prediction_t last_valid;
     uint32_t predictions;       /* received since engage */
-    uint32_t valid_predictions; /* of which confident */
+    uint32_t valid_predictions; /* of which confident (with the tracker: accepted) */
+    cfk_track_t track;
+    uint8_t held;               /* the tracker rejected the newest confident peak: hold, do not chase */
+    uint8_t last_outcome;       /* cfk_track_outcome_t of the newest prediction */
 } cfk_servo_t;
 
 /* The defaults of cfkit.track.servo.ServoParams, as an initializer for static parameter blocks. */
-#define CFK_SERVO_DEFAULT_PARAMS {0.004f, 0.004f, 0.5f, 160.0f, 160.0f, 0.2f, 750u, 5000u, 0.3f, 0.1f}
+#define CFK_SERVO_DEFAULT_PARAMS \
+    {0.004f, 0.004f, 0.5f, 160.0f, 160.0f, 0.2f, 750u, 5000u, 0.3f, 0.1f, 0u, CFK_TRACK_DEFAULT_PARAMS}
 
 size_t cfk_servo_struct_size(void);
 void cfk_servo_default_params(cfk_servo_params_t *params);

@@ -11,7 +11,8 @@
  *   commander priority so that the high-level commander (e.g. a host-commanded landing) takes over again.
  *
  * Params (group cfkservo): enable, klat, kvert [(m/s)/px], vmax [m/s], tu, tv [px], minconf, hoverms,
- * landms [ms], landv [m/s], landz [m]. Logs (group cfkservo): mode (0 idle, 1 track, 2 hover, 3 land,
+ * landms [ms], landv [m/s], landz [m]; the tracker (cfk_track.h): track (1 on, 0 off), trnoise [px],
+ * tracc [px^2/s^3], trvel [px/s], trgate [chi-square], trmiss (K), trconf (N). Logs (group cfkservo): mode (0 idle, 1 track, 2 hover, 3 land,
  * 4 landed), erru, errv [px], vx, vy, vz [m/s], conf, led, age [ms since the last confident prediction],
  * frames (results received), badcrc (UART frames with a bad CRC).
  *
@@ -216,6 +217,13 @@ PARAM_ADD(PARAM_UINT32, hoverms, &params.hover_after_ms)
 PARAM_ADD(PARAM_UINT32, landms, &params.land_after_ms)
 PARAM_ADD(PARAM_FLOAT, landv, &params.land_speed)
 PARAM_ADD(PARAM_FLOAT, landz, &params.landed_height)
+PARAM_ADD(PARAM_UINT8, track, &params.tracker)
+PARAM_ADD(PARAM_FLOAT, trnoise, &params.track.meas_noise)
+PARAM_ADD(PARAM_FLOAT, tracc, &params.track.accel_psd)
+PARAM_ADD(PARAM_FLOAT, trvel, &params.track.init_speed)
+PARAM_ADD(PARAM_FLOAT, trgate, &params.track.gate)
+PARAM_ADD(PARAM_UINT32, trmiss, &params.track.max_misses)
+PARAM_ADD(PARAM_UINT32, trconf, &params.track.confirm_frames)
 PARAM_GROUP_STOP(cfkservo)
 
 LOG_GROUP_START(cfkservo)
