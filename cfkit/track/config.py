@@ -10,6 +10,7 @@ from cfkit.errors import ConfigError
 from cfkit.flight.config import MAX_DURATION_S, FlightConfig
 from cfkit.flight.led_schedule import LED_MODES
 from cfkit.track.servo import ServoParams
+from cfkit.track.tracker import TrackerParams
 from cfkit.track.trajectories import TRAJECTORIES
 
 MODES = ("ground", "onboard")
@@ -133,14 +134,17 @@ class TrackConfig(FlightConfig):
         if not 10 <= self.servo_log_ms <= 1000:
             raise ConfigError(f"servo_log_ms must be within 10-1000, got {self.servo_log_ms}")
 
-    def servo_params(self, fx_px: float, fy_px: float, cx_px: float, cy_px: float) -> ServoParams:
-        """The controller's parameters: `servo` if given, else derived (see `time_constant_s`)."""
+    def servo_params(self, fx_px: float, fy_px: float, cx_px: float, cy_px: float,
+                     meas_noise_px: float | None = None) -> ServoParams:
+        """The controller's parameters: `servo` if given, else derived (see `time_constant_s`), with the
+        tracker's measurement noise `meas_noise_px` (px) if given (`TrackerParams`' default if None)."""
         if self.servo is not None:
             return self.servo
+        track = TrackerParams() if meas_noise_px is None else TrackerParams(meas_noise_px=meas_noise_px)
         return ServoParams(
             k_lateral_mps_per_px=self.distance_m / (fx_px * self.time_constant_s),
             k_vertical_mps_per_px=self.distance_m / (fy_px * self.time_constant_s),
             max_speed_mps=self.max_speed_mps, target_u_px=cx_px, target_v_px=cy_px,
             min_confidence=self.min_confidence, hover_after_s=self.hover_after_s, land_after_s=self.land_after_s,
-            tracker=self.tracker == "kalman",
+            tracker=self.tracker == "kalman", track=track,
         )

@@ -19,8 +19,9 @@ from typing import Protocol
 
 import numpy as np
 
+from cfkit.arrays import load_npz
 from cfkit.deploy.intmodel import POSITION_FRAC, Q16_ONE, IntegerModel, decode_integer, run_integer, sigmoid_q16
-from cfkit.errors import ConfigError
+from cfkit.errors import ConfigError, InputError
 from cfkit.learn.predict import FloatPredictor, camera_input, check_aspect, to_frame
 
 CAMERA_FRAMES = "the camera sends"  # how an aspect-ratio error names the frames
@@ -129,3 +130,33 @@ def make_predictor(run_dir: str | Path | None, frame_size: tuple[int, int], int8
     if run_dir is None:
         raise ConfigError("--model RUN is required in ground mode (the network that localizes the target)")
     return FloatFramePredictor(run_dir, frame_size)
+
+
+def held_out_residuals(run_dir: str | Path, frame_size: tuple[int, int]) -> np.ndarray | None:
+    """A run's residuals on its test split, from the `predictions.npz` that `cfkit eval` writes: predicted minus
+    true image points of the frames with the target in view, scaled to a camera frame of `frame_size`.
+
+    Args:
+        run_dir: the run directory.
+        frame_size: the camera frame's (height, width), px.
+
+    Returns:
+        `(n, 2)` residuals, px of the camera frame; None when the run was not evaluated (or saw no target).
+
+    Raises:
+        InputError: its `config.json` or `predictions.npz` is unreadable.
+    """
+    from cfkit.learn.run import PREDICTIONS_FILE, read_config
+
+    path = Path(run_dir) / PREDICTIONS_FILE
+    if not path.is_file():
+        return None
+    height, width = read_config(Path(run_dir), require=("image_size",))["image_size"]
+    table = load_npz(path)
+    missing = [name for name in ("u", "v", "u_hat", "v_hat", "visible") if name not in table]
+    if missing:
+        raise InputError(path, f"no {', '.join(missing)} in these predictions")
+    seen = np.asarray(table["visible"], bool)
+    err = np.stack([(table["u_hat"] - table["u"])[seen] * (frame_size[1] / width),
+                    (table["v_hat"] - table["v"])[seen] * (frame_size[0] / height)], axis=1)
+    return err if len(err) else None

@@ -25,12 +25,13 @@ from cfkit.io import recording as rec
 from cfkit.io.ports import CameraFrame
 from cfkit.track.config import TrackConfig
 from cfkit.track.ground import GroundLoop
-from cfkit.track.inference import FramePredictor, make_predictor
+from cfkit.track.inference import FramePredictor, held_out_residuals, make_predictor
 from cfkit.track.onboard import APP_PARAM, OnboardApp
 from cfkit.track.plan import TrackPlan, plan_track
 from cfkit.track.report import TRACK_METADATA
 from cfkit.track.result import TrackResult, TrackStatus
 from cfkit.track.servo import Mode, ServoParams
+from cfkit.track.tracker import noise_from_residuals
 from cfkit.track.trajectories import CameraGeometry
 
 
@@ -102,6 +103,7 @@ class TrackMission:
         self.stages: list[tuple[str, ...]] = []
         self.schedule: LedSchedule | None = None
         self.params: ServoParams | None = None
+        self.noise_source = "default"  # of the tracker's measurement noise: default, run (residuals) or given
         self.driver: ObserverDriver | None = None
         self.errors: list[tuple[float, float]] = []  # (trajectory time s, error m)
         self.mode_time: dict[str, float] = {}
@@ -116,7 +118,12 @@ class TrackMission:
         seen = check_surroundings(ports, config, flight.control)
         states = check_drones(ports, seen, config, MIN_SEPARATION_M)
         c, poses, limits = seen.calibration, seen.poses, seen.limits
-        self.params = config.servo_params(c.fx, c.fy, c.cx, c.cy)
+        noise = None
+        if config.tracker == "kalman" and config.servo is None and config.model is not None:
+            residuals = held_out_residuals(config.model, (c.height, c.width))
+            noise = None if residuals is None else noise_from_residuals(residuals)
+        self.noise_source = "given" if config.servo is not None else "default" if noise is None else "run"
+        self.params = config.servo_params(c.fx, c.fy, c.cx, c.cy, noise)
         camera = CameraGeometry(c, seen.T_body_camera, (self.params.target_u_px, self.params.target_v_px))
         self.plan = plan = plan_track(limits.geofence_min, limits.geofence_max, poses, camera, config.trajectory,
                                       config.duration_s, config.distance_m, config.height_m, config.amplitude_y_m,
@@ -161,7 +168,7 @@ class TrackMission:
             "max_speed_mps": f"{p.max_speed_mps:g}", "min_confidence": f"{p.min_confidence:g}",
             "hover_after_s": f"{p.hover_after_s:g}", "land_after_s": f"{p.land_after_s:g}",
             "tracker": "kalman" if p.tracker else "none", **({
-                "track_meas_noise_px": f"{p.track.meas_noise_px:g}",
+                "track_meas_noise_px": f"{p.track.meas_noise_px:g}", "track_meas_noise_from": self.noise_source,
                 "track_accel_psd_px2_per_s3": f"{p.track.accel_psd_px2_per_s3:g}",
                 "track_gate_chi2": f"{p.track.gate_chi2:g}", "track_max_misses": str(p.track.max_misses),
                 "track_confirm_frames": str(p.track.confirm_frames)} if p.tracker else {}),

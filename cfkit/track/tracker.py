@@ -35,6 +35,9 @@ F32 = np.float32
 _MS_TO_S = F32(0.001)
 _TWO, _THREE = F32(2.0), F32(3.0)
 CHI2_95_2DOF = 5.99  # chi-square 0.95 quantile, 2 degrees of freedom
+MIN_NOISE_PX = 1.0  # floor of a measured noise: a network exact on its held-out frames is not exact in flight
+MAD_TO_STD = 1.4826  # a normal distribution's standard deviation per median absolute deviation
+OUTLIER_SIGMAS = 3.0  # residuals further than this from the median, in rough standard deviations, are gross
 
 
 class Outcome(IntEnum):
@@ -62,8 +65,8 @@ class TrackerParams:
 
     Attributes:
         meas_noise_px: standard deviation of the network's peak about the target, each axis, px. The default is
-            a constant for the 320 x 320 frame (a 96-px network's 8-px output cells are 27 px there), not
-            measured on a run's residuals.
+            a constant for the 320 x 320 frame (a 96-px network's 8-px output cells are 27 px there);
+            `noise_from_residuals` measures it on a run's held-out frames.
         accel_psd_px2_per_s3: spectral density of the white-noise acceleration of the image point, px^2/s^3
             (the velocity's variance grows by this per second).
         init_speed_px_per_s: standard deviation of the velocity of a new track, px/s.
@@ -86,6 +89,30 @@ class TrackerParams:
             raise ValueError(f"tracker noise and gate must be positive: {self}")
         if self.max_misses < 1 or self.confirm_frames < 1:
             raise ValueError(f"max_misses and confirm_frames must be at least 1: {self}")
+
+
+def noise_from_residuals(err_px: np.ndarray) -> float:
+    """The measurement noise of a network from its residuals, leaving out its gross errors (the gate is there to
+    reject those, they must not widen it): per axis a first estimate from the median absolute deviation, then
+    the standard deviation of the residuals within `OUTLIER_SIGMAS` of it on both axes; the root mean square of
+    the two axes, at least `MIN_NOISE_PX`.
+
+    Args:
+        err_px: `(n, 2)` predicted minus true image points, px of the camera frame.
+
+    Returns:
+        `TrackerParams.meas_noise_px`, px.
+
+    Raises:
+        ValueError: no residuals.
+    """
+    err = np.asarray(err_px, np.float64).reshape(-1, 2)
+    if len(err) == 0:
+        raise ValueError("no residuals to measure the noise on")
+    off = np.abs(err - np.median(err, axis=0))
+    rough = np.maximum(MAD_TO_STD * np.median(off, axis=0), MIN_NOISE_PX)
+    std = err[np.all(off <= OUTLIER_SIGMAS * rough, axis=1)].std(axis=0)
+    return max(float(np.sqrt(np.mean(std**2))), MIN_NOISE_PX)
 
 
 class _Axis:

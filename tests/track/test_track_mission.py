@@ -3,6 +3,7 @@ ports, the real recorder writing the file. The closed loops over the simulator a
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from cfkit.flight.safety import COMPLETED, TARGET_LOST
@@ -12,8 +13,10 @@ from cfkit.track.config import TrackConfig
 from cfkit.track.mission import TrackMission
 from cfkit.track.onboard import APP_PARAM
 from cfkit.track.servo import Mode
+from cfkit.track.tracker import TrackerParams
 from tests.fakes.flight import fake_config, fake_ports, run_on_fakes
 from tests.fakes.ports import FakeClock
+from tests.track.test_inference import evaluated_run
 from tests.track.test_observer_drivers import APP_PARAMS, sample
 
 
@@ -69,3 +72,22 @@ def test_an_app_that_lands_on_a_lost_target_ends_the_flight_and_both_land(tmp_pa
     assert result.reason == TARGET_LOST and result.landed == {"target": True, "observer": True} and result.clean
     assert 1.0 <= result.tracked_s < 1.0 + 0.06
     assert ports.observer.params[APP_PARAM] == 0
+
+
+@pytest.mark.parametrize("evaluated", [True, False])
+def test_the_tracker_takes_its_noise_from_the_runs_held_out_residuals_when_there_are_some(tmp_path, evaluated):
+    rng = np.random.default_rng(1)
+    u = rng.uniform(0, 96, 500)
+    table = {"u": u, "v": u, "u_hat": u + rng.normal(0, 2.4, 500), "v_hat": u + rng.normal(0, 2.4, 500),
+             "visible": np.ones(500, bool)} if evaluated else {}
+    run = evaluated_run(tmp_path / "run", **table)
+    clock, ports, config, mission = onboard_flight(tmp_path, tracker="kalman", model=run, duration_s=1.0)
+    run_on_fakes(config, mission, ports, clock)
+    noise = ports.observer.params["cfkservo.trnoise"]
+    assert ports.observer.params["cfkservo.track"] == 1
+    if evaluated:  # 2.4 px of a 96-px network on the 320-px frame: 8 px
+        assert noise == pytest.approx(2.4 * 320 / 96, rel=0.1) and noise != TrackerParams().meas_noise_px
+    else:
+        assert noise == TrackerParams().meas_noise_px
+    track = open_recording(config.out).metadata()["cfkit.track"]
+    assert track["tracker"] == "kalman" and track["track_meas_noise_from"] == ("run" if evaluated else "default")

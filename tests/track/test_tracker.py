@@ -7,7 +7,7 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from cfkit.track.tracker import Outcome, Status, TargetTracker, TrackerParams
+from cfkit.track.tracker import MIN_NOISE_PX, Outcome, Status, TargetTracker, TrackerParams, noise_from_residuals
 from tests.track import cworkers
 from tests.track.track_scenarios import C_NAMES, VECTORS, build_vectors
 
@@ -99,6 +99,16 @@ def test_unconfident_frames_coast_and_k_of_them_drop_the_track():
     assert [tracker.step(10 * i, 0.0, 0.0, False) for i in (1, 2, 3)] == [Outcome.COASTED, Outcome.COASTED,
                                                                           Outcome.DROPPED]
     assert tracker.step(40, 0.0, 0.0, False) == Outcome.IDLE
+
+
+def test_the_noise_of_residuals_ignores_the_gross_errors_the_gate_is_for():
+    rng = np.random.default_rng(3)
+    err = rng.normal(0.0, [6.0, 8.0], (4000, 2))
+    err[:800] = rng.choice([-1.0, 1.0], (800, 2)) * rng.uniform(60, 180, (800, 2))  # 20 % wrong peaks
+    assert noise_from_residuals(err) == pytest.approx(np.sqrt((6.0**2 + 8.0**2) / 2), rel=0.1)
+    assert noise_from_residuals(np.zeros((5, 2))) == MIN_NOISE_PX
+    with pytest.raises(ValueError):
+        noise_from_residuals(np.zeros((0, 2)))
 
 
 def test_bad_parameters_are_refused():
