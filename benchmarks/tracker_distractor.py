@@ -54,22 +54,26 @@ def main() -> None:
 
     from cfkit.dataset.labels import read_sequence
     from cfkit.record.generate import GenerateConfig, generate
-    from cfkit.track.inference import make_predictor
+    from cfkit.track.inference import held_out_residuals, make_predictor
+    from cfkit.track.tracker import TrackerParams, noise_from_residuals
 
     params = ServoParams()
-    twins = {"kalman": ServoController(replace(params, tracker=True)),
-             "none": ServoController(replace(params, tracker=False))}
-    totals = {name: {"visible": 0, "steered": 0, "steered_all": 0, "wrong": 0, "errors": []} for name in twins}
+    totals = {name: {"visible": 0, "steered": 0, "steered_all": 0, "wrong": 0, "errors": []}
+              for name in ("kalman", "none")}
     confident = confident_wrong = 0
     with tempfile.TemporaryDirectory() as tmp:
         generate(GenerateConfig(out=Path(tmp), sequences=args.sequences, duration_s=args.duration, fps=args.fps,
                                 seed=args.seed, environments=tuple(args.env), led_mode="on",
                                 distance_range_m=tuple(args.distance)))
-        predictor = None
-        for path in sorted(Path(tmp).glob("*.mcap")):
+        paths = sorted(Path(tmp).glob("*.mcap"))
+        frame_size = read_sequence(paths[0], images=False).image_size
+        predictor = make_predictor(args.model, frame_size)
+        residuals = held_out_residuals(args.model, frame_size)  # as fly-track: the run's, else the default
+        track = params.track if residuals is None else TrackerParams(meas_noise_px=noise_from_residuals(residuals))
+        twins = {"kalman": ServoController(replace(params, tracker=True, track=track)),
+                 "none": ServoController(replace(params, tracker=False))}
+        for path in paths:
             seq = read_sequence(path)
-            if predictor is None:
-                predictor = make_predictor(args.model, seq.image_size)
             truth = np.array([seq.ground_truth.get(int(f), (np.nan, np.nan, False, 0))[:3] for f in seq.frame_ids],
                              float)
             visible = truth[:, 2] > 0
@@ -90,7 +94,8 @@ def main() -> None:
                 t["errors"] += off[steered & visible].tolist()
     print(f"{args.sequences} sequences x {args.duration:g} s at {args.fps:g} fps in {', '.join(args.env)}, seed "
           f"{args.seed}; network {args.model}: {confident} confident predictions, "
-          f"{100 * confident_wrong / max(confident, 1):.1f} % of them more than {args.wrong_px:g} px off")
+          f"{100 * confident_wrong / max(confident, 1):.1f} % of them more than {args.wrong_px:g} px off; "
+          f"tracker noise {track.meas_noise_px:.1f} px ({'default' if residuals is None else 'held-out residuals'})")
     print(f"{'tracker':8} {'steers (% of visible)':>22} {'on a wrong point (% of steered)':>32} {'median err px':>14}")
     for name, t in totals.items():
         print(f"{name:8} {100 * t['steered'] / max(t['visible'], 1):22.1f} "
