@@ -34,8 +34,9 @@ from cfkit.deploy.intmodel import (
 )
 from cfkit.errors import CfkitError
 
+# -Wdouble-promotion: the STM32F405's FPU is single precision, a double in the cores would be emulated.
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-Wshadow", "-Wconversion",
-                "-Wno-sign-conversion")
+                "-Wno-sign-conversion", "-Wdouble-promotion")
 SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g",
                   "-O1")
 FAST_FLAGS = ("-O2",)
