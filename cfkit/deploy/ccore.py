@@ -421,6 +421,8 @@ def _servo_library(path: str) -> ctypes.CDLL:
     lib.cfk_servo_disengage.argtypes = [ctypes.c_void_p]
     lib.cfk_servo_on_prediction.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoPredictionC)]
     lib.cfk_servo_update.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoStateC), ctypes.POINTER(ServoSetpointC)]
+    lib.cfk_servo_age_ms.restype = ctypes.c_uint32
+    lib.cfk_servo_age_ms.argtypes = [ctypes.c_void_p, ctypes.c_uint32]
     lib.cfk_servo_prediction_from_msg.argtypes = [ctypes.POINTER(_Msg), ctypes.c_uint32,
                                                   ctypes.POINTER(ServoPredictionC)]
     lib.cfk_track_struct_size.restype = ctypes.c_size_t
@@ -536,6 +538,10 @@ class ServoCore:
 
     def disengage(self) -> None:
         self.lib.cfk_servo_disengage(self._servo)
+
+    def age_ms(self, now_ms: int) -> int:
+        """`cfk_servo_age_ms`: ms since the newest confident (with the tracker: accepted) prediction, or engage."""
+        return int(self.lib.cfk_servo_age_ms(self._servo, int(now_ms) & 0xFFFFFFFF))
 
     def update(self, state: dict, prediction: dict | None = None) -> dict:
         """`cfk_servo_on_prediction` (if a prediction arrived) then `cfk_servo_update`."""

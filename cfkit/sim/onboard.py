@@ -81,6 +81,10 @@ class ServoCore(Protocol):
         """One control step: the setpoint (`kind`, `mode`, velocities, position, yaw, image errors)."""
         ...
 
+    def age_ms(self, now_ms: int) -> int:
+        """ms since the newest prediction the servo counts as seeing the target (or since engage)."""
+        ...
+
 
 class OnboardCores(Protocol):
     """What the onboard apps run: the deployed network and servo core (the deploy stage's `DeployedCores`).
@@ -125,8 +129,6 @@ class ServoApp:
         self.params = copy.deepcopy(self.defaults)
         self.enable = 0
         self.engaged = False
-        self.engage_ms = 0
-        self.last_valid_ms: int | None = None
         self.next_tick_s: float | None = None
         self.logs = {"mode": 0, "erru": 0.0, "errv": 0.0, "vx": 0.0, "vy": 0.0, "vz": 0.0, "conf": 0.0, "led": 0.0,
                      "age": 0, "frames": 0, "badcrc": 0}
@@ -183,7 +185,7 @@ class ServoApp:
         self.core.set_params(self.params)
         if self.enable and not self.engaged:
             self.core.engage(state)
-            self.engaged, self.engage_ms, self.last_valid_ms = True, now_ms, None
+            self.engaged = True
         elif not self.enable and self.engaged:
             self.core.disengage()
             cf.app_relax_priority()
@@ -196,8 +198,6 @@ class ServoApp:
                 continue
             self.logs["frames"] = (self.logs["frames"] + 1) & 0xFFFFFFFF
             self.logs["conf"], self.logs["led"] = prediction["confidence"], prediction["led"]
-            if prediction["confidence"] >= self.params["min_confidence"]:
-                self.last_valid_ms = prediction["time_ms"]
         command = self.core.update(state)
         kind = command["kind"]
         if kind == 1:
@@ -211,8 +211,7 @@ class ServoApp:
             cf.app_setpoint("stop")
         self.logs.update(mode=command["mode"], erru=command["err_u"], errv=command["err_v"], vx=command["vx"],
                          vy=command["vy"], vz=command["vz"])
-        since = self.last_valid_ms if self.last_valid_ms is not None else self.engage_ms
-        self.logs["age"] = (now_ms - since) & 0xFFFFFFFF
+        self.logs["age"] = self.core.age_ms(now_ms)
 
 
 class Gap8App:

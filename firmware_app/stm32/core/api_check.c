@@ -45,6 +45,7 @@ int main(void)
     cfk_servo_update(&servo, &state, &sp);
     /* 40 px right of centre at yaw 0: move right (-y), 0.16 m/s */
     failures += sp.mode != CFK_SERVO_TRACK || sp.vy > -0.15f || sp.vy < -0.17f || sp.vz != 0.0f;
+    failures += cfk_servo_age_ms(&servo, 1020u) != 10u;
 
     failures += cfk_track_struct_size() != sizeof(cfk_track_t);
     cfk_track_default_params(&track_params);

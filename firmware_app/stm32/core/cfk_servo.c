@@ -132,6 +132,12 @@ static void track(const cfk_servo_t *s, cfk_servo_setpoint_t *sp)
     sp->err_v = err_v;
 }
 
+uint32_t cfk_servo_age_ms(const cfk_servo_t *s, uint32_t now_ms)
+{
+    /* Unsigned subtraction: correct across the 49-day wrap of the millisecond clock. */
+    return now_ms - (s->have_valid ? s->last_valid.time_ms : s->engage_ms);
+}
+
 void cfk_servo_update(cfk_servo_t *s, const cfk_servo_state_t *state, cfk_servo_setpoint_t *sp)
 {
     const cfk_servo_params_t *p = &s->params;
@@ -140,8 +146,7 @@ void cfk_servo_update(cfk_servo_t *s, const cfk_servo_state_t *state, cfk_servo_
         return;
     }
     if (s->mode == CFK_SERVO_TRACK || s->mode == CFK_SERVO_HOVER) {
-        /* Unsigned subtraction: correct across the 49-day wrap of the millisecond clock. */
-        const uint32_t age = state->time_ms - (s->have_valid ? s->last_valid.time_ms : s->engage_ms);
+        const uint32_t age = cfk_servo_age_ms(s, state->time_ms);
         if (age > p->land_after_ms) {
             s->mode = CFK_SERVO_LAND;
             hold_here(s, state);

@@ -105,6 +105,8 @@ void cfk_servo_engage(cfk_servo_t *servo, const cfk_servo_state_t *state);
 void cfk_servo_disengage(cfk_servo_t *servo);
 void cfk_servo_on_prediction(cfk_servo_t *servo, const cfk_servo_prediction_t *prediction);
 void cfk_servo_update(cfk_servo_t *servo, const cfk_servo_state_t *state, cfk_servo_setpoint_t *setpoint);
+/* ms from the newest confident prediction (with the tracker: accepted one), or from engage, to now_ms. */
+uint32_t cfk_servo_age_ms(const cfk_servo_t *servo, uint32_t now_ms);
 /* The prediction a GAP8 message carries, received at now_ms. */
 void cfk_servo_prediction_from_msg(const cfk_msg_t *msg, uint32_t now_ms, cfk_servo_prediction_t *prediction);
 

@@ -13,7 +13,8 @@
  * Params (group cfkservo): enable, klat, kvert [(m/s)/px], vmax [m/s], tu, tv [px], minconf, hoverms,
  * landms [ms], landv [m/s], landz [m]; the tracker (cfk_track.h): track (1 on, 0 off), trnoise [px],
  * tracc [px^2/s^3], trvel [px/s], trgate [chi-square], trmiss (K), trconf (N). Logs (group cfkservo): mode (0 idle, 1 track, 2 hover, 3 land,
- * 4 landed), erru, errv [px], vx, vy, vz [m/s], conf, led, age [ms since the last confident prediction],
+ * 4 landed), erru, errv [px], vx, vy, vz [m/s], conf, led, age [ms since the last confident prediction;
+ * with the tracker, accepted],
  * frames (results received), badcrc (UART frames with a bad CRC).
  *
  * Not compiled or run by cfkit's tests: it needs the crazyflie-firmware tree (see docs/deploy.md).
@@ -201,7 +202,7 @@ void appMain(void)
         log_vx = command.vx;
         log_vy = command.vy;
         log_vz = command.vz;
-        log_age_ms = state.time_ms - (servo.have_valid ? servo.last_valid.time_ms : servo.engage_ms);
+        log_age_ms = cfk_servo_age_ms(&servo, state.time_ms);
     }
 }
 
