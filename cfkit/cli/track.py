@@ -102,10 +102,9 @@ def fly_track_command(
         model=model, mode=mode, int8=int8, blob=blob, trajectory=trajectory, duration_s=duration,
         distance_m=distance, height_m=height, amplitude_y_m=amplitude_y, amplitude_z_m=amplitude_z, period_s=period,
         time_constant_s=time_constant, min_confidence=min_confidence, tracker=tracker, land_after_s=land_after,
-        led_mode=led_mode,
-        seed=seed, bodies=parse_bodies(bodies), geofence=parse_geofence(geofence) if geofence else None,
-        simulated=simulated, calibration=calibration, environment=environment, connect_timeout_s=connect_timeout,
-        gap8_console=gap8_console, gap8_baud=gap8_baud,
+        led_mode=led_mode, seed=seed, bodies=parse_bodies(bodies),
+        geofence=parse_geofence(geofence) if geofence else None, simulated=simulated, calibration=calibration,
+        environment=environment, connect_timeout_s=connect_timeout, gap8_console=gap8_console, gap8_baud=gap8_baud,
         options=effective_metadata(),
     )
     with live_viewer(rerun) as viewer, quiet_cflib(), live_status(tracking_table) as on_status:
