@@ -8,7 +8,7 @@ of every flight. Give the two trained run directories (`cfkit train` on a datase
 sim-mini recipe, with `--labeled-fraction 0.3`):
 
     python benchmarks/fly_track.py --ledp runs/led-p-30 --bas runs/bas-30 [--seeds 0 1 2] [--duration 30]
-        [--distance 0.8]
+        [--distance 0.8] [--tracker kalman|none]
 
 The figures are medians over the seeds of each run's mean error; the ratio is BAS-30 / LED-P-30 (the paper:
 2.8). Nothing here trains: the comparison is only as good as the two networks given.
@@ -21,10 +21,10 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from cfkit.track.config import TrackConfig
+from cfkit.track.config import TRACKERS, TrackConfig
 
 
-def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, distance_m: float):
+def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, distance_m: float, tracker: str):
     """One tracking flight on a fresh simulator; its `TrackResult`."""
     from cfkit.sim.serve import ServeConfig, serve
     from cfkit.track.fly_track import fly_track
@@ -33,7 +33,7 @@ def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, dis
                            inprocess=False)) as sim:
         config = TrackConfig(target=sim.crazyflies["target"], observer=sim.crazyflies["observer"],
                              camera=sim.camera, mocap=sim.mocap, out=out, model=run, trajectory=trajectory,
-                             duration_s=duration_s, distance_m=distance_m, seed=seed, fsync=False)
+                             duration_s=duration_s, distance_m=distance_m, seed=seed, tracker=tracker, fsync=False)
         return fly_track(config)
 
 
@@ -44,6 +44,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--duration", type=float, default=30.0, help="trajectory length, s")
     parser.add_argument("--trajectory", default="sweep")
+    parser.add_argument("--tracker", default=TrackConfig.tracker, choices=TRACKERS,
+                        help="what the servo steers on (fly-track --tracker)")
     parser.add_argument("--distance", type=float, default=TrackConfig.distance_m,
                         help="the target's distance from the camera at the start, m (keep it within the distances "
                              "the networks were trained on: sim-mini's are 0.15-0.6 m)")
@@ -60,7 +62,7 @@ def main() -> None:
         for name, run in (("led-p-30", args.ledp), ("bas-30", args.bas)):
             for seed in args.seeds:
                 path = out / f"{name}-seed{seed}.mcap"
-                result = fly(run, path, seed, args.duration, args.trajectory, args.distance)
+                result = fly(run, path, seed, args.duration, args.trajectory, args.distance, args.tracker)
                 paths.append(path)
                 figures.setdefault(name, []).append(result)
                 print(f"{name} seed {seed}: {result.reason}; error mean {result.error_mean_m * 100:.1f} cm, std "
