@@ -22,6 +22,7 @@ and the command that serves the world passes it in.
 
 from __future__ import annotations
 
+import copy
 import logging
 import queue
 import threading
@@ -41,13 +42,26 @@ QUEUE_LENGTH = 4  # the app's FreeRTOS queue of results
 GAP8_FPS = 21.0  # the paper's measured onboard rate
 REPORT_EVERY = 64  # main.c's: a console line every so many frames
 
-# Parameter name -> (field of cfk_servo_params_t, parameter type), as cfk_servo_app.c declares them
+# Parameter name -> (field of cfk_servo_params_t, `track.` for its cfk_track_params_t, parameter type), as
+# cfk_servo_app.c declares them
 _PARAMS = {
     "klat": ("k_lateral", PARAM_FLOAT), "kvert": ("k_vertical", PARAM_FLOAT), "vmax": ("max_speed", PARAM_FLOAT),
     "tu": ("target_u", PARAM_FLOAT), "tv": ("target_v", PARAM_FLOAT), "minconf": ("min_confidence", PARAM_FLOAT),
     "hoverms": ("hover_after_ms", PARAM_UINT32), "landms": ("land_after_ms", PARAM_UINT32),
     "landv": ("land_speed", PARAM_FLOAT), "landz": ("landed_height", PARAM_FLOAT),
+    "track": ("tracker", PARAM_UINT8), "trnoise": ("track.meas_noise", PARAM_FLOAT),
+    "tracc": ("track.accel_psd", PARAM_FLOAT), "trvel": ("track.init_speed", PARAM_FLOAT),
+    "trgate": ("track.gate", PARAM_FLOAT), "trmiss": ("track.max_misses", PARAM_UINT32),
+    "trconf": ("track.confirm_frames", PARAM_UINT32),
 }
+
+
+def _field(params: dict, path: str) -> tuple[dict, str]:
+    """The dict holding a `_PARAMS` field (`track.x` lives in the nested `track` dict) and its key."""
+    *outer, key = path.split(".")
+    for name in outer:
+        params = params[name]
+    return params, key
 
 
 class ServoCore(Protocol):
@@ -65,6 +79,10 @@ class ServoCore(Protocol):
 
     def update(self, state: dict) -> dict:
         """One control step: the setpoint (`kind`, `mode`, velocities, position, yaw, image errors)."""
+        ...
+
+    def age_ms(self, now_ms: int) -> int:
+        """ms since the newest prediction the servo counts as seeing the target (or since engage)."""
         ...
 
 
@@ -108,11 +126,9 @@ class ServoApp:
 
     def reset(self) -> None:
         """Power-on state (the firmware's reboot)."""
-        self.params = dict(self.defaults)
+        self.params = copy.deepcopy(self.defaults)
         self.enable = 0
         self.engaged = False
-        self.engage_ms = 0
-        self.last_valid_ms: int | None = None
         self.next_tick_s: float | None = None
         self.logs = {"mode": 0, "erru": 0.0, "errv": 0.0, "vx": 0.0, "vy": 0.0, "vz": 0.0, "conf": 0.0, "led": 0.0,
                      "age": 0, "frames": 0, "badcrc": 0}
@@ -130,7 +146,8 @@ class ServoApp:
     def param_vars(self) -> list[ParamVar]:
         entries = [ParamVar("cfkservo", "enable", PARAM_UINT8, 0, on_write=self._on_enable)]
         for name, (field, kind) in _PARAMS.items():
-            entries.append(ParamVar("cfkservo", name, kind, self.defaults[field],
+            holder, key = _field(self.defaults, field)
+            entries.append(ParamVar("cfkservo", name, kind, holder[key],
                                     on_write=lambda value, field=field: self._on_param(field, value)))
         return entries
 
@@ -138,7 +155,8 @@ class ServoApp:
         self.enable = int(value)
 
     def _on_param(self, field: str, value: float) -> None:
-        self.params[field] = value
+        holder, key = _field(self.params, field)
+        holder[key] = value
 
     # ------------------------------------------------------------------ wiring
 
@@ -167,7 +185,7 @@ class ServoApp:
         self.core.set_params(self.params)
         if self.enable and not self.engaged:
             self.core.engage(state)
-            self.engaged, self.engage_ms, self.last_valid_ms = True, now_ms, None
+            self.engaged = True
         elif not self.enable and self.engaged:
             self.core.disengage()
             cf.app_relax_priority()
@@ -180,8 +198,6 @@ class ServoApp:
                 continue
             self.logs["frames"] = (self.logs["frames"] + 1) & 0xFFFFFFFF
             self.logs["conf"], self.logs["led"] = prediction["confidence"], prediction["led"]
-            if prediction["confidence"] >= self.params["min_confidence"]:
-                self.last_valid_ms = prediction["time_ms"]
         command = self.core.update(state)
         kind = command["kind"]
         if kind == 1:
@@ -195,8 +211,7 @@ class ServoApp:
             cf.app_setpoint("stop")
         self.logs.update(mode=command["mode"], erru=command["err_u"], errv=command["err_v"], vx=command["vx"],
                          vy=command["vy"], vz=command["vz"])
-        since = self.last_valid_ms if self.last_valid_ms is not None else self.engage_ms
-        self.logs["age"] = (now_ms - since) & 0xFFFFFFFF
+        self.logs["age"] = self.core.age_ms(now_ms)
 
 
 class Gap8App:

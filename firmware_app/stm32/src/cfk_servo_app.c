@@ -11,8 +11,10 @@
  *   commander priority so that the high-level commander (e.g. a host-commanded landing) takes over again.
  *
  * Params (group cfkservo): enable, klat, kvert [(m/s)/px], vmax [m/s], tu, tv [px], minconf, hoverms,
- * landms [ms], landv [m/s], landz [m]. Logs (group cfkservo): mode (0 idle, 1 track, 2 hover, 3 land,
- * 4 landed), erru, errv [px], vx, vy, vz [m/s], conf, led, age [ms since the last confident prediction],
+ * landms [ms], landv [m/s], landz [m]; the tracker (cfk_track.h): track (1 on, 0 off), trnoise [px],
+ * tracc [px^2/s^3], trvel [px/s], trgate [chi-square], trmiss (K), trconf (N). Logs (group cfkservo): mode (0 idle, 1 track, 2 hover, 3 land,
+ * 4 landed), erru, errv [px], vx, vy, vz [m/s], conf, led, age [ms since the last confident prediction;
+ * with the tracker, accepted],
  * frames (results received), badcrc (UART frames with a bad CRC).
  *
  * Not compiled or run by cfkit's tests: it needs the crazyflie-firmware tree (see docs/deploy.md).
@@ -200,7 +202,7 @@ void appMain(void)
         log_vx = command.vx;
         log_vy = command.vy;
         log_vz = command.vz;
-        log_age_ms = state.time_ms - (servo.have_valid ? servo.last_valid.time_ms : servo.engage_ms);
+        log_age_ms = cfk_servo_age_ms(&servo, state.time_ms);
     }
 }
 
@@ -216,6 +218,13 @@ PARAM_ADD(PARAM_UINT32, hoverms, &params.hover_after_ms)
 PARAM_ADD(PARAM_UINT32, landms, &params.land_after_ms)
 PARAM_ADD(PARAM_FLOAT, landv, &params.land_speed)
 PARAM_ADD(PARAM_FLOAT, landz, &params.landed_height)
+PARAM_ADD(PARAM_UINT8, track, &params.tracker)
+PARAM_ADD(PARAM_FLOAT, trnoise, &params.track.meas_noise)
+PARAM_ADD(PARAM_FLOAT, tracc, &params.track.accel_psd)
+PARAM_ADD(PARAM_FLOAT, trvel, &params.track.init_speed)
+PARAM_ADD(PARAM_FLOAT, trgate, &params.track.gate)
+PARAM_ADD(PARAM_UINT32, trmiss, &params.track.max_misses)
+PARAM_ADD(PARAM_UINT32, trconf, &params.track.confirm_frames)
 PARAM_GROUP_STOP(cfkservo)
 
 LOG_GROUP_START(cfkservo)
