@@ -8,6 +8,7 @@ before the observer's landing so the high-level commander takes over.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 from collections.abc import Callable
@@ -77,12 +78,17 @@ class OnboardApp:
             values = {"klat": p.k_lateral_mps_per_px, "kvert": p.k_vertical_mps_per_px, "vmax": p.max_speed_mps,
                       "tu": p.target_u_px, "tv": p.target_v_px, "minconf": p.min_confidence,
                       "hoverms": round(p.hover_after_s * 1000), "landms": round(p.land_after_s * 1000),
-                      "landv": p.land_speed_mps, "landz": p.landed_height_m, "track": int(p.tracker),
-                      "trnoise": p.track.meas_noise_px, "tracc": p.track.accel_psd_px2_per_s3,
-                      "trvel": p.track.init_speed_px_per_s, "trgate": p.track.gate_chi2,
-                      "trmiss": p.track.max_misses, "trconf": p.track.confirm_frames}
+                      "landv": p.land_speed_mps, "landz": p.landed_height_m}
+            if p.tracker:
+                values |= {"track": 1, "trnoise": p.track.meas_noise_px, "tracc": p.track.accel_psd_px2_per_s3,
+                           "trvel": p.track.init_speed_px_per_s, "trgate": p.track.gate_chi2,
+                           "trmiss": p.track.max_misses, "trconf": p.track.confirm_frames}
             for name, value in values.items():
                 link.set_param(f"cfkservo.{name}", value)
+            if not p.tracker:
+                # Off, also where an earlier flight turned it on; an app built before the tracker has no such param.
+                with contextlib.suppress(ConfigError):
+                    link.set_param("cfkservo.track", 0)
             link.set_param(APP_PARAM, 1)
             if self.console is not None:
                 self.console.start(self.flight.recorder.writer)

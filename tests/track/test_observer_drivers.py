@@ -112,16 +112,30 @@ def test_no_state_from_the_observer_ends_the_flight():
     assert raised.value.abort.reason == FAILED
 
 
-APP_PARAMS = {f"cfkservo.{name}": 0.0 for name in ("klat", "kvert", "vmax", "tu", "tv", "minconf", "hoverms",
-                                                   "landms", "landv", "landz", "track", "trnoise", "tracc", "trvel",
-                                                   "trgate", "trmiss", "trconf", "enable")}
+TRACKER_PARAMS = {f"cfkservo.{name}": 0.0 for name in ("trnoise", "tracc", "trvel", "trgate", "trmiss", "trconf")}
+APP_PARAMS = {**{f"cfkservo.{name}": 0.0 for name in ("klat", "kvert", "vmax", "tu", "tv", "minconf", "hoverms",
+                                                      "landms", "landv", "landz", "track", "enable")},
+              **TRACKER_PARAMS}
 
 
-def onboard_app(params: dict | None = None):
+def onboard_app(params: dict | None = None, tracker: bool = False):
     flight = fake_flight(height_m=1.0, airborne=True, tracking_timeout_s=100.0)
     flight.links["observer"].params.update(APP_PARAMS if params is None else params)
-    app = OnboardApp(flight, ServoParams(min_confidence=0.3, land_after_s=2.0), yaw_rad=0.5, log_ms=50)
+    app = OnboardApp(flight, ServoParams(min_confidence=0.3, land_after_s=2.0, tracker=tracker), yaw_rad=0.5,
+                     log_ms=50)
     return flight, app
+
+
+def test_the_tracker_params_are_written_only_with_the_tracker_so_an_older_app_still_flies():
+    flight, app = onboard_app(tracker=True)
+    app.start()
+    written = [args[0] for name, args in flight.links["observer"].calls if name == "set_param"]
+    assert set(written) == set(APP_PARAMS) and flight.links["observer"].params["cfkservo.track"] == 1
+    # An app built before the tracker: no cfkservo.track nor tr* parameters. Without the tracker it engages.
+    older = {k: v for k, v in APP_PARAMS.items() if k != "cfkservo.track" and k not in TRACKER_PARAMS}
+    flight, app = onboard_app(params=older)
+    app.start()
+    assert flight.links["observer"].params[APP_PARAM] == 1 and app.servo_mode == Mode.HOVER
 
 
 def sample(mode: Mode, frames: int, confidence: float = 0.9) -> dict:
@@ -136,7 +150,8 @@ def test_the_onboard_app_is_set_up_then_engaged_and_its_logs_are_recorded():
     app.start()
     link = flight.links["observer"]
     set_params = [args[0] for name, args in link.calls if name == "set_param"]
-    assert set_params[-1] == APP_PARAM and link.params[APP_PARAM] == 1 and len(set_params) == len(APP_PARAMS)
+    assert set_params[-1] == APP_PARAM and link.params[APP_PARAM] == 1
+    assert set(set_params) == set(APP_PARAMS) - set(TRACKER_PARAMS)  # the tracker off: cfkservo.track = 0 only
     assert app.servo_mode == Mode.HOVER
     on_a = link.logs["cfkit-servo-a"]
     on_a(0, sample(Mode.TRACK, 2**32 - 2))
