@@ -22,7 +22,7 @@ METAVARS: dict[str | tuple[str, str], str] = {
     "run_dir": "RUN", "dataset_dir": "DATASET", "directory": "DATASET", "recording": "FILE.mcap",
     "source": "FILE.mcap", "destination": "COPY.mcap", "files": "FILE.mcap...", "inputs": "RECORDING...",
     # options
-    "--target": "URI", "--observer": "URI", "--camera": "URI", "--mocap": "URI", "--host": "ADDRESS",
+    "--target": "URI", "--observer": "URI", "--camera": "URI", "--mocap": "URI", "--mlflow": "URI", "--host": "ADDRESS",
     "--model": "RUN", "--calib": "DATASET", "--summary": "DATASET", "--recipe": "FILE.yaml", "--config": "FILE.yaml",
     "--calibration": "FILE.yaml", "--save": "FILE.rrd", "--plot": "FILE.png", "--json": "FILE.json",
     "--blob": "FILE.bin", "--onboard-model": "FILE.bin", "--rerun": "VIEWER", "--bodies": "NAMES",

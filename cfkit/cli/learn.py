@@ -13,6 +13,7 @@ from cfkit.cli.defaults import library_constant, option
 
 if TYPE_CHECKING:
     from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
+    from cfkit.learn.tracking import TrackingConfig
 
 TRAIN = "cfkit.learn.config:TrainConfig"
 EVALUATE = "cfkit.learn.evaluate:evaluate"
@@ -21,7 +22,8 @@ SPLITS_HELP = library_constant("cfkit.dataset.splits:SPLITS_HELP")
 
 def register(app: typer.Typer) -> None:
     app.command(epilog="Example: cfkit train data/sim-mini --strategy ledp --labeled-fraction 0.3 --epochs 40 "
-                       "--out runs/led-p-30")(train)
+                       "--out runs/led-p-30  (then: tensorboard --logdir runs; with the mlflow extra also in "
+                       "mlruns/: mlflow ui --backend-store-uri sqlite:///mlruns/mlflow.db)")(train)
     app.command("eval", epilog="Example: cfkit eval runs/led-p-30 data/sim-mini")(evaluate)
 
 
@@ -57,13 +59,20 @@ def train(
                           "its checkpoint."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the model's parameters and MACs per frame and "
                                                           "the training set, then stop."),
+    mlflow: str = typer.Option(
+        None, "--mlflow", help="Also log to this MLflow store: a directory (a SQLite store in it) or a tracking URI "
+        "(sqlite:///..., http://...); off: not at all. Default: $MLFLOW_TRACKING_URI, else mlruns/, where the "
+        "mlflow extra is installed. TensorBoard files go to RUN/tb/ always."),
 ) -> None:
     """Train the FCN with one strategy (ledp, bas, bas-tl, bas-tl-steps, ub, dummy) into a run directory.
 
     Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
-    model.pt); Ctrl-C leaves a checkpoint that --resume continues."""
+    model.pt, tb/); Ctrl-C leaves a checkpoint that --resume continues. Losses, a figure of the position maps per
+    epoch, the eval figures of cfkit eval and the model are logged to TensorBoard and, with the mlflow extra, to
+    MLflow."""
     from cfkit.errors import ConfigError
     from cfkit.learn.config import TrainConfig
+    from cfkit.learn.tracking import TrackingConfig, resolve_mlflow
     from cfkit.learn.train import describe
     from cfkit.text import plural
 
@@ -73,6 +82,7 @@ def train(
                          labeled_fraction=labeled_fraction, subset_seed=subset_seed, mode=mode, epochs=epochs,
                          batch=batch, seed=seed, device=device, precision=precision, variant=variant,
                          compile=compile_model)
+    tracking = TrackingConfig(mlflow=resolve_mlflow(mlflow))
     if dry_run:
         info = describe(config)
         typer.echo(f"model {info['variant']}: {info['parameters']:,} parameters, "
@@ -86,17 +96,21 @@ def train(
         typer.echo(f"on {info['device']} in {info['precision']}"
                    + (" (auto: bf16 where the hardware computes it natively)" if precision == "auto" else ""))
         return
-    train_with_progress(config, resume)
+    train_with_progress(config, resume, tracking)
 
 
-def train_with_progress(config: TrainConfig, resume: bool = False) -> Path:
+def train_with_progress(config: TrainConfig, resume: bool = False, tracking: TrackingConfig | None = None) -> Path:
     """`cfkit train` once its options are a config: the run with a progress bar, then its closing line."""
     from cfkit.cli.results import trained_line, training_progress
+    from cfkit.learn.run import read_tracking
     from cfkit.learn.train import train as run_training
 
     with training_progress(config) as on_batch:
-        path = run_training(config, resume=resume, on_batch=on_batch)
+        path = run_training(config, resume=resume, on_batch=on_batch, tracking=tracking)
     typer.echo(trained_line(path))
+    logged = read_tracking(path).get("mlflow")
+    if tracking is not None and tracking.mlflow is not None and isinstance(logged, dict):
+        typer.echo(f"MLflow run {logged.get('run_id')} in {logged.get('tracking_uri')}")
     return path
 
 

@@ -5,7 +5,9 @@ Writes into the run directory `eval.json` (for the test split; `eval-<split>.jso
 `count`, and the same under `subsets` for `led_on`, `led_off` and each exposure; and `predictions.npz` (per
 frame: `u`, `v`, `u_hat`, `v_hat`, `led`, `led_prob`, `visible`, `exposure`, `sequence`, `index` into the
 dataset) from which every figure can be recomputed. Position metrics use the frames with the target in view;
-the LED AUC those with the target in view and a known LED state.
+the LED AUC those with the target in view and a known LED state. The figures also go to the run's tracking
+sinks (`cfkit.learn.tracking.log_evaluation`: `RUN/tb/`, and the MLflow run the training logged to), at the
+last epoch trained.
 """
 
 from __future__ import annotations
@@ -21,7 +23,15 @@ from cfkit.errors import ConfigError, InputError
 from cfkit.learn.decode import decode_argmax, decode_barycenter, led_probability, sigmoid
 from cfkit.learn.metrics import localization_metrics, roc_auc
 from cfkit.learn.predict import float_logits
-from cfkit.learn.run import load_trained, read_config, read_dummy, upgrade_run_config, write_evaluation
+from cfkit.learn.run import (
+    load_trained,
+    read_config,
+    read_dummy,
+    read_metrics,
+    upgrade_run_config,
+    write_evaluation,
+)
+from cfkit.learn.tracking import log_evaluation
 
 DECODERS = ("argmax", "barycenter")
 EVAL_BATCH = 128  # frames per forward pass
@@ -114,4 +124,5 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
     result.update({"split": name, "decode": decode, "strategy": config["strategy"],
                    "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256})
     write_evaluation(run_dir, name, result, predictions)
+    log_evaluation(run_dir, name, result, step=len(read_metrics(run_dir)))
     return result

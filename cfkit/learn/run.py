@@ -11,6 +11,9 @@ A run directory holds:
 - `dummy.json`: DUMMY's constant guess `{"u": ..., "v": ...}` (instead of `model.pt`).
 - `eval.json` / `predictions.npz` after `cfkit eval` on the test split (`eval-<split>.json` and
   `predictions-<split>.npz` for another split; `cfkit.learn.evaluate` describes their contents).
+- `tb/`: TensorBoard event files of the training and of every evaluation (`cfkit.learn.tracking`).
+- `tracking.json`: where else the run was logged, `{"mlflow": {"tracking_uri": ..., "run_id": ...}}` (absent or
+  `{}` when only TensorBoard), so that `cfkit eval` and `--resume` log to the same MLflow run.
 
 `config.json`'s `strategies_version` says what its strategy names mean: runs written before it (version 1)
 called `bas` what is now `bas-tl` (the task loss on `T_l` alone); `upgrade_run_config` reads them under
@@ -41,6 +44,8 @@ LABELED_FILE = "labeled_indices.npy"
 DUMMY_FILE = "dummy.json"
 EVAL_FILE = "eval.json"
 PREDICTIONS_FILE = "predictions.npz"
+TENSORBOARD_DIR = "tb"
+TRACKING_FILE = "tracking.json"
 TEST_SPLIT = "Q"  # the split whose eval files carry no suffix
 STRATEGIES_VERSION = 2  # 2: `bas` is LED-P's batches with lambda = 0; 1: `bas` was `T_l` alone (now `bas-tl`)
 _RENAMED_IN_2 = {"bas": "bas-tl"}
@@ -272,6 +277,26 @@ def read_eval(run_dir: Path, split: str = TEST_SPLIT) -> dict | None:
     if not isinstance(figures, dict):
         raise InputError(path, "corrupt eval figures (not a JSON object)")
     return figures
+
+
+def write_tracking(run_dir: Path, tracking: dict) -> None:
+    """Write `tracking.json`: where the run was logged besides its directory."""
+    write_text_atomic(Path(run_dir) / TRACKING_FILE, json.dumps(tracking, indent=2))
+
+
+def read_tracking(run_dir: Path) -> dict:
+    """A run's `tracking.json` ({} without the file).
+
+    Raises:
+        InputError: the file is not a JSON object.
+    """
+    path = Path(run_dir) / TRACKING_FILE
+    if not path.is_file():
+        return {}
+    tracking = read_json(path, "tracking record")
+    if not isinstance(tracking, dict):
+        raise InputError(path, "corrupt tracking record (not a JSON object)")
+    return tracking
 
 
 def read_predictions(run_dir: Path, split: str = TEST_SPLIT) -> dict[str, np.ndarray] | None:

@@ -3,8 +3,10 @@
 `train` begins or resumes the run directory (`cfkit.learn.run_setup`), gathers the strategy's frames
 (`cfkit.learn.training_data`), and runs the epochs: per batch, augment (`BatchAugmenter`), build the target
 maps, the forward pass (under bf16 autocast, channels-last or compiled as `cfkit.learn.runtime` chooses), the
-paper's loss and an Adam step; per epoch, a line of `metrics.jsonl` and a checkpoint. At the first learning-rate
-drop it warns if the run is still on the early loss plateau (`stalled`). What a run is: `cfkit.learn.config`.
+paper's loss and an Adam step; per epoch, a line of `metrics.jsonl`, a checkpoint, and the losses with a figure of
+the position maps to the tracking sinks (`cfkit.learn.tracking`: `RUN/tb/`, MLflow where asked). At the first
+learning-rate drop it warns if the run is still on the early loss plateau (`stalled`). What a run is:
+`cfkit.learn.config`.
 """
 
 from __future__ import annotations
@@ -26,7 +28,17 @@ from cfkit.learn.augment import BatchAugmenter
 from cfkit.learn.config import TRAINING_MODES, TrainConfig, TrainingMode, first_drop_epoch, learning_rate
 from cfkit.learn.losses import losses, target_maps
 from cfkit.learn.model import LedPretextFCN, macs_per_frame, parameter_count
-from cfkit.learn.run import append_metrics, read_config, read_metrics, save_weights, write_dummy, write_labeled
+from cfkit.learn.run import (
+    CONFIG_FILE,
+    DUMMY_FILE,
+    WEIGHTS_FILE,
+    append_metrics,
+    read_config,
+    read_metrics,
+    save_weights,
+    write_dummy,
+    write_labeled,
+)
 from cfkit.learn.run_setup import RunSetup, begin_run, restore_training_state, save_training_state
 from cfkit.learn.runtime import (
     CompiledForward,
@@ -35,12 +47,14 @@ from cfkit.learn.runtime import (
     resolve_device,
     resolve_precision,
 )
+from cfkit.learn.tracking import RunTracker, TrackingConfig
 from cfkit.learn.training_data import TrainingData, training_data
 
 log = logging.getLogger(__name__)
 # A run whose task loss at the first learning-rate drop is still above this share of epoch 1's has stalled
 # (such runs ended far below the others; the README gives the figures).
 STALL_FRACTION = 0.95
+FIGURE_FRAMES = 4  # the labelled training frames whose position maps each epoch's figure shows
 
 
 def position_prior(height: int, width: int) -> float:
@@ -93,6 +107,7 @@ def train(
     resume: bool = False,
     on_batch: Callable[[int, int, dict], None] | None = None,
     on_epoch: Callable[[EpochReport], None] | None = None,
+    tracking: TrackingConfig | None = None,
 ) -> Path:
     """Train one run and write its run directory.
 
@@ -101,6 +116,7 @@ def train(
         resume: continue an interrupted run in `config.out` from its checkpoint.
         on_batch: called as `(batch, batches per epoch, figures)` after every batch.
         on_epoch: called with each epoch's report.
+        tracking: where to log the run besides `RUN/tb/` (None: TensorBoard alone).
 
     Returns:
         The run directory.
@@ -110,13 +126,14 @@ def train(
         OutputError: another process is training into it.
         InputError / ConfigError: bad dataset or options, a corrupt checkpoint or run config on `resume`.
         Interrupted: Ctrl-C; the last finished epoch is saved and `resume` continues from it.
+        MlflowMissing / TrackingError: `tracking` names an MLflow store and mlflow is missing or the store fails.
     """
     with exclusive_lock(Path(config.out)):  # a second `train --out` of this run fails at once
-        return _train(config, resume, on_batch, on_epoch)
+        return _train(config, resume, on_batch, on_epoch, tracking)
 
 
 def _train(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict], None] | None,
-           on_epoch: Callable[[EpochReport], None] | None) -> Path:
+           on_epoch: Callable[[EpochReport], None] | None, tracking: TrackingConfig | None) -> Path:
     """`train` under the run directory's lock."""
     setup = begin_run(config, resume)
     out, dataset = setup.out, setup.dataset
@@ -126,6 +143,9 @@ def _train(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict
     if config.strategy == "dummy":
         write_dummy(out, float(np.nanmean(dataset.labels["u"][data.labeled_rows])),
                     float(np.nanmean(dataset.labels["v"][data.labeled_rows])))
+        with RunTracker(out, tracking) as tracker:
+            tracker.start(read_config(out))
+            tracker.artifacts(out, (CONFIG_FILE, DUMMY_FILE))
         return out
     keep_large_allocations()
     loop = _EpochLoop(config, setup, data)
@@ -133,20 +153,29 @@ def _train(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict
                                          config.epochs) if resume else 0
     first_drop = first_drop_epoch(config)
     epoch = start_epoch
-    try:
-        for epoch in range(start_epoch, config.epochs):
-            report = loop.epoch(epoch, on_batch)
-            append_metrics(out, asdict(report))
-            save_training_state(out, loop.model, loop.optimizer, epoch, loop.generators)
-            if epoch + 1 == first_drop:
-                _warn_if_stalled(out, config, loop.labelled_share * config.batch)
-            if on_epoch is not None:
-                on_epoch(report)
-    except KeyboardInterrupt as exc:
-        raise Interrupted(f"stopped during epoch {epoch + 1}; epochs 1-{epoch} are saved in {out}: continue with "
-                          "the same command and --resume") from exc
-    save_weights(out, loop.model.state_dict())
+    with RunTracker(out, tracking, resume_at=start_epoch if resume else None) as tracker:
+        tracker.start(read_config(out))
+        try:
+            for epoch in range(start_epoch, config.epochs):
+                report = loop.epoch(epoch, on_batch)
+                append_metrics(out, asdict(report))
+                save_training_state(out, loop.model, loop.optimizer, epoch, loop.generators)
+                tracker.epoch(report.epoch, _tracked(report), {"train/position_maps": loop.position_maps()})
+                if epoch + 1 == first_drop:
+                    _warn_if_stalled(out, config, loop.labelled_share * config.batch)
+                if on_epoch is not None:
+                    on_epoch(report)
+        except KeyboardInterrupt as exc:
+            raise Interrupted(f"stopped during epoch {epoch + 1}; epochs 1-{epoch} are saved in {out}: continue "
+                              "with the same command and --resume") from exc
+        save_weights(out, loop.model.state_dict())
+        tracker.artifacts(out, (CONFIG_FILE, WEIGHTS_FILE))
     return out
+
+
+def _tracked(report: EpochReport) -> dict[str, float]:
+    """An epoch's numbers as the tracking sinks name them (`train/loss_task`, ...)."""
+    return {f"train/{key}": value for key, value in asdict(report).items() if key not in ("epoch", "samples")}
 
 
 class _EpochLoop:
@@ -173,6 +202,30 @@ class _EpochLoop:
         # average.
         self.labelled_share = float(data.labelled.float().mean())
         self.led_known_share = float((data.led >= 0).float().mean())
+        shown = np.flatnonzero(data.labelled.numpy() & np.isfinite(data.u.numpy()))  # labelled, drone in view
+        shown = shown if len(shown) else np.arange(len(data.images))
+        # Spread over the set: neighbouring rows are neighbouring frames of one sequence.
+        picked = shown[np.unique(np.linspace(0, len(shown) - 1, FIGURE_FRAMES).astype(int))]
+        self.figure_frames = data.images[torch.from_numpy(picked)]
+
+    def position_maps(self) -> np.ndarray:
+        """The epoch's figure: the fixed frames `figure_frames` side by side (top) over the network's position
+        maps for them (sigmoid, a block of pixels per output cell, each map stretched from its minimum to its maximum:
+        early maps are nearly flat), uint8 `[2H, kW]`.
+
+        The network runs in eval mode without gradients, so the training's numbers and generators are untouched.
+        """
+        self.model.eval()
+        with torch.inference_mode():
+            x = self.figure_frames.float().div(255.0)[:, None].to(self.device)
+            maps = torch.sigmoid(self.model(x.contiguous(memory_format=self.memory_format))[:, 0].float())
+        self.model.train()
+        frames = self.figure_frames.numpy()
+        cell = frames.shape[1] // maps.shape[1]
+        low = maps.amin(dim=(1, 2), keepdim=True)
+        maps = (maps - low) / (maps.amax(dim=(1, 2), keepdim=True) - low).clamp_min(1e-12)
+        levels = np.rint(np.kron(maps.cpu().numpy(), np.ones((1, cell, cell))) * 255).astype(np.uint8)
+        return np.concatenate([np.concatenate(list(frames), axis=1), np.concatenate(list(levels), axis=1)])
 
     def epoch(self, epoch: int, on_batch: Callable[[int, int, dict], None] | None) -> EpochReport:
         """Train epoch `epoch` (from 0) and report its figures."""

@@ -30,6 +30,7 @@ CLI_OWNED = {
     ("cfkit split", "--summary"): "another mode of the command",
     ("cfkit train", "--out"): "TrainConfig.out is required; the command needs it unless --dry-run",
     ("cfkit train", "--dry-run"): "another mode of the command",
+    ("cfkit train", "--mlflow"): "None: cfkit.learn.tracking.resolve_mlflow's default, which depends on the install",
     ("cfkit replay", "--model"): "no predictions unless asked",
     ("cfkit replay", "--save"): "None: cfkit.viz.replay.default_output unless --serve",
     ("cfkit export", "--force"): "replace the output directory",
