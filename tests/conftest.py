@@ -20,6 +20,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip)
 
 
+@pytest.fixture(autouse=True)
+def _mlflow_store(tmp_path_factory, monkeypatch) -> None:
+    """`cfkit train` logs to MLflow by default where mlflow is installed, into `$MLFLOW_TRACKING_URI` else the
+    working directory's `mlruns/`: in tests, into one store of the session's temporary directory."""
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", str(tmp_path_factory.getbasetemp() / "mlruns"))
+
+
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory) -> Path:
     """A tiny simulated dataset: 4 short sequences in the office with the target 0.2-0.6 m away (at 96 px as

@@ -322,7 +322,11 @@ class RunTracker:
             self._each("image", key, image, epoch)
 
     def evaluation(self, split: str, figures: dict, step: int) -> None:
-        """Log the numbers of an `eval.json` under `eval/<split>/`, at step `step` (the epochs trained)."""
+        """Log the numbers of an `eval.json` under `eval/<split>/` (its subsets as `eval/<split>/led_on/...`), at
+        step `step` (the epochs trained)."""
+        subsets = figures.get("subsets")
+        if isinstance(subsets, dict):
+            figures = {**{k: v for k, v in figures.items() if k != "subsets"}, **subsets}
         self._each("scalars", numbers(flatten(figures, "/", f"eval/{split}/")), step)
 
     def artifacts(self, run_dir: Path, names: tuple[str, ...]) -> None:
