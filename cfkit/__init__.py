@@ -8,6 +8,7 @@ The Python API, for notebooks and scripts: the functions the command line calls,
     load_recipe(path) -> SplitConfig                    cfkit split --recipe: a recipe file (datasets/*.yaml)
     open_dataset(path) -> DatasetDir                    cfkit info DIR: a dataset's images, labels and splits
     train(TrainConfig(dataset=..., out=...)) -> Path    cfkit train: one run directory
+    TrackingConfig(mlflow=...)                          train(..., tracking=): also log the run to MLflow
     evaluate(run, dataset, split="Q") -> dict           cfkit eval: the paper's metrics, written into the run
     load_trained(run) -> TrainedModel                   a run's model
     FloatPredictor(trained, frame_size)(frames)         predictions on uint8 frames (B, H, W): u, v, confidence
@@ -34,7 +35,7 @@ _API = {
     "build_dataset": "cfkit.dataset.build",
     "SplitConfig": "cfkit.dataset.recipe", "load_recipe": "cfkit.dataset.recipe",
     "open_dataset": "cfkit.dataset.format",
-    "train": "cfkit.learn.train", "TrainConfig": "cfkit.learn.config",
+    "train": "cfkit.learn.train", "TrainConfig": "cfkit.learn.config", "TrackingConfig": "cfkit.learn.tracking",
     "evaluate": "cfkit.learn.evaluate",
     "load_trained": "cfkit.learn.run", "FloatPredictor": "cfkit.learn.predict",
     "export_run": "cfkit.deploy.export", "ExportConfig": "cfkit.deploy.export",
@@ -53,6 +54,7 @@ if TYPE_CHECKING:  # for type checkers and editors; at run time `__getattr__` im
     from cfkit.learn.evaluate import evaluate as evaluate
     from cfkit.learn.predict import FloatPredictor as FloatPredictor
     from cfkit.learn.run import load_trained as load_trained
+    from cfkit.learn.tracking import TrackingConfig as TrackingConfig
     from cfkit.learn.train import train as train
     from cfkit.record.generate import GenerateConfig as GenerateConfig
     from cfkit.record.generate import generate as generate

@@ -22,8 +22,8 @@ SPLITS_HELP = library_constant("cfkit.dataset.splits:SPLITS_HELP")
 
 def register(app: typer.Typer) -> None:
     app.command(epilog="Example: cfkit train data/sim-mini --strategy ledp --labeled-fraction 0.3 --epochs 40 "
-                       "--out runs/led-p-30  (then: tensorboard --logdir runs; with the mlflow extra also in "
-                       "mlruns/: mlflow ui --backend-store-uri sqlite:///mlruns/mlflow.db)")(train)
+                       "--out runs/led-p-30  (then: tensorboard --logdir runs; with the mlflow extra the run is "
+                       "also in mlruns/: docs/tracking.md)")(train)
     app.command("eval", epilog="Example: cfkit eval runs/led-p-30 data/sim-mini")(evaluate)
 
 
