@@ -217,12 +217,8 @@ class _Mlflow:
                     if end_status:
                         client.update_run(run_id, status="RUNNING")
                     return cls(client, store, run_id, end_status)
-            experiment = client.get_experiment_by_name(config.experiment)
-            if experiment is not None:
-                experiment_id = experiment.experiment_id
-            else:
-                experiment_id = client.create_experiment(config.experiment, artifact_location=artifact_location)
-            run = client.create_run(experiment_id, run_name=run_name, tags=dict(config.tags))
+            run = client.create_run(_experiment_id(client, config.experiment, artifact_location),
+                                    run_name=run_name, tags=dict(config.tags))
         except MlflowException as exc:
             raise TrackingError(destination, exc.message) from exc
         except OSError as exc:
@@ -252,6 +248,22 @@ class _Mlflow:
     def close(self, status: str) -> None:
         if self.end_status:
             self.client.set_terminated(self.run_id, status)
+
+
+def _experiment_id(client, name: str, artifact_location: str | None) -> str:
+    """The id of experiment `name` in the client's store, which creates it if missing."""
+    from mlflow.exceptions import MlflowException
+
+    experiment = client.get_experiment_by_name(name)
+    if experiment is not None:
+        return experiment.experiment_id
+    try:
+        return client.create_experiment(name, artifact_location=artifact_location)
+    except MlflowException:
+        experiment = client.get_experiment_by_name(name)  # another training created it in the meantime
+        if experiment is None:
+            raise
+        return experiment.experiment_id
 
 
 class RunTracker:
