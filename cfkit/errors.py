@@ -10,7 +10,8 @@ The exit code says who acts next, one rule for every class (`tests/test_errors.p
   (`ConfigError`, `InputError`), an output in the way or not writable (`OutputExists`, `OutputError`), a device
   that does not answer or refuses the connection, or no camera frame within the deadline (`LinkTimeout`), a
   drone that will not fly: locked, crashed, battery low, off the floor (`DroneRefused`); a missing tool
-  (`cfkit.viz.RerunMissing`, `cfkit.deploy.ccore.BuildError`) or a blob the C core refuses (`CoreError`).
+  (`cfkit.viz.RerunMissing`, `cfkit.learn.tracking.MlflowMissing`, `cfkit.deploy.ccore.BuildError`), an MLflow
+  store that cannot be opened (`cfkit.learn.tracking.TrackingError`), or a blob the C core refuses (`CoreError`).
 - 1: the run began and failed: a link lost while it ran (`LinkLost`), a flight that landed before its end
   (`FlightAborted`), a result that does not check out (`cfkit.deploy.onnx_export.OnnxMismatch`), a viewer server
   that stopped (`cfkit.viz.server.ViewerServerError`). Its outputs say how far it got.

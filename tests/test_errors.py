@@ -23,11 +23,12 @@ from cfkit.errors import (
     OutputError,
     OutputExists,
 )
+from cfkit.learn.tracking import TrackingError
 
 # The exit-code rule of `cfkit.errors`: 2 = fix your input or setup and run again; 1 = the run began and failed.
 EXIT_CODES = {
     "ConfigError": 2, "InputError": 2, "OutputExists": 2, "OutputError": 2, "LinkTimeout": 2, "DroneRefused": 2,
-    "RerunMissing": 2, "BuildError": 2, "CoreError": 2,
+    "RerunMissing": 2, "BuildError": 2, "CoreError": 2, "MlflowMissing": 2, "TrackingError": 2,
     "LinkLost": 1, "FlightAborted": 1, "OnnxMismatch": 1, "ViewerServerError": 1, "ServiceFailed": 1,
     "Interrupted": 130,
 }
@@ -65,6 +66,7 @@ ERRORS = [
     LinkLost("the target", "udp://127.0.0.1:19850", "no answer"),
     DroneRefused("the observer", "radio://0/80/2M", "take off", "locked"),
     FlightAborted("link lost", "observer", "landed"),
+    TrackingError("http://127.0.0.1:5000", "connection refused"),
 ]
 
 
