@@ -30,6 +30,7 @@ CLI_OWNED = {
     ("cfkit split", "--summary"): "another mode of the command",
     ("cfkit train", "--out"): "TrainConfig.out is required; the command needs it unless --dry-run",
     ("cfkit train", "--dry-run"): "another mode of the command",
+    ("cfkit train", "--mlflow"): "None: cfkit.learn.tracking.resolve_mlflow's default, which depends on the install",
     ("cfkit replay", "--model"): "no predictions unless asked",
     ("cfkit console", "--out"): "None: print only, log nothing",
     ("cfkit sweep", "--dataset"): "None: the grid file's dataset",
