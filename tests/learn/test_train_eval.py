@@ -23,9 +23,16 @@ def config(dataset, out, **kw):
 
 @pytest.fixture(scope="module")
 def trained(tiny_dataset, tmp_path_factory):
-    root = tmp_path_factory.mktemp("runs")
-    bas_tl = train(config(tiny_dataset, root / "bas-tl", strategy="bas-tl", epochs=60))
-    dummy = train(config(tiny_dataset, root / "dummy", strategy="dummy"))
+    # One thread, whatever ran before: the layout (channels-last on one thread) and so the trained weights depend
+    # on the thread count, and the suite's order used to decide it.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        root = tmp_path_factory.mktemp("runs")
+        bas_tl = train(config(tiny_dataset, root / "bas-tl", strategy="bas-tl", epochs=60))
+        dummy = train(config(tiny_dataset, root / "dummy", strategy="dummy"))
+    finally:
+        torch.set_num_threads(threads)
     return {"bas_tl": bas_tl, "dummy": dummy, "root": root}
 
 
