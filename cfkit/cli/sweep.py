@@ -38,6 +38,9 @@ def sweep(
     epochs: int = typer.Option(None, "--epochs", help="Every trained row's epochs instead of the grid's (a smoke "
                                "run; DUMMY keeps its own)."),
     seeds: int = typer.Option(None, "--seeds", help="Only the grid's first N seeds (a smoke run)."),
+    mlflow: str = typer.Option(None, "--mlflow", help="Also log every trial to this MLflow store (a directory or a "
+                               "tracking URI; off: none), in an experiment named after --out; default "
+                               "$MLFLOW_TRACKING_URI, else mlruns/, where the mlflow extra is installed."),
 ) -> None:
     """Train and evaluate every (row, seed) of a grid file, each trial an ordinary run directory.
 
@@ -48,6 +51,7 @@ def sweep(
     import dataclasses
 
     from cfkit.cli.common import progress
+    from cfkit.learn.tracking import resolve_mlflow
     from cfkit.sweep.grid import load_sweep
     from cfkit.sweep.runner import run_sweep
     from cfkit.text import plural
@@ -68,7 +72,8 @@ def sweep(
             bar.update(task, completed=p.done + p.failed + p.skipped,
                        description=f"sweep: {p.running} running, {p.failed} failed")
 
-        result = run_sweep(plan, out, backend=backend, jobs=jobs, address=address, on_progress=on_progress)
+        result = run_sweep(plan, out, backend=backend, jobs=jobs, address=address, on_progress=on_progress,
+                           mlflow=resolve_mlflow(mlflow))
     write_effective_config(out / "command.yaml")
     typer.echo(f"{plural(result.done, 'trial')} trained, {result.skipped} done before, {result.failed} failed; "
                f"results in {result.results}")

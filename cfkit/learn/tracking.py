@@ -23,9 +23,9 @@ The run directory's `tracking.json` records the MLflow run, so that `cfkit eval`
 `--resume` continues it. A store that fails when a training starts is an error before anything trains
 (`TrackingError`); one that fails later is logged once and dropped, and the training goes on.
 
-Sweeps: `cfkit sweep` does not exist yet. Its hook is `TrackingConfig`: a sweep trains each point with
-`train(config, tracking=TrackingConfig(mlflow=store, experiment=sweep_name, tags={"sweep.lam": "0.001"}))`, so
-that its runs group in one MLflow experiment, each with its own `RUN/tb/`.
+Sweeps: `cfkit sweep` trains each trial with `train(config, tracking=TrackingConfig(mlflow=store,
+experiment=sweep_name, tags={"row": ..., "seed": ...}))`, so its runs group in one MLflow experiment, each with its
+own `RUN/tb/`.
 """
 
 from __future__ import annotations

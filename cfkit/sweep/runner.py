@@ -57,6 +57,8 @@ class TrialSpec:
     dataset: str
     out: str
     threads: int = 0  # torch threads; 0: leave torch's default
+    mlflow: str | None = None  # the MLflow store the trial logs to besides RUN/tb/ (None: TensorBoard only)
+    experiment: str = ""  # its MLflow experiment: the sweep's
 
 
 def run_trial(spec: TrialSpec) -> dict:
@@ -67,6 +69,7 @@ def run_trial(spec: TrialSpec) -> dict:
     from cfkit.learn.config import TrainConfig
     from cfkit.learn.evaluate import evaluate
     from cfkit.learn.run import is_run, is_trained, read_eval
+    from cfkit.learn.tracking import TrackingConfig
     from cfkit.learn.train import run_stalled, train
 
     if spec.threads:
@@ -86,10 +89,15 @@ def run_trial(spec: TrialSpec) -> dict:
             resume = is_run(out)  # stopped part way: continue from its last finished epoch
             if not resume and out.exists():
                 shutil.rmtree(out)  # made but not begun: nothing to keep
-            train(config, resume=resume)
+            tracking = None
+            if spec.mlflow is not None:
+                tracking = TrackingConfig(mlflow=spec.mlflow, experiment=spec.experiment,
+                                          tags={"sweep": spec.experiment, "row": spec.row, "seed": str(spec.seed),
+                                                "trial": spec.trial})
+            train(config, resume=resume, tracking=tracking)
         figures = read_eval(out) or {}
         if any(k not in figures for k in FIGURES):
-            figures = evaluate(out, spec.dataset)
+            figures = evaluate(out, spec.dataset)  # into the trial's MLflow run too (its tracking.json)
         row.update({k: figures[k] for k in (*FIGURES, "dataset_manifest_sha256")})
         subsets = figures.get("subsets", {})
         row.update({f"p30_{name}": subsets[name]["p30"] for name in SUBSETS if name in subsets})
@@ -177,9 +185,9 @@ def prepare_dataset(sweep: Sweep, out: Path) -> Path:
     return dataset
 
 
-def _specs(sweep: Sweep, out: Path, dataset: Path, threads: int, trials: list[Trial]) -> list[TrialSpec]:
+def _specs(out: Path, dataset: Path, threads: int, trials: list[Trial], mlflow: str | None) -> list[TrialSpec]:
     return [TrialSpec(t.id, t.row.name, t.row.base, t.seed, dict(t.row.options), str(dataset),
-                      str(out / TRIALS_DIR / t.id), threads) for t in trials]
+                      str(out / TRIALS_DIR / t.id), threads, mlflow, out.resolve().name) for t in trials]
 
 
 def default_jobs() -> int:
@@ -191,7 +199,8 @@ def default_jobs() -> int:
 
 
 def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int | None = None,
-              address: str | None = None, on_progress: Callable[[SweepProgress], None] | None = None) -> SweepResult:
+              address: str | None = None, on_progress: Callable[[SweepProgress], None] | None = None,
+              mlflow: str | None = None) -> SweepResult:
     """Run every trial of `sweep` not yet done into `out` (see the module docstring).
 
     Args:
@@ -201,6 +210,9 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int |
         jobs: trials at a time (local; default one per core) or CPUs per trial on Ray (default 1).
         address: Ray: a cluster's address (`auto`: the one this machine is in); None: a local Ray.
         on_progress: called as trials start and end.
+        mlflow: the MLflow store each trial also logs to (an experiment named after `out`, tagged with the row,
+            seed and trial; `cfkit.learn.tracking.resolve_mlflow` gives the command's default); None: TensorBoard
+            only (every trial's `RUN/tb/`).
 
     Raises:
         ConfigError: an unknown backend, `jobs` below 1, `out` holding another sweep, Ray not installed.
@@ -240,9 +252,9 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int |
         on_progress(progress)
     if todo:
         if backend == "ray":
-            _run_ray(_specs(sweep, out, dataset, 0, todo), jobs or 1, address, started, record)
+            _run_ray(_specs(out, dataset, 0, todo, mlflow), jobs or 1, address, started, record)
         else:
-            _run_local(sweep, out, dataset, todo, jobs or default_jobs(), started, record)
+            _run_local(out, dataset, todo, jobs or default_jobs(), mlflow, started, record)
     failures = {t: rows[t]["error"] for t in order if t in rows and rows[t]["status"] == "failed"}
     return SweepResult(out, out / RESULTS_FILE, progress.done, progress.failed, progress.skipped, failures)
 
@@ -269,7 +281,7 @@ def _use_threads(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
-def _run_local(sweep: Sweep, out: Path, dataset: Path, todo: list[Trial], jobs: int,
+def _run_local(out: Path, dataset: Path, todo: list[Trial], jobs: int, mlflow: str | None,
                started: Callable[[int], None], record: Callable[[dict], None]) -> None:
     """`jobs` trials at a time: in this process if 1, else each in a spawned worker with its share of threads."""
     import multiprocessing
@@ -277,12 +289,12 @@ def _run_local(sweep: Sweep, out: Path, dataset: Path, todo: list[Trial], jobs: 
     import torch
 
     if jobs == 1:
-        for spec in _specs(sweep, out, dataset, 0, todo):
+        for spec in _specs(out, dataset, 0, todo, mlflow):
             started(1)
             record(run_trial(spec))
         return
     threads = max(1, torch.get_num_threads() // jobs)
-    specs = _specs(sweep, out, dataset, threads, todo)
+    specs = _specs(out, dataset, threads, todo, mlflow)
     # spawn: torch's thread pools do not survive fork. Leaving the block (Ctrl-C) terminates the workers, whose
     # train() saves its last finished epoch on the SIGINT they get too.
     with multiprocessing.get_context("spawn").Pool(jobs, initializer=_use_threads, initargs=(threads,)) as pool:

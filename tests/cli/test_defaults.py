@@ -36,6 +36,7 @@ CLI_OWNED = {
     ("cfkit sweep", "--dataset"): "None: the grid file's dataset",
     ("cfkit sweep", "--epochs"): "None: the grid file's epochs",
     ("cfkit sweep", "--seeds"): "None: every seed of the grid file",
+    ("cfkit sweep", "--mlflow"): "None: cfkit.learn.tracking.resolve_mlflow's default, as cfkit train",
     ("cfkit replay", "--save"): "None: cfkit.viz.replay.default_output unless --serve",
     ("cfkit export", "--force"): "replace the output directory",
     ("cfkit fly-track", "--camera"): "FlightConfig.camera is required; empty: none (onboard mode)",

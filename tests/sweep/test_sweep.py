@@ -76,7 +76,7 @@ def test_a_sweep_runs_resumes_records_a_failure_and_reports(tiny_dataset, tmp_pa
             "  - {name: TOO-MANY, strategy: bas, labeled: 100000}\n")  # more labels than T_l holds: fails
     grid = tiny_grid(tmp_path, tiny_dataset, rows)
     out = tmp_path / "sweep"
-    assert main(["sweep", str(grid), "--out", str(out), "--jobs", "1"]) == 1  # a failed trial: exit 1
+    assert main(["sweep", str(grid), "--out", str(out), "--jobs", "1", "--mlflow", "off"]) == 1  # a failure: exit 1
     err = capsys.readouterr().err
     assert "failed: too-many-s0:" in err and "Traceback" not in err
     results = read_results(out)
@@ -118,9 +118,9 @@ def test_a_sweep_runs_resumes_records_a_failure_and_reports(tiny_dataset, tmp_pa
 def test_a_rerun_into_the_directory_of_another_sweep_is_refused(tiny_dataset, tmp_path, capsys):
     out = tmp_path / "sweep"
     first = tiny_grid(tmp_path, tiny_dataset, "  - {name: DUMMY, strategy: dummy}\n", seeds=1)
-    assert main(["sweep", str(first), "--out", str(out)]) == 0
+    assert main(["sweep", str(first), "--out", str(out), "--mlflow", "off"]) == 0
     other = tiny_grid(tmp_path, tiny_dataset, "  - {name: DUMMY, strategy: dummy}\n", seeds=2)
-    assert main(["sweep", str(other), "--out", str(out)]) == 2
+    assert main(["sweep", str(other), "--out", str(out), "--mlflow", "off"]) == 2
     assert "holds another sweep" in capsys.readouterr().err
     assert json.loads((out / "sweep.json").read_text())["seeds"] == [0]
 
@@ -171,3 +171,20 @@ def test_the_report_is_made_from_results_csv_alone(tmp_path):
     assert paired["LED-P-30 lambda 0.01"]["mean"] == pytest.approx(0.075)
     assert paired["LED-P-30 lambda 0.001"]["mean"] == pytest.approx(0.02)
     assert (out / "report" / "sensitivity.png").is_file() and report.missing == []
+
+
+def test_each_trial_logs_to_tensorboard_and_to_the_sweeps_mlflow_experiment(tiny_dataset, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from cfkit.learn.tracking import mlflow_store
+
+    grid = tiny_grid(tmp_path, tiny_dataset, "  - {name: UB, strategy: ub, epochs: 1}\n", seeds=1)
+    out = tmp_path / "ub-sweep"
+    result = run_sweep(load_sweep(grid), out, jobs=1, mlflow=str(tmp_path / "mlruns"))
+    assert result.done == 1 and any((out / "trials" / "ub-s0" / "tb").iterdir())
+    client = MlflowClient(mlflow_store(str(tmp_path / "mlruns"))[0])
+    experiment = client.get_experiment_by_name("ub-sweep")
+    (logged,) = client.search_runs([experiment.experiment_id])
+    assert logged.data.tags["row"] == "UB" and logged.data.tags["seed"] == "0" and logged.info.status == "FINISHED"
+    p30 = float(read_results(out)[0]["p30"])
+    assert [m.value for m in client.get_metric_history(logged.info.run_id, "eval/Q/p30")] == [pytest.approx(p30)]
