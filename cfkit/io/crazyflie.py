@@ -137,6 +137,10 @@ class DeadlineWorker:
             raise error
         return result
 
+    def later(self, fn: Callable, *args: object) -> None:
+        """`fn(*args)` on the worker's thread after the calls queued before (a stuck one first), not waited for."""
+        self._jobs.put((fn, args, threading.Event(), []))
+
     def close(self) -> None:
         """Let the thread end once the calls queued before are done (a stuck one keeps it, as a daemon)."""
         self._jobs.put(None)
@@ -338,6 +342,10 @@ class CflibLink:
         self._closing = True
         sender, self._sender = self._sender, None
         if sender is not None:
+            if sender.stuck:
+                # cflib's close waits for the send lock the stuck send holds: queued behind that send, it closes
+                # the link (and ends cflib's threads) if the driver ever returns.
+                sender.later(cf.close_link)
             sender.close()
         # Resend timers of unanswered requests would fire into a closed link; cancel them first.
         for timer in list(getattr(cf, "_answer_patterns", {}).values()):

@@ -403,6 +403,7 @@ def test_a_link_error_met_while_sending_is_a_lost_link_not_a_deadlock(tmp_path):
 
 
 def test_a_send_that_never_returns_loses_the_link_within_the_send_deadline(tmp_path):
+    before = cflib_threads()
     with running_sim(udp=False, roles=("target",)) as sim:
         link = CflibLink(sim.service.simlink_uris["target"], cache_dir=tmp_path, send_timeout_s=0.3)
         link.open(5.0)
@@ -416,3 +417,5 @@ def test_a_send_that_never_returns_loses_the_link_within_the_send_deadline(tmp_p
             run_with_deadline(link.close, 2.0)  # without cflib's close, which would wait for the same lock
         finally:
             release.set()
+        # The driver returns at last: cflib's close, queued behind the stuck send, ends cflib's threads.
+        assert wait_until(lambda: cflib_threads() == before, 5.0), cflib_threads()

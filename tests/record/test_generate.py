@@ -44,7 +44,7 @@ def test_cli_generate_info_recover(capsys, tmp_path):
     code, stdout, _ = run(capsys, "sim", "generate", "--out", str(out), "--sequences", "1", "--duration", "2",
                           "--fps", "5", "--env", "office", "--led-mode", "independent", "--led-interval", "0.5,1",
                           "--distance-range", "0.4,0.9")
-    assert code == 0 and "wrote 1 recording and" in stdout
+    assert code == 0 and "wrote 1 recording, coverage PNGs and config.yaml to" in stdout
     path = out / "seq-0000.mcap"
     assert cv2.imread(str(out / "seq-0000.coverage.png")) is not None
     code, stdout, _ = run(capsys, "info", str(path))
