@@ -26,9 +26,10 @@ def sanitized_stm32():
 @pytest.fixture(scope="session")
 def tracking_run(tmp_path_factory) -> Path:
     """A tiny network that localizes the target on the simulator: 8 sequences of 10 s in the mocap lab (LEDs on,
-    the target 0.35-0.9 m away), 96 x 96, every label, 40 epochs (P30 95 % on its test split, as with 60; about
-    two minutes on one core of a 2-core AMD EPYC); with its integer network as `model_int8.bin` (post-training
-    quantization on 64 training frames)."""
+    the target 0.35-0.9 m away), 96 x 96, every label, 60 epochs (P30 85 % on its test split, 63 s on one core
+    of a 2-core AMD EPYC, Zen 3; 40 epochs gave 77 %, and a confident wrong peak in one frame of four made the
+    ground loop's mean error miss its bound on that machine); with its integer network as `model_int8.bin`
+    (post-training quantization on 64 training frames)."""
     from cfkit.dataset.build import build_dataset
     from cfkit.dataset.format import open_dataset
     from cfkit.deploy.blob import write_blob
@@ -45,7 +46,7 @@ def tracking_run(tmp_path_factory) -> Path:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # two shared cores: more threads only contend
     try:
-        run = train(TrainConfig(dataset=str(dataset), out=str(root / "run"), strategy="ub", epochs=40, seed=0,
+        run = train(TrainConfig(dataset=str(dataset), out=str(root / "run"), strategy="ub", epochs=60, seed=0,
                                 device="cpu"))
         trained = load_trained(run)
         frames = np.asarray(open_dataset(dataset).images[:64])
