@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 from cfkit.errors import CfkitError, ConfigError, Interrupted
+from cfkit.text import plural
 
 if TYPE_CHECKING:
     from cfkit.learn.config import TrainConfig
@@ -184,7 +185,8 @@ def learn(out: Path, seed: int, report: DemoReport) -> Path:
     configs = {strategy: TrainConfig(dataset=str(data), out=str(runs / strategy), strategy=strategy, labeled=labeled,
                                      epochs=epochs, seed=seed, device="cpu") for strategy, labeled, epochs in DEMO_RUNS}
     background = configs.pop(BACKGROUND_RUN)
-    report.line(f"training {background.strategy} ({background.labeled or 'all'} labels, {background.epochs} epochs) "
+    report.line(f"training {background.strategy} ({background.labeled or 'all'} labels, "
+                f"{plural(background.epochs, 'epoch')}) "
                 "in a second process meanwhile")
     with one_thread():
         try:
@@ -277,12 +279,13 @@ def summary_lines_of(runs: Path) -> list[str]:
         every = figures.get("all", figures)
         # Such a run spent part of its epochs on the plateau (its warning says so): not the strategy's reach.
         mark = " (plateau: see its warning above)" if run_stalled(runs / strategy) else ""
-        lines.append(f"  {strategy:<6} {labeled or 'all'!s:>4} labels, {epochs:>3} epochs: P30 {every['p30']:.1%}, "
-                     f"median error {every['median_error_px']:.1f} px{mark}")
+        lines.append(f"  {strategy:<6} {labeled or 'all'!s:>4} labels, {plural(epochs, 'epoch'):>9}: "
+                     f"P30 {every['p30']:.1%}, median error {every['median_error_px']:.1f} px{mark}")
     lines += ["  A smoke run of every stage, not a comparison: one seed, a few hundred frames, brief trainings.",
               "  The same seed gives the same figures on the same machine. bas is the paper's BAS (LED-P's batches",
               "  with lambda = 0). The comparison, paired over ten replicas with confidence intervals, is",
-              "  benchmarks/paper_table.py; its measured result is in datasets/sim-mini.md."]
+              "  benchmarks/paper_table.py (the same runs: cfkit sweep experiments/table1-sim-mini.yaml, then",
+              "  cfkit report); its measured result is in datasets/sim-mini.md."]
     return lines
 
 
