@@ -220,12 +220,26 @@ def _csv(header: Iterable[str], rows: Iterable[Iterable[object]]) -> str:
     return buffer.getvalue()
 
 
-def _table_figure(rows: list[RowSummary], path: Path) -> None:
+def _pyplot():
+    """matplotlib's pyplot on the file-only backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
+    return plt
+
+
+def _save(plt, fig, path: Path) -> None:
+    """`fig` as PNG and PDF beside each other (`path` with each suffix), then closed."""
+    fig.tight_layout()
+    for suffix in (".png", ".pdf"):
+        fig.savefig(path.with_suffix(suffix), dpi=150)
+    plt.close(fig)
+
+
+def _table_figure(rows: list[RowSummary], path: Path) -> None:
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 0.5 + 0.45 * len(rows)))
     for y, row in enumerate(rows):
         values = row.values("p30")
@@ -237,19 +251,12 @@ def _table_figure(rows: list[RowSummary], path: Path) -> None:
     ax.invert_yaxis()
     ax.set_xlabel("P30 on Q [%] (mean, 95 % CI; grey: seeds)")
     ax.grid(axis="x", alpha=0.3)
-    fig.tight_layout()
-    for suffix in (".png", ".pdf"):
-        fig.savefig(path.with_suffix(suffix), dpi=150)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def _subsets_figure(rows: list[RowSummary], path: Path) -> None:
     """Bars of each row's mean P30 on the LED-on and LED-off frames and on each exposure's frames."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(max(6.4, 1.2 * len(rows) + 2), 4.0))
     width = 0.8 / len(SUBSETS)
     for i, subset in enumerate(SUBSETS):
@@ -261,10 +268,7 @@ def _subsets_figure(rows: list[RowSummary], path: Path) -> None:
     ax.set_ylabel("P30 on Q [%] (mean over the seeds)")
     ax.legend(fontsize=8, ncol=3)
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    for suffix in (".png", ".pdf"):
-        fig.savefig(path.with_suffix(suffix), dpi=150)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def _sensitivity_figure(rows: list[RowSummary], path: Path) -> bool:
@@ -275,11 +279,7 @@ def _sensitivity_figure(rows: list[RowSummary], path: Path) -> bool:
             by_share.setdefault(row.labeled_fraction, []).append((_number(row.lam), row))
     if not any(len({lam for lam, _ in group}) >= 2 for group in by_share.values()):
         return False
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
+    plt = _pyplot()
     names = {r.name: r for r in rows}
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for i, (share, group) in enumerate(sorted(by_share.items())):
@@ -298,10 +298,7 @@ def _sensitivity_figure(rows: list[RowSummary], path: Path) -> bool:
     ax.set_ylabel("P30 on Q [%]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    for suffix in (".png", ".pdf"):
-        fig.savefig(path.with_suffix(suffix), dpi=150)
-    plt.close(fig)
+    _save(plt, fig, path)
     return True
 
 
