@@ -155,6 +155,39 @@ class DeadlineWorker:
             done.set()
 
 
+class _Opening:
+    """cflib's `open_link` on a thread of its own (a radio driver may block in USB), and who closes the link.
+
+    Of the open and the teardown that gives it up, the one that ends last closes: the teardown if `open_link` has
+    returned (`abandon()` is True), else the opening thread once it returns, as the driver and cflib's incoming
+    thread it starts would otherwise outlive the connection.
+    """
+
+    def __init__(self, cf, uri: str, close: Callable[[], None]):
+        self._cf = cf
+        self._close = close
+        self._lock = threading.Lock()
+        self._returned = False
+        self._abandoned = False
+        threading.Thread(target=self._run, args=(uri,), name="cfkit-cflib-open", daemon=True).start()
+
+    def _run(self, uri: str) -> None:
+        try:
+            self._cf.open_link(uri)
+        finally:
+            with self._lock:
+                self._returned = True
+                late = self._abandoned
+            if late:
+                self._close()
+
+    def abandon(self) -> bool:
+        """Give the connection up; True: `open_link` has returned and the caller closes the link."""
+        with self._lock:
+            self._abandoned = True
+            return self._returned
+
+
 class CflibLink:
     """One Crazyflie through stock cflib.
 
@@ -187,7 +220,7 @@ class CflibLink:
         self.send_timeout_s = send_timeout_s
         self._cf = None
         self._sender: DeadlineWorker | None = None
-        self._opener: threading.Thread | None = None  # the thread in cflib's open_link
+        self._opening: _Opening | None = None  # cflib's open_link of the present connection
         self._error_handler: threading.Thread | None = None
         self._lost: str | None = None
         self._closing = False
@@ -250,8 +283,7 @@ class CflibLink:
         self._state = None
         deadline = time.monotonic() + timeout_s
         # cflib's open_link returns at once over UDP, but a radio driver may block in USB: never on our thread.
-        self._opener = threading.Thread(target=cf.open_link, args=(self.uri,), name="cfkit-cflib-open", daemon=True)
-        self._opener.start()
+        self._opening = _Opening(cf, self.uri, lambda: self._close_link(cf, time.monotonic() + 5.0))
         progress.wait(max(0.0, deadline - time.monotonic()))
         if stage["failed"] is not None or not progress.is_set():
             self._teardown()
@@ -359,15 +391,10 @@ class CflibLink:
             # cflib's close sends (a stop setpoint) under the send lock that the stuck send holds: it would wait
             # for good. Its threads are daemons (see `DeadlineWorker`), so they cannot hold up the exit either.
             logger.warning("cflib's send to %s is stuck: leaving the link without closing it", self.uri)
-        else:
+        elif self._opening is None or self._opening.abandon():
             self._close_link(cf, deadline)
-            # A connect given up on (its deadline passed on a slow machine) may still be inside cflib's open_link,
-            # which starts the driver and cflib's incoming thread after our close: close once more when it ends.
-            opener = self._opener
-            if opener is not None:
-                opener.join(max(0.0, deadline - time.monotonic()))
-                if not opener.is_alive() and (cf.link is not None or cf.incoming.is_alive()):
-                    self._close_link(cf, deadline)
+        # else: a connect given up on while cflib's open_link still runs (a slow machine, a driver blocked in USB);
+        # it starts the driver and cflib's incoming thread only now, so it closes the link itself when it returns.
         from cflib.crazyflie.param import _ExtendedTypeFetcher
 
         # A connect cut short while fetching extended parameter types leaves cflib's fetcher thread waiting on

@@ -123,16 +123,19 @@ def test_open_times_out_where_nothing_answers(tmp_path):
 
 def test_a_connect_given_up_on_before_cflib_started_leaves_no_thread(tmp_path, monkeypatch):
     # A slow machine: cflib's open_link reaches the driver only after the connect's deadline passed, and starts
-    # its driver and incoming thread after CflibLink gave up and closed the link.
+    # its driver and incoming thread after CflibLink gave up on the connection.
     import cflib.crtp
 
-    real = cflib.crtp.get_link_driver
-    monkeypatch.setattr(cflib.crtp, "get_link_driver", lambda *a, **k: (time.sleep(0.3), real(*a, **k))[1])
+    real, gave_up = cflib.crtp.get_link_driver, threading.Event()
+    monkeypatch.setattr(cflib.crtp, "get_link_driver", lambda *a, **k: (gave_up.wait(10.0), real(*a, **k))[1])
     before = cflib_threads()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
         silent.bind(("127.0.0.1", 0))
-        with pytest.raises(LinkTimeout):
-            CflibLink(f"udp://127.0.0.1:{silent.getsockname()[1]}", cache_dir=tmp_path).open(0.05)
+        try:
+            with pytest.raises(LinkTimeout):
+                CflibLink(f"udp://127.0.0.1:{silent.getsockname()[1]}", cache_dir=tmp_path).open(0.05)
+        finally:
+            gave_up.set()  # only now does cflib get its driver
         assert wait_until(lambda: cflib_threads() == before, 3.0), cflib_threads()
 
 
