@@ -91,9 +91,9 @@ def test_a_second_lock_holder_fails_at_once_with_the_first_ones_pid(tmp_path):
 
 def test_a_lock_is_taken_across_processes_and_freed_when_its_holder_dies(tmp_path):
     out = tmp_path / "data"
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom cfkit.files import exclusive_lock\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import signal\nfrom cfkit.files import exclusive_lock\n"
                                f"with exclusive_lock({str(out)!r}):\n    print('held', flush=True)\n"
-                               "    time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+                               "    signal.pause()  # until killed"], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline() == "held\n"
         with pytest.raises(OutputError, match=rf"pid {holder.pid}\)"), exclusive_lock(out):

@@ -41,9 +41,9 @@ def demo(
     recordings, 96 x 96 (data/); DUMMY, BAS (the paper's: LED-P's batches with lambda = 0) and LED-P on 120
     labelled frames and UB on all of them, trained briefly and evaluated (runs/); the int8 export of the UB network
     (deploy/); the flight replayed in Rerun with its predictions (flight.rrd, with the viz extra); a tracking
-    flight with `cfkit fly-track` and its `cfkit track-report` (track/). About three minutes on a 2-core AMD EPYC (Zen 3; 166-169 s in a fresh clone).
-    The trainings are a smoke run (the same seed gives the same figures); the paper's comparison is
-    benchmarks/paper_table.py.
+    flight with `cfkit fly-track` and its `cfkit track-report` (track/). About three minutes on a 2-core AMD EPYC
+    (Zen 3; 166-169 s in a fresh clone). The trainings are a smoke run (the same seed gives the same figures); the
+    paper's comparison is benchmarks/paper_table.py.
     """
     from cfkit.pipeline import DemoConfig, run_demo
 
