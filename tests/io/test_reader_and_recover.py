@@ -176,7 +176,7 @@ def test_every_reader_command_ends_a_tiny_file_with_one_line(small_recording, tm
 
 
 def test_a_chunk_claiming_a_terabyte_is_skipped_not_allocated(small_recording, tmp_path, caplog):
-    import tracemalloc
+    from tests.io.memory import traced
 
     first = chunks(small_recording)[0]
     data = bytearray(small_recording.read_bytes())
@@ -184,12 +184,7 @@ def test_a_chunk_claiming_a_terabyte_is_skipped_not_allocated(small_recording, t
     for cut in (len(data), first.chunk_start_offset + first.chunk_length + 200):  # through the index; cut off
         path = tmp_path / f"huge-{cut}.mcap"
         path.write_bytes(data[:cut])
-        tracemalloc.start()
-        try:
-            info = recording_info(path)
-            peak = tracemalloc.get_traced_memory()[1]
-        finally:
-            tracemalloc.stop()
+        info, peak = traced(recording_info, path)
         assert info.corrupt_chunks == 1 and peak < 16 << 20
         assert "claims 1099511627776 bytes uncompressed" in caplog.text
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 import contextlib
 import signal
 import struct
-import tracemalloc
 
 import pytest
 from hypothesis import given, settings
@@ -17,6 +16,7 @@ from hypothesis import strategies as st
 
 from cfkit.errors import CfkitError
 from cfkit.io.recording_reader import open_recording, recording_info, recover
+from tests.io.memory import traced
 
 FUZZ = settings(derandomize=True, deadline=None, max_examples=40)
 MAGIC = b"\x89MCAP0\r\n"
@@ -54,12 +54,7 @@ def no_hang():
 def traced_info(path):
     """`recording_info(path)`, failing if its peak traced allocation passes the limit (traced once per example:
     every command reads through the same size checks, and tracing doubles the time)."""
-    tracemalloc.start()
-    try:
-        info = recording_info(path)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
+    info, peak = traced(recording_info, path)
     assert peak < ALLOCATION_LIMIT, f"allocated {peak} bytes"
     return info
 
