@@ -112,6 +112,20 @@ class Sweep:
                 "recipe": str(self.recipe) if self.recipe else None, "seeds": list(self.seeds),
                 "rows": [{"name": r.name, "options": r.options, "base": r.base} for r in self.rows]}
 
+    @classmethod
+    def from_dict(cls, data: dict) -> Sweep:
+        """The sweep of a `to_dict` (`OUT/sweep.json`).
+
+        Raises:
+            ConfigError: not such a mapping, or not a valid sweep.
+        """
+        try:
+            return cls(tuple(SweepRow(r["name"], r["options"], r["base"]) for r in data["rows"]),
+                       tuple(data["seeds"]), dataset=Path(data["dataset"]) if data["dataset"] else None,
+                       recipe=Path(data["recipe"]) if data["recipe"] else None)
+        except (KeyError, TypeError) as exc:
+            raise ConfigError(f"not a sweep ({exc})") from None
+
 
 def row_name(options: dict) -> str:
     """A grid row's name from its values: `LED-P-30 lambda 0.001`, `BAS-30`, `UB`, `LED-P-n120 lambda 0.01`."""

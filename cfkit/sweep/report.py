@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from cfkit.errors import InputError, OutputExists
-from cfkit.files import read_json, write_text_atomic
-from cfkit.sweep.runner import FIGURES, RESULTS_FILE, SUBSET_FIGURES, SUBSETS, SWEEP_FILE, read_results
+from cfkit.files import write_text_atomic
+from cfkit.sweep.runner import FIGURES, RESULTS_FILE, SUBSET_FIGURES, SUBSETS, read_results, read_sweep
 
 REPORT_DIR = "report"
 FILES = ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf", "subsets.png",
@@ -300,22 +300,6 @@ def _sensitivity_figure(rows: list[RowSummary], path: Path) -> bool:
     ax.legend(fontsize=8)
     _save(plt, fig, path)
     return True
-
-
-def read_sweep(sweep_dir: Path):
-    """The sweep of `sweep_dir/sweep.json` (None without one): which trials it should have, its rows' order."""
-    from cfkit.errors import ConfigError
-    from cfkit.sweep.grid import Sweep, SweepRow
-
-    path = sweep_dir / SWEEP_FILE
-    if not path.is_file():
-        return None
-    data = read_json(path, "sweep file")
-    try:
-        return Sweep(tuple(SweepRow(r["name"], r["options"], r["base"]) for r in data["rows"]),
-                     tuple(data["seeds"]), dataset=Path(data["dataset"] or data["recipe"]))
-    except (KeyError, TypeError, ConfigError) as exc:
-        raise InputError(path, f"not a sweep file ({exc})") from None
 
 
 def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bool = False) -> Report:

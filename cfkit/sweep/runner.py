@@ -259,15 +259,31 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int |
     return SweepResult(out, out / RESULTS_FILE, progress.done, progress.failed, progress.skipped, failures)
 
 
-def _claim(out: Path, sweep: Sweep) -> None:
-    """Write `OUT/sweep.json`, or check that the one there is this sweep's (a rerun continues it)."""
+def read_sweep(out: Path) -> Sweep | None:
+    """The sweep of `OUT/sweep.json` (None without one): which trials it should have, its rows' order.
+
+    Raises:
+        InputError: the file is unreadable or holds no sweep.
+    """
+    from cfkit.errors import InputError
     from cfkit.files import read_json
 
+    path = Path(out) / SWEEP_FILE
+    if not path.is_file():
+        return None
+    try:
+        return Sweep.from_dict(read_json(path, "sweep file"))
+    except ConfigError as exc:
+        raise InputError(path, str(exc)) from None
+
+
+def _claim(out: Path, sweep: Sweep) -> None:
+    """Write `OUT/sweep.json`, or check that the one there is this sweep's (a rerun continues it)."""
     path = out / SWEEP_FILE
     wanted = sweep.to_dict()
     if path.is_file():
-        held = read_json(path, "sweep file")
-        if held != json.loads(json.dumps(wanted)):
+        held = read_sweep(out)
+        if held.to_dict() != json.loads(json.dumps(wanted)):
             raise ConfigError(f"{out} holds another sweep ({SWEEP_FILE} differs): choose another --out, or delete "
                               "it to start afresh")
         return
