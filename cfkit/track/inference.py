@@ -19,7 +19,6 @@ from typing import Protocol
 
 import numpy as np
 
-from cfkit.arrays import load_npz
 from cfkit.deploy.intmodel import POSITION_FRAC, Q16_ONE, IntegerModel, decode_integer, run_integer, sigmoid_q16
 from cfkit.errors import ConfigError, InputError
 from cfkit.learn.predict import FloatPredictor, camera_input, check_aspect, to_frame
@@ -146,13 +145,13 @@ def held_out_residuals(run_dir: str | Path, frame_size: tuple[int, int]) -> np.n
     Raises:
         InputError: its `config.json` or `predictions.npz` is unreadable.
     """
-    from cfkit.learn.run import PREDICTIONS_FILE, read_config
+    from cfkit.learn.run import predictions_file, read_config, read_predictions
 
-    path = Path(run_dir) / PREDICTIONS_FILE
-    if not path.is_file():
+    table = read_predictions(Path(run_dir))
+    if table is None:
         return None
+    path = Path(run_dir) / predictions_file()
     height, width = read_config(Path(run_dir), require=("image_size",))["image_size"]
-    table = load_npz(path)
     missing = [name for name in ("u", "v", "u_hat", "v_hat", "visible") if name not in table]
     if missing:
         raise InputError(path, f"no {', '.join(missing)} in these predictions")
