@@ -33,7 +33,8 @@ def train(
     strategy: str = option(
         TRAIN, "strategy", "--strategy", autocompletion=completion.strategies,
      help="ledp (LED-P); bas (the paper's BAS: LED-P's batches with lambda 0); "
-        "bas-tl (T_l alone); bas-tl-steps (T_l alone, LED-P's batches an epoch); ub; dummy."),
+        "bas-tl (T_l alone); bas-tl-steps (T_l alone, LED-P's batches an epoch); ub; dummy; Table I's "
+        "alternatives: aep (AE-P), ednn (EDNN, with --synthetic), frontnet, clip (with --encoder-weights)."),
     lam: float = option(TRAIN, "lam", "--lambda", help="Pretext weight lambda (ledp; default 0.001)."),
     labeled: int = option(TRAIN, "labeled", "--labeled", help="Use N frames of T_l (seeded subsample)."),
     labeled_fraction: float = option(TRAIN, "labeled_fraction", "--labeled-fraction", help="Use this fraction of "
@@ -54,6 +55,17 @@ def train(
         TRAIN, "compile", "--compile", help="torch.compile the training step: 1.2-1.5x faster at 320x320 on a 2-core "
         "CPU, after a one-off compilation of 10-40 s (a few s once cached); needs a C++ compiler (without one: a "
         "warning, then eager)."),
+    pretext_epochs: int = option(TRAIN, "pretext_epochs", "--pretext-epochs", help="aep and ednn: epochs of the "
+                                 "autoencoder or of the synthetic pre-training, before --epochs of the task "
+                                 "(default: --epochs)."),
+    bottleneck: int = option(TRAIN, "bottleneck", "--bottleneck", help="aep: bottleneck neurons (the paper: 512, "
+                             "1024)."),
+    synthetic: Path = option(TRAIN, "synthetic", "--synthetic", help="ednn: the synthetic set T_s (a dataset "
+                             "from cfkit sim synthetic, of the dataset's image size)."),
+    encoder_weights: Path = option(TRAIN, "encoder_weights", "--encoder-weights", help="clip: a local CLIP "
+                                   "weights folder (Hugging Face layout, e.g. openai/clip-vit-base-patch32)."),
+    head_width: int = option(TRAIN, "head_width", "--head-width", help="clip: hidden neurons of the head (the "
+                             "paper's CLIP-16 and CLIP-512)."),
     out: Path = typer.Option(None, "--out", help="Run directory to write (must not exist unless --resume)."),
     resume: bool = option("cfkit.learn.train:train", "resume", "--resume", help="Continue an interrupted run from "
                           "its checkpoint."),
@@ -64,9 +76,10 @@ def train(
         "(sqlite:///..., http://...); off: not at all. Default: $MLFLOW_TRACKING_URI, else mlruns/, where the "
         "mlflow extra is installed. TensorBoard files go to RUN/tb/ always."),
 ) -> None:
-    """Train the FCN with one strategy (ledp, bas, bas-tl, bas-tl-steps, ub, dummy) into a run directory.
+    """Train the FCN with one strategy (ledp, bas, ub, ...) or an alternative of Table I into a run directory.
 
-    Train the paper's FCN with one strategy and write a run directory (config.json, metrics.jsonl,
+    Train the paper's FCN with one strategy, or one of Table I's alternatives (aep, ednn, frontnet, clip), and
+    write a run directory (config.json, metrics.jsonl,
     model.pt, tb/); Ctrl-C leaves a checkpoint that --resume continues. Losses, a figure of the position maps per
     epoch, the eval figures of cfkit eval and the model are logged to TensorBoard and, with the mlflow extra, to
     MLflow."""
@@ -81,13 +94,16 @@ def train(
     config = TrainConfig(dataset=str(dataset), out=str(out or "dry-run"), strategy=strategy, lam=lam, labeled=labeled,
                          labeled_fraction=labeled_fraction, subset_seed=subset_seed, mode=mode, epochs=epochs,
                          batch=batch, seed=seed, device=device, precision=precision, variant=variant,
-                         compile=compile_model)
+                         compile=compile_model, pretext_epochs=pretext_epochs, bottleneck=bottleneck,
+                         synthetic=str(synthetic) if synthetic else None,
+                         encoder_weights=str(encoder_weights) if encoder_weights else None, head_width=head_width)
     tracking = TrackingConfig(mlflow=resolve_mlflow(mlflow))
     if dry_run:
         info = describe(config)
+        macs = info["macs_per_frame"]
         typer.echo(f"model {info['variant']}: {info['parameters']:,} parameters, "
-                   f"{info['macs_per_frame'] / 1e6:.1f} M MACs per {info['image_size'][1]}x{info['image_size'][0]} "
-                   f"frame, output {info['output_size'][1]}x{info['output_size'][0]}")
+                   + (f"{macs / 1e6:.1f} M MACs per {info['image_size'][1]}x{info['image_size'][0]} frame, "
+                      if macs is not None else "") + f"output {info['output_size'][1]}x{info['output_size'][0]}")
         typer.echo(f"{strategy}: {info['training_frames']} training frames ({info['labelled_frames']} position-"
                    f"labelled), {plural(info['batches_per_epoch'], 'batch', 'batches')} x "
                    f"{plural(info['epochs'], 'epoch')}, "

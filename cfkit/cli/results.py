@@ -23,7 +23,7 @@ def training_progress(config: TrainConfig) -> Iterator[Callable[[int, int, dict]
     """
     from cfkit.cli.common import progress
 
-    strategy, epochs = config.strategy, config.epochs
+    strategy, epochs = config.strategy, config.total_epochs
     with progress(figures=True) as bar:
         task = bar.add_task(f"{strategy} epoch 1/{epochs}", total=epochs, figures="")
 

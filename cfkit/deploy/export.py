@@ -33,6 +33,7 @@ from cfkit.files import replace_atomic, write_bytes_atomic
 from cfkit.learn.decode import decode_argmax, led_probability
 from cfkit.learn.metrics import localization_metrics, roc_auc
 from cfkit.learn.model import VARIANTS, LedPretextFCN, macs_per_frame, parameter_count
+from cfkit.learn.networks import OWN_NETWORKS
 from cfkit.learn.predict import float_logits
 from cfkit.learn.run import CONFIG_FILE, WEIGHTS_FILE, TrainedModel, load_trained, read_config
 
@@ -104,7 +105,11 @@ class ExportResult:
 def check_architecture(run_dir: Path) -> None:
     """Raises InputError if the run's weights are not those of an LED-pretext FCN variant."""
     config_path, weights_path = run_dir / CONFIG_FILE, run_dir / WEIGHTS_FILE
-    variant = read_config(run_dir).get("variant")
+    config = read_config(run_dir)
+    if config.get("strategy") in OWN_NETWORKS:
+        raise InputError(config_path, f"a {config['strategy']} run has a network of its own, not the LED-pretext "
+                                      "FCN; cfkit export converts the FCN's runs (ledp, bas, ub, ednn, ...)")
+    variant = config.get("variant")
     if variant not in VARIANTS:
         raise InputError(config_path, f"model {variant!r} is not an LED-pretext FCN variant "
                                       f"({', '.join(VARIANTS)}); cfkit export converts only those")

@@ -12,6 +12,16 @@ Strategies (`STRATEGIES`), as the paper and its reference code train them:
 - `ub`: the upper bound, `L_task` on the joined loader (`T_l` and `T_u`) with every frame's position label.
 - `dummy`: no network, always the mean `T_l` position.
 
+The alternatives of Table I (`cfkit.learn.alternatives` trains them, `cfkit.learn.networks` holds their networks),
+each on `T_l` (or its subsample) for its task:
+- `aep`: AE-P, an autoencoder (bottleneck `bottleneck`) trained on `T_l` and `T_u` to minimise 1 - MS-SSIM for
+  `pretext_epochs`, then a position head on its bottleneck with `L_task` on `T_l`, the encoder fine-tuned at
+  1/100 of the head's learning rate (the reference code's `position_mode`).
+- `ednn`: EDNN, the FCN pre-trained on the synthetic set `synthetic` (`cfkit sim synthetic`) with a focal loss
+  for `pretext_epochs`, then fine-tuned with `L_task` on `T_l`.
+- `frontnet`: Frontnet, direct regression of `(u, v)` with an L1 loss on the frames with the drone in view.
+- `clip`: a head of `head_width` neurons on the frozen CLIP image encoder in `encoder_weights`, with `L_task`.
+
 `--labeled N` / `--labeled-fraction F` subsample `T_l` with `--subset-seed` (default: the run's `--seed`); the
 frames of `T_l` left out are not used at all, as in the paper's "30% T_l u T_u". The reference code fixes one
 labelled subset for every replica and varies only the training seed: give one `--subset-seed` for that.
@@ -33,7 +43,10 @@ from cfkit.learn.augment import AugmentConfig
 from cfkit.learn.model import VARIANTS
 from cfkit.learn.run import upgrade_run_config
 
-STRATEGIES = ("ledp", "bas", "bas-tl", "bas-tl-steps", "ub", "dummy")
+FCN_STRATEGIES = ("ledp", "bas", "bas-tl", "bas-tl-steps", "ub", "dummy")  # the paper's FCN (or none)
+ALTERNATIVES = ("aep", "ednn", "frontnet", "clip")  # Table I's alternatives (`cfkit.learn.alternatives`)
+STRATEGIES = FCN_STRATEGIES + ALTERNATIVES
+TWO_PHASES = ("aep", "ednn")  # a pre-training phase of `pretext_epochs`, then the task's `epochs`
 # What each strategy trains on, in words (config.json's `strategy_meaning`).
 STRATEGY_MEANING = {
     "ledp": "LED-P: T_l (subsample) joined with T_u, task loss on T_l, pretext loss on every known LED state",
@@ -42,6 +55,10 @@ STRATEGY_MEANING = {
     "bas-tl-steps": "BAS on T_l (subsample) alone, as many batches an epoch as LED-P",
     "ub": "UB: T_l joined with T_u, every frame position-labelled",
     "dummy": "DUMMY: the mean T_l position, no network",
+    "aep": "AE-P: an autoencoder on T_l and T_u (MS-SSIM), then a position head on its bottleneck on T_l",
+    "ednn": "EDNN: the FCN pre-trained on the synthetic T_s (focal loss), then fine-tuned on T_l",
+    "frontnet": "Frontnet: direct regression of (u, v) on T_l",
+    "clip": "CLIP: a head on frozen CLIP image features, trained on T_l",
 }
 JOINED = ("ledp", "bas")  # strategies on LED-P's loader: T_l (subsample) and T_u, position labels on T_l only
 PRECISIONS = ("auto", "bf16", "fp32")
@@ -94,6 +111,11 @@ class TrainConfig:
         augment: augmentation settings.
         compile: run the full batches' forward and backward through `torch.compile` (falls back to eager, with a
             warning, where that fails, e.g. without a C++ compiler); like `device`, it may change on `--resume`.
+        pretext_epochs: epochs of `aep`'s autoencoder and `ednn`'s synthetic pre-training (None: `epochs`).
+        bottleneck: `aep`'s bottleneck neurons (the paper: 512 or 1024).
+        synthetic: `ednn`'s synthetic dataset directory (`cfkit sim synthetic`).
+        encoder_weights: `clip`'s local CLIP weights folder (Hugging Face layout).
+        head_width: `clip`'s hidden neurons (the paper's CLIP-16 and CLIP-512).
     """
 
     dataset: str
@@ -113,6 +135,11 @@ class TrainConfig:
     variant: str = "reference"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     compile: bool = False
+    pretext_epochs: int | None = None
+    bottleneck: int = 512
+    synthetic: str | None = None
+    encoder_weights: str | None = None
+    head_width: int = 16
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -141,6 +168,28 @@ class TrainConfig:
         if not 0.0 <= lam < 1.0:
             raise ConfigError(f"--lambda must be in [0, 1), got {lam}")
         object.__setattr__(self, "lam", lam)
+        self._check_alternative()
+
+    def _check_alternative(self) -> None:
+        """The options of Table I's alternatives: each for its strategy alone, and present where needed."""
+        own = {"pretext_epochs": TWO_PHASES, "synthetic": ("ednn",), "encoder_weights": ("clip",)}
+        for name, strategies in own.items():
+            if getattr(self, name) is not None and self.strategy not in strategies:
+                raise ConfigError(f"--{name.replace('_', '-')} applies to {' and '.join(strategies)} only")
+        if self.strategy == "ednn" and not self.synthetic:
+            raise ConfigError("ednn pre-trains on a synthetic set: give --synthetic DIR (build it with "
+                              "`cfkit sim synthetic --out DIR --count 800`)")
+        if self.pretext_epochs is not None and self.pretext_epochs < 1:
+            raise ConfigError(f"--pretext-epochs must be at least 1, got {self.pretext_epochs}")
+        if self.bottleneck < 1 or self.head_width < 1:
+            raise ConfigError("--bottleneck and --head-width must be at least 1")
+
+    @property
+    def total_epochs(self) -> int:
+        """Epochs the run trains: the pre-training phase's (`aep`, `ednn`) and the task's."""
+        if self.strategy in TWO_PHASES:
+            return (self.pretext_epochs or self.epochs) + self.epochs
+        return self.epochs
 
     def to_dict(self) -> dict:
         """The config as `config.json`'s `train` entry holds it."""
@@ -162,8 +211,13 @@ class TrainConfig:
 
 def learning_rate(config: TrainConfig, epoch: int) -> float:
     """The paper's schedule: divide by 5 at 25, 50 and 75 % of the epochs (epoch counts from 0)."""
-    quarter = min(3, math.floor(4 * epoch / config.epochs))
-    return config.lr / 5**quarter
+    return step_rate(config.lr, epoch, config.epochs)
+
+
+def step_rate(lr: float, epoch: int, epochs: int) -> float:
+    """`lr` divided by 5 at 25, 50 and 75 % of `epochs` (epoch counts from 0)."""
+    quarter = min(3, math.floor(4 * epoch / epochs))
+    return lr / 5**quarter
 
 
 def first_drop_epoch(config: TrainConfig) -> int | None:

@@ -22,6 +22,7 @@ from cfkit.dataset.splits import split_name
 from cfkit.errors import ConfigError, InputError
 from cfkit.learn.decode import decode_argmax, decode_barycenter, led_probability, sigmoid
 from cfkit.learn.metrics import localization_metrics, roc_auc
+from cfkit.learn.networks import point_to_pixels, predicts_points
 from cfkit.learn.predict import float_logits
 from cfkit.learn.run import (
     load_trained,
@@ -90,8 +91,12 @@ def model_predictions(model: torch.nn.Module, dataset: DatasetDir, rows: np.ndar
                       decode: str = "argmax") -> dict[str, np.ndarray]:
     """The prediction table of a network (in eval mode, on the CPU) for `rows` of a dataset."""
     _check_decoder(decode)
-    logits = float_logits(model, dataset.images[rows], batch=EVAL_BATCH)
-    position, led_logits = logits[:, 0], logits[:, 1]
+    output = float_logits(model, dataset.images[rows], batch=EVAL_BATCH)
+    if predicts_points(model):  # Frontnet: the point itself, whatever the decoder; no LED estimate
+        height, width = dataset.image_size
+        uv = point_to_pixels(torch.from_numpy(output), height, width).numpy()
+        return prediction_table(dataset, rows, uv[:, 0], uv[:, 1], np.full(len(rows), 0.5))
+    position, led_logits = output[:, 0], output[:, 1]
     u_hat, v_hat = decode_argmax(position) if decode == "argmax" else decode_barycenter(sigmoid(position))
     return prediction_table(dataset, rows, u_hat, v_hat, led_probability(led_logits))
 

@@ -152,3 +152,9 @@ def losses(
         pretext = logits.sum() * 0.0
     total = (1.0 - lam) * task + lam * pretext
     return LossTerms(total, float(task.detach()), float(pretext.detach()), n_labelled, n_known)
+
+
+def position_prior(height: int, width: int) -> float:
+    """Mean cell value of a target map: one disk's mass spread over the output grid."""
+    one = target_maps(torch.tensor([width / 2]), torch.tensor([height / 2]), height, width)
+    return float(one.sum()) / one[0].numel()

@@ -108,10 +108,15 @@ class FloatPredictor:
         frames: how an aspect-ratio error names them ("the camera sends", ...).
 
     Raises:
-        InputError: the frames cannot be mapped onto the model's input (another aspect ratio).
+        InputError: the frames cannot be mapped onto the model's input (another aspect ratio), or the run's network
+            regresses a point (Frontnet).
     """
 
     def __init__(self, trained: TrainedModel, frame_size: tuple[int, int], frames: str = "the frames are"):
+        if not trained.is_fcn and getattr(trained.model, "predicts", "maps") == "point":
+            raise InputError(trained.path, f"a {trained.config.get('strategy')} run regresses a point, not position "
+                                           "maps: viz and fly-track take a run of a map network (the FCN's strategies, "
+                                           "aep, clip)")
         self.trained = trained
         self.frame_size = (int(frame_size[0]), int(frame_size[1]))
         self.model_size = trained.image_size

@@ -35,6 +35,7 @@ from cfkit.arrays import load_npz
 from cfkit.errors import InputError
 from cfkit.files import parse_json, read_json, read_text, replace_atomic, write_bytes_atomic, write_text_atomic
 from cfkit.learn.model import VARIANTS, LedPretextFCN
+from cfkit.learn.networks import build_network
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.pt"
@@ -54,6 +55,20 @@ _CONFIG_TYPES = {"variant": str, "strategy": str, "image_size": list, "train": d
                  "precision": str, "dataset": str}
 # What `torch.load(weights_only=True)` and `load_state_dict` raise on a file that is not the tensors cfkit saved.
 _NOT_TORCH_FILE = (RuntimeError, EOFError, OSError, ValueError, KeyError, TypeError, pickle.UnpicklingError)
+
+
+@dataclass
+class EpochReport:
+    """One epoch's figures (a line of `metrics.jsonl`)."""
+
+    epoch: int
+    loss: float
+    loss_task: float
+    loss_pretext: float
+    lr: float
+    samples: int
+    samples_per_s: float
+    seconds: float
 
 
 def eval_file(split: str = TEST_SPLIT) -> str:
@@ -177,18 +192,23 @@ class TrainedModel:
     """A model loaded from a run directory, in eval mode on the CPU.
 
     Attributes:
-        model: the network.
-        variant: its variant name.
+        model: the network: the FCN, or an alternative's (`cfkit.learn.networks`; `is_fcn` tells).
+        variant: the FCN's variant name.
         image_size: `(height, width)` it was trained on.
         config: the whole `config.json`.
         path: the run directory.
     """
 
-    model: LedPretextFCN
+    model: torch.nn.Module
     variant: str
     image_size: tuple[int, int]
     config: dict
     path: Path
+
+    @property
+    def is_fcn(self) -> bool:
+        """Whether the network is the paper's FCN (what the export and the onboard app run)."""
+        return isinstance(self.model, LedPretextFCN)
 
 
 def load_trained(run_dir: str | Path) -> TrainedModel:
@@ -208,7 +228,7 @@ def load_trained(run_dir: str | Path) -> TrainedModel:
     variant, image_size = config["variant"], config["image_size"]
     if variant not in VARIANTS:
         raise InputError(config_path, f"unknown model variant {variant!r}")
-    model = LedPretextFCN(variant)
+    model = build_network(config.get("train", {"variant": variant}), image_size)
     try:
         state = torch.load(weights_path, map_location="cpu", weights_only=True)
         model.load_state_dict(state)

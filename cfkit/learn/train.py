@@ -15,7 +15,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -24,14 +24,25 @@ import torch
 from cfkit.dataset.format import open_dataset
 from cfkit.errors import Interrupted
 from cfkit.files import exclusive_lock
+from cfkit.learn.alternatives import AlternativeLoop
 from cfkit.learn.augment import BatchAugmenter
-from cfkit.learn.config import TRAINING_MODES, TrainConfig, TrainingMode, first_drop_epoch, learning_rate
-from cfkit.learn.losses import losses, target_maps
+from cfkit.learn.config import (
+    ALTERNATIVES,
+    TRAINING_MODES,
+    TrainConfig,
+    TrainingMode,
+    first_drop_epoch,
+    learning_rate,
+)
+from cfkit.learn.figures import figure_frames, position_figure
+from cfkit.learn.losses import losses, position_prior, target_maps
 from cfkit.learn.model import LedPretextFCN, macs_per_frame, parameter_count
+from cfkit.learn.networks import build_network
 from cfkit.learn.run import (
     CONFIG_FILE,
     DUMMY_FILE,
     WEIGHTS_FILE,
+    EpochReport,
     append_metrics,
     read_config,
     read_metrics,
@@ -54,27 +65,6 @@ log = logging.getLogger(__name__)
 # A run whose task loss at the first learning-rate drop is still above this share of epoch 1's has stalled
 # (such runs ended far below the others; the README gives the figures).
 STALL_FRACTION = 0.95
-FIGURE_FRAMES = 4  # the labelled training frames whose position maps each epoch's figure shows
-
-
-def position_prior(height: int, width: int) -> float:
-    """Mean cell value of a target map: one disk's mass spread over the output grid."""
-    one = target_maps(torch.tensor([width / 2]), torch.tensor([height / 2]), height, width)
-    return float(one.sum()) / one[0].numel()
-
-
-@dataclass
-class EpochReport:
-    """One epoch's figures (a line of `metrics.jsonl`)."""
-
-    epoch: int
-    loss: float
-    loss_task: float
-    loss_pretext: float
-    lr: float
-    samples: int
-    samples_per_s: float
-    seconds: float
 
 
 def describe(config: TrainConfig) -> dict:
@@ -83,18 +73,19 @@ def describe(config: TrainConfig) -> dict:
     height, width = dataset.image_size
     data = training_data(dataset, config)
     labeled = data.labeled_rows
-    model = LedPretextFCN(config.variant)
+    model = build_network(config.to_dict(), (height, width))
+    fcn = isinstance(model, LedPretextFCN)
     return {
-        "variant": config.variant,
+        "variant": config.variant if fcn else config.strategy,
         "parameters": parameter_count(model),
-        "macs_per_frame": macs_per_frame(config.variant, height, width),
+        "macs_per_frame": macs_per_frame(config.variant, height, width) if fcn else None,
         "image_size": [height, width],
         "output_size": [height // 8, width // 8],
         "training_frames": len(data.rows),
         "labelled_frames": len(labeled) if config.strategy != "ub" else len(data.rows),
         "batches_per_epoch": math.ceil(data.samples_per_epoch / config.batch),
         "mode": config.mode,
-        "epochs": config.epochs,
+        "epochs": config.total_epochs,
         "lambda": config.lam,
         "learning_rates": sorted({learning_rate(config, e) for e in range(config.epochs)}, reverse=True),
         "device": str(device := resolve_device(config.device)),
@@ -148,15 +139,16 @@ def _train(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict
             tracker.artifacts(out, (CONFIG_FILE, DUMMY_FILE))
         return out
     keep_large_allocations()
-    loop = _EpochLoop(config, setup, data)
+    alternative = config.strategy in ALTERNATIVES
+    loop = AlternativeLoop(config, setup, data) if alternative else _EpochLoop(config, setup, data)
     start_epoch = restore_training_state(out, setup.device, loop.model, loop.optimizer, loop.generators,
-                                         config.epochs) if resume else 0
-    first_drop = first_drop_epoch(config)
+                                         config.total_epochs) if resume else 0
+    first_drop = None if alternative else first_drop_epoch(config)  # the plateau warning is the FCN's
     epoch = start_epoch
     with RunTracker(out, tracking, resume_at=start_epoch if resume else None) as tracker:
         tracker.start(read_config(out))
         try:
-            for epoch in range(start_epoch, config.epochs):
+            for epoch in range(start_epoch, config.total_epochs):
                 report = loop.epoch(epoch, on_batch)
                 append_metrics(out, asdict(report))
                 save_training_state(out, loop.model, loop.optimizer, epoch, loop.generators)
@@ -202,30 +194,11 @@ class _EpochLoop:
         # average.
         self.labelled_share = float(data.labelled.float().mean())
         self.led_known_share = float((data.led >= 0).float().mean())
-        shown = np.flatnonzero(data.labelled.numpy() & np.isfinite(data.u.numpy()))  # labelled, drone in view
-        shown = shown if len(shown) else np.arange(len(data.images))
-        # Spread over the set: neighbouring rows are neighbouring frames of one sequence.
-        picked = shown[np.unique(np.linspace(0, len(shown) - 1, FIGURE_FRAMES).astype(int))]
-        self.figure_frames = data.images[torch.from_numpy(picked)]
+        self.figure_frames = figure_frames(data)
 
     def position_maps(self) -> np.ndarray:
-        """The epoch's figure: the fixed frames `figure_frames` side by side (top) over the network's position
-        maps for them (sigmoid, a block of pixels per output cell, each map stretched from its minimum to its maximum:
-        early maps are nearly flat), uint8 `[2H, kW]`.
-
-        The network runs in eval mode without gradients, so the training's numbers and generators are untouched.
-        """
-        self.model.eval()
-        with torch.inference_mode():
-            x = self.figure_frames.float().div(255.0)[:, None].to(self.device)
-            maps = torch.sigmoid(self.model(x.contiguous(memory_format=self.memory_format))[:, 0].float())
-        self.model.train()
-        frames = self.figure_frames.numpy()
-        cell = frames.shape[1] // maps.shape[1]
-        low = maps.amin(dim=(1, 2), keepdim=True)
-        maps = (maps - low) / (maps.amax(dim=(1, 2), keepdim=True) - low).clamp_min(1e-12)
-        levels = np.rint(np.kron(maps.cpu().numpy(), np.ones((1, cell, cell))) * 255).astype(np.uint8)
-        return np.concatenate([np.concatenate(list(frames), axis=1), np.concatenate(list(levels), axis=1)])
+        """The epoch's figure (`cfkit.learn.figures.position_figure`)."""
+        return position_figure(self.model, self.figure_frames, self.device, self.memory_format)
 
     def epoch(self, epoch: int, on_batch: Callable[[int, int, dict], None] | None) -> EpochReport:
         """Train epoch `epoch` (from 0) and report its figures."""

@@ -50,25 +50,40 @@ def select_labeled(dataset: DatasetDir, config: TrainConfig) -> np.ndarray:
 
 
 def training_data(dataset: DatasetDir, config: TrainConfig) -> TrainingData:
-    """Gather a strategy's training frames into memory."""
-    labels = dataset.labels
+    """Gather a strategy's training frames into memory (the task phase's for Table I's alternatives)."""
     labeled_rows = select_labeled(dataset, config)
-    joined = np.sort(np.concatenate([labeled_rows, dataset.indices("T_u")]))
+    joined = joined_rows(dataset, labeled_rows)
     samples_per_epoch = None
     if config.strategy in JOINED:
         rows, labelled_rows = joined, labeled_rows
     elif config.strategy == "ub":  # every training frame with its position label
         rows = np.sort(np.concatenate([dataset.indices("T_l"), dataset.indices("T_u")]))
         labelled_rows = rows
-    else:  # bas-tl, bas-tl-steps, dummy
+    else:  # bas-tl, bas-tl-steps, dummy and the alternatives: T_l (subsample) alone
         rows, labelled_rows = labeled_rows, labeled_rows
         if config.strategy == "bas-tl-steps":
             samples_per_epoch = len(joined)
+    return gather(dataset, rows, labelled_rows, labeled_rows, samples_per_epoch)
+
+
+def joined_rows(dataset: DatasetDir, labeled_rows: np.ndarray) -> np.ndarray:
+    """LED-P's training rows: the labelled ones used and `T_u`."""
+    return np.sort(np.concatenate([labeled_rows, dataset.indices("T_u")]))
+
+
+def gather(dataset: DatasetDir, rows: np.ndarray, labelled_rows: np.ndarray, labeled_rows: np.ndarray | None = None,
+           samples_per_epoch: int | None = None) -> TrainingData:
+    """`rows` of a dataset in memory, the position labels of those in `labelled_rows` (the others NaN).
+
+    `labeled_rows` is what the run records as its labelled frames (default: `labelled_rows`).
+    """
+    labels = dataset.labels
     labelled = np.isin(rows, labelled_rows)
     visible = labels["visible"][rows]
     u = np.where(labelled & visible, labels["u"][rows], np.nan).astype(np.float32)
     v = np.where(labelled & visible, labels["v"][rows], np.nan).astype(np.float32)
     images = torch.from_numpy(np.ascontiguousarray(dataset.images[rows]))
     return TrainingData(images, torch.from_numpy(u), torch.from_numpy(v), torch.from_numpy(labelled),
-                        torch.from_numpy(labels["led"][rows].astype(np.int64)), labeled_rows, rows,
+                        torch.from_numpy(labels["led"][rows].astype(np.int64)),
+                        labelled_rows if labeled_rows is None else labeled_rows, rows,
                         samples_per_epoch or len(rows))

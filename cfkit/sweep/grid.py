@@ -38,7 +38,7 @@ KEYS = ("dataset", "recipe", "seeds", "train", "rows", "grid")
 OPTIONS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("dataset", "out", "seed", "augment"))
 ALIASES = {"lambda": "lam"}
 LABELS = {"ledp": "LED-P", "bas": "BAS", "bas-tl": "BAS-TL", "bas-tl-steps": "BAS-TL-STEPS", "ub": "UB",
-          "dummy": "DUMMY"}
+          "dummy": "DUMMY", "aep": "AE-P", "ednn": "EDNN", "frontnet": "Frontnet", "clip": "CLIP"}
 
 
 @dataclass(frozen=True)

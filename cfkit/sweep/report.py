@@ -9,6 +9,7 @@ power for a 5-point effect) and the paper's own unpaired one-sided Mann-Whitney 
 `table.tex`, `table.csv` and `paired.csv`, with `table1.png`/`.pdf` (P30 per row with its CI), `subsets.png`/`.pdf`
 (P30 on the LED-on and LED-off frames and per exposure; the Markdown has them as a second table) and, where LED-P
 rows differ in lambda, `sensitivity.png`/`.pdf` (P30 against lambda for each labelled share, the paper's Fig. 5).
+The Markdown ends with the paper's orderings checked on the sweep (`cfkit.sweep.orderings`).
 """
 
 from __future__ import annotations
@@ -24,13 +25,15 @@ import numpy as np
 
 from cfkit.errors import InputError, OutputExists
 from cfkit.files import write_text_atomic
+from cfkit.sweep.orderings import OrderingCheck, ordering_checks, orderings_markdown
 from cfkit.sweep.runner import FIGURES, RESULTS_FILE, SUBSET_FIGURES, SUBSETS, read_results, read_sweep
 
 REPORT_DIR = "report"
 FILES = ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf", "subsets.png",
          "subsets.pdf", "sensitivity.png", "sensitivity.pdf")
 TRAINING_SETS = {"dummy": "T_l (mean)", "bas-tl": "T_l", "bas-tl-steps": "T_l", "bas": "T_l (LED-P's batches)",
-                 "ledp": "T_l + T_u (LED)", "ub": "T_l + T_u (all labelled)"}
+                 "ledp": "T_l + T_u (LED)", "ub": "T_l + T_u (all labelled)", "aep": "T_l + T_u (images), then T_l",
+                 "ednn": "T_s, then T_l", "frontnet": "T_l", "clip": "T_l (frozen CLIP)"}
 UB_GAP = 0.02  # P+30 is undefined unless UB stands this far above the base (P30 as a fraction)
 
 
@@ -59,6 +62,7 @@ class Report:
     missing: list[str]
     failed: dict[str, str]
     files: list[Path]
+    orderings: list[OrderingCheck] = field(default_factory=list)
 
 
 def _number(value: str) -> float:
@@ -329,7 +333,9 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bo
         rows.sort(key=lambda r: order.get(r.name, len(order)))
     paired = paired_statistics(rows)
     cells = table_rows(rows)
-    markdown = _markdown(cells, detail_rows(rows), paired, missing, failed)
+    orderings = ordering_checks(rows)
+    markdown = _markdown(cells, detail_rows(rows), paired, missing, failed) + "\n".join(
+        orderings_markdown(orderings)) + "\n"
     figures_by_row = [[r.name, r.strategy, r.lam, r.labeled_fraction, len(r.by_seed),
                        *(x for k in (*FIGURES, *SUBSET_FIGURES) for x in _ci(r.values(k)))] for r in rows]
     texts = {
@@ -349,5 +355,5 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bo
     files += [out / "table1.png", out / "table1.pdf", out / "subsets.png", out / "subsets.pdf"]
     if _sensitivity_figure(rows, out / "sensitivity.png"):
         files += [out / "sensitivity.png", out / "sensitivity.pdf"]
-    return Report(markdown, rows, paired, missing, failed, files)
+    return Report(markdown, rows, paired, missing, failed, files, orderings)
 

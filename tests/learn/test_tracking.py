@@ -14,9 +14,10 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from cfkit.cli import main
 from cfkit.errors import Interrupted
 from cfkit.learn.config import TrainConfig
+from cfkit.learn.figures import FIGURE_FRAMES
 from cfkit.learn.run import EVAL_FILE, METRICS_FILE, TENSORBOARD_DIR, TRACKING_FILE, WEIGHTS_FILE, load_trained
 from cfkit.learn.tracking import TrackingConfig, TrackingError
-from cfkit.learn.train import FIGURE_FRAMES, train
+from cfkit.learn.train import train
 
 
 def events(run: Path) -> EventAccumulator:

@@ -188,3 +188,29 @@ def test_each_trial_logs_to_tensorboard_and_to_the_sweeps_mlflow_experiment(tiny
     assert logged.data.tags["row"] == "UB" and logged.data.tags["seed"] == "0" and logged.info.status == "FINISHED"
     p30 = float(read_results(out)[0]["p30"])
     assert [m.value for m in client.get_metric_history(logged.info.run_id, "eval/Q/p30")] == [pytest.approx(p30)]
+
+
+def test_the_report_checks_the_papers_orderings(tmp_path):
+    """Table I's orderings on a hand-written results.csv: each pass or FAIL from the means, n/a without its rows."""
+    from cfkit.sweep.runner import COLUMNS, write_results
+
+    figures = {  # row: (strategy, labeled_fraction, P30 of seeds 0 and 1, median error px)
+        "DUMMY": ("dummy", "", (0.08, 0.08), 40.0), "BAS-100": ("bas", "", (0.80, 0.84), 8.0),
+        "UB": ("ub", "", (0.84, 0.86), 6.0), "AE-P-512": ("aep", "", (0.10, 0.12), 38.0),
+        "Frontnet": ("frontnet", "", (0.60, 0.62), 30.0), "EDNN": ("ednn", "", (0.86, 0.88), 9.0),
+    }
+    rows = [{**dict.fromkeys(COLUMNS, ""), "trial": f"{name}-s{seed}", "row": name, "seed": seed, "status": "done",
+             "strategy": strategy, "lam": "0.0", "labeled_fraction": fraction, "p30": p30[seed], "rho_u": 0.5,
+             "rho_v": 0.5, "median_error_px": error, "led_auc": 0.5}
+            for name, (strategy, fraction, p30, error) in figures.items() for seed in (0, 1)]
+    out = tmp_path / "sweep"
+    out.mkdir()
+    write_results(out, rows)
+    verdicts = {c.claim: c.verdict for c in build_report(out).orderings}
+    assert verdicts == {
+        "AE-P-512 near chance": "pass",  # 11 % against 8 %
+        "CLIP near chance (P30 within 10 points of DUMMY's)": "n/a",  # no clip row
+        "UB best": "FAIL",  # EDNN's 87 % above UB's 85 %
+        "Frontnet's D̃ worse than BAS-100's": "pass",
+        "EDNN between DUMMY and BAS-100 in P30": "FAIL",  # 87 % above BAS-100's 82 %
+    }
