@@ -9,9 +9,12 @@ in either. What differs from the reference code is said where it happens.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +47,7 @@ class Phase:
         optimizer: its Adam; each group's `base_lr` is where the schedule starts.
         loss: the loss of a batch `(images [B, 1, H, W], u, v, rows)` (augmented; `rows` index `data`).
         augment: whether batches are augmented (CLIP's cached features are not).
+        onednn: whether the CPU's convolutions may run on oneDNN (`without_onednn`).
     """
 
     name: str
@@ -52,6 +56,23 @@ class Phase:
     optimizer: torch.optim.Optimizer
     loss: Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
     augment: bool = True
+    onednn: bool = True
+
+
+@contextmanager
+def without_onednn() -> Iterator[None]:
+    """PyTorch's own CPU convolutions instead of oneDNN's, forward and backward: MS-SSIM's one-channel 1-D
+    Gaussian filters run 5x faster so, and AE-P's autoencoder step 2x (96x96, one thread)."""
+    flags = torch.backends.mkldnn.flags(enabled=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the flags' note on TF32 for Intel GPUs
+        flags.__enter__()
+    try:
+        yield
+    finally:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            flags.__exit__(None, None, None)
 
 
 class PhasedOptimizer:
@@ -131,7 +152,7 @@ class AlternativeLoop:
             autoencoder = [*model.encoder.parameters(), *model.unflatten.parameters(), *model.decoder.parameters()]
             return [
                 Phase("pretext", pretext_epochs, joined, self._adam([{"params": autoencoder, "lr": lr}]),
-                      lambda images, u, v, rows: ms_ssim_loss(model.reconstruct(images), images)),
+                      lambda images, u, v, rows: ms_ssim_loss(model.reconstruct(images), images), onednn=False),
                 Phase("task", config.epochs, data, self._adam([
                     {"params": model.encoder.parameters(), "lr": lr * ENCODER_LR_RATIO},
                     {"params": model.position_head.parameters(), "lr": lr}]),
@@ -184,12 +205,23 @@ class AlternativeLoop:
         for group in phase.optimizer.param_groups:
             group["lr"] = step_rate(group["base_lr"], within, phase.epochs)
         lr = phase.optimizer.param_groups[-1]["lr"]
+        n = phase.data.samples_per_epoch
+        self.model.train()
+        started = time.perf_counter()
+        order = phase.data.epoch_order(self.batches)
+        with contextlib.nullcontext() if phase.onednn else without_onednn():
+            total = self._batches(phase, epoch, order, on_batch, started)
+        seconds = time.perf_counter() - started
+        mean = total / n
+        return EpochReport(epoch + 1, mean, mean if phase.name == "task" else 0.0,
+                           mean if phase.name == "pretext" else 0.0, lr, n, n / seconds, seconds)
+
+    def _batches(self, phase: Phase, epoch: int, order: torch.Tensor,
+                 on_batch: Callable[[int, int, dict], None] | None, started: float) -> float:
+        """Train one epoch's batches of `phase` in `order`; returns the summed loss (times each batch's size)."""
         data, batch = phase.data, self.config.batch
         n = data.samples_per_epoch
         per_epoch = math.ceil(n / batch)
-        self.model.train()
-        started = time.perf_counter()
-        order = data.epoch_order(self.batches)
         total = 0.0
         for b in range(per_epoch):
             index = order[b * batch:(b + 1) * batch]
@@ -210,10 +242,7 @@ class AlternativeLoop:
                                             "loss_pretext": figure if phase.name == "pretext" else 0.0,
                                             "samples_per_s": min(n, (b + 1) * batch)
                                             / max(time.perf_counter() - started, 1e-9)})
-        seconds = time.perf_counter() - started
-        mean = total / n
-        return EpochReport(epoch + 1, mean, mean if phase.name == "task" else 0.0,
-                           mean if phase.name == "pretext" else 0.0, lr, n, n / seconds, seconds)
+        return total
 
 
 def _synthetic_data(path: str, image_size: tuple[int, int]) -> TrainingData:

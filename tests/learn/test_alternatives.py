@@ -109,6 +109,7 @@ def test_aep_trains_its_autoencoder_then_the_position_head_and_resumes_across_th
     assert all(line["loss_pretext"] > 0 and line["loss_task"] == 0 for line in lines[:2])  # the autoencoder
     assert all(line["loss_task"] > 0 and line["loss_pretext"] == 0 for line in lines[2:])  # then the head
     assert lines[1]["loss_pretext"] < lines[0]["loss_pretext"]
+    assert torch.backends.mkldnn.enabled  # the autoencoder's phase gives oneDNN back
     partial = config(tiny_dataset, tmp_path / "partial", strategy="aep", bottleneck=64, pretext_epochs=2)
 
     def stop_in_the_task_phase(batch, per_epoch, figures):
