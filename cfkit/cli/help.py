@@ -28,7 +28,7 @@ METAVARS: dict[str | tuple[str, str], str] = {
     "--calibration": "FILE.yaml", "--save": "FILE.rrd", "--plot": "FILE.png", "--json": "FILE.json",
     "--blob": "FILE.bin", "--onboard-model": "FILE.bin", "--rerun": "VIEWER", "--bodies": "NAMES",
     "--geofence": "BOX", "--led-interval": "MIN,MAX", "--distance-range": "MIN,MAX", "--env": "ROOM",
-    "--environment": "ROOM", "--size": "SIZE", "--seed": "SEED", "--subset-seed": "SEED",
+    "--environment": "ROOM", "--test-environment": "ROOM", "--size": "SIZE", "--seed": "SEED", "--subset-seed": "SEED",
     "--labeled-fraction": "FRACTION", "--test-fraction": "FRACTION", "--battery": "FRACTION",
     "--loss": "P", "--mocap-frame-loss": "P", "--min-confidence": "CONFIDENCE", "--led-mode": "MODE",
     **dict.fromkeys(("--port", "--grpc-port", "--base-port", "--camera-port", "--mocap-port"), "PORT"),

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import typer
 
+from cfkit.cli import completion
 from cfkit.cli.defaults import option
 
 
 def register(app: typer.Typer) -> None:
     app.command(epilog="Example: cfkit split recordings/sim-mini --recipe datasets/sim-mini.yaml "
-                       "--out data/sim-mini")(split)
+                       "--out data/sim-mini  (a room held out: ... --test-environment office --out "
+                       "data/sim-mini-office)")(split)
 
 
 def split(
@@ -20,6 +22,9 @@ def split(
     out: Path = typer.Option(None, "--out", help="Dataset directory to write."),
     labeled: int = typer.Option(None, "--labeled", help="Frames with position labels in T_l."),
     test_fraction: float = typer.Option(None, "--test-fraction", help="Share of sequences held out as Q."),
+    test_environment: str = typer.Option(None, "--test-environment", autocompletion=completion.environments,
+                                         help="Hold out this room: every sequence recorded in it is Q, T_l and T_u "
+                                         "come from the other rooms (--test-fraction is then unused)."),
     size: int = typer.Option(None, "--size", help="Resize frames to SIZE x SIZE px (multiple of 8)."),
     seed: int = typer.Option(None, "--seed", help="Seed of the partition."),
     force: bool = option("cfkit.dataset.build:build_dataset", "force", "--force", help="Replace an existing --out "
@@ -47,7 +52,8 @@ def split(
     if out is None:
         raise ConfigError("--out DIR is required")
     config = load_recipe(recipe) if recipe else SplitConfig(name=out.name)
-    config = config.override(labeled=labeled, test_fraction=test_fraction, size=size, seed=seed)
+    config = config.override(labeled=labeled, test_fraction=test_fraction, test_environment=test_environment,
+                             size=size, seed=seed)
     with progress() as bar:
         task = bar.add_task("labelling recordings", total=None)
         result = build_dataset(inputs, config, out, force, lambda done, total: bar.update(task, completed=done,

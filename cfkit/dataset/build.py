@@ -1,6 +1,7 @@
 """`cfkit split`: recordings in, a dataset directory out.
 
-The partition is by sequence, never by frame: a fraction of the sequences becomes the test set `Q`; `T_l`
+The partition is by sequence, never by frame: a fraction of the sequences becomes the test set `Q` (or, with
+`test_environment`, every sequence of that room, so the network is tested in a room it never trained in); `T_l`
 is `labeled` frames with the target in view drawn from the training sequences; `T_u` is every other
 training frame (its position labels are kept, flagged by `split == 1`, so the UB strategy can use them).
 Everything derives from the inputs and the seed: same inputs and seed, same dataset.
@@ -116,9 +117,13 @@ def _build_locked(inputs: list[str | Path], config: SplitConfig, out: Path, forc
     files = find_recordings(inputs)
     if len(files) < 2:
         raise ConfigError(f"need at least 2 recordings to hold sequences out for testing, got {len(files)}")
-    if config.train_sequences:
-        _check_train_sequences([_sequence_id(path, sequence_metadata(open_recording(path))) for path in files],
-                               config.train_sequences)
+    if config.train_sequences or config.test_environment is not None:
+        metadata = [sequence_metadata(open_recording(path)) for path in files]
+        ids = [_sequence_id(path, m) for path, m in zip(files, metadata, strict=True)]
+        if config.train_sequences:
+            _check_train_sequences(ids, config.train_sequences)
+        if config.test_environment is not None:
+            _check_test_environment(ids, [m.get("environment", "") for m in metadata], config)
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -200,7 +205,7 @@ def _build(files: list[Path], config: SplitConfig, out: Path, on_progress) -> di
     arrays["v"] = arrays["v"].astype(np.float32)
     arrays["distance"] = arrays["distance"].astype(np.float32)
     arrays["pose"] = arrays["pose"].astype(np.float32)
-    arrays["split"] = _partition(arrays, [source["sequence_id"] for source in sources], config)
+    arrays["split"] = _partition(arrays, sources, config)
     np.savez(out / LABELS_FILE, **arrays)
     manifest = _manifest(config, sources, exclusions, checks, arrays, calibration, exposures)
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2))
@@ -236,22 +241,41 @@ def _check_train_sequences(sequence_ids: list[str], train_sequences: tuple[str, 
         raise ConfigError("train_sequences names every recording: none is left for the test set")
 
 
-def _partition(arrays: dict[str, np.ndarray], sequence_ids: list[str], config: SplitConfig) -> np.ndarray:
+def _check_test_environment(sequence_ids: list[str], environments: list[str], config: SplitConfig) -> None:
+    """Reject a held-out room that no recording is in, that every recording is in, or that holds a sequence
+    `train_sequences` pins to training, before any recording is labelled."""
+    room = config.test_environment
+    present = sorted({e for e in environments if e})
+    if room not in present:
+        rooms = f"rooms present: {', '.join(present)}" if present else "none of them records its room"
+        raise ConfigError(f"test_environment {room!r} is no room of these recordings ({rooms})")
+    if set(present) == {room} and all(environments):
+        raise ConfigError(f"every recording is in {room}: none is left to train on with test_environment {room!r}")
+    pinned = [s for s, e in zip(sequence_ids, environments, strict=True) if e == room and s in config.train_sequences]
+    if pinned:
+        raise ConfigError(f"train_sequences pins {', '.join(pinned)} to training, but it is in the held-out room "
+                          f"{room}")
+
+
+def _partition(arrays: dict[str, np.ndarray], sources: list[dict], config: SplitConfig) -> np.ndarray:
     """Split codes per frame: `test_fraction` of the sequences, drawn by the seed from those not named in
-    `train_sequences` (checked by `_check_train_sequences`), form Q; `labeled` frames with the target in view,
-    drawn from the rest, form T_l."""
-    sequences = len(sequence_ids)
+    `train_sequences` (checked by `_check_train_sequences`), form Q, or with `test_environment` every sequence of
+    that room (checked by `_check_test_environment`); `labeled` frames with the target in view, drawn from the
+    rest, form T_l."""
+    sequences = len(sources)
     rng = np.random.default_rng(config.seed)
     # The same draw with or without pinned sequences, which are skipped in it: a recipe without them splits
-    # as before they existed.
-    order = [s for s in rng.permutation(sequences).tolist() if sequence_ids[s] not in config.train_sequences]
-    test_count = max(1, min(len(order), sequences - 1, round(sequences * config.test_fraction)))
-    test = set(order[:test_count])
+    # as before they existed. A held-out room draws it too, so T_l comes from the same state of the generator.
+    order = [s for s in rng.permutation(sequences).tolist() if sources[s]["sequence_id"] not in config.train_sequences]
+    if config.test_environment is None:
+        test = set(order[:max(1, min(len(order), sequences - 1, round(sequences * config.test_fraction)))])
+    else:
+        test = {s for s, source in enumerate(sources) if source["environment"] == config.test_environment}
     is_test = np.isin(arrays["sequence"], list(test))
     split = np.where(is_test, SPLIT_CODES["Q"], SPLIT_CODES["T_u"]).astype(np.uint8)
     candidates = np.flatnonzero(~is_test & arrays["visible"])
     if config.labeled > len(candidates):
-        raise ConfigError(f"labeled = {config.labeled} but the {sequences - test_count} training sequences hold only "
+        raise ConfigError(f"labeled = {config.labeled} but the {sequences - len(test)} training sequences hold only "
                           f"{len(candidates)} frames with the target in view; lower --labeled or add recordings")
     split[rng.choice(candidates, config.labeled, replace=False)] = SPLIT_CODES["T_l"]
     return split

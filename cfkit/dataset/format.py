@@ -193,6 +193,8 @@ def _json_kind(value: object) -> str:
 def _summary_lines(path: Path, m: dict) -> list[str]:
     lines = [f"{path}: {m['name']} (format {m['format_version']}), {m['frames']} frames of "
              f"{m['image_size'][1]}x{m['image_size'][0]}, {plural(len(m['sources']), 'sequence')}, seed {m['seed']}"]
+    if m["recipe"].get("test_environment"):
+        lines.append(f"  Q holds every sequence of the room {m['recipe']['test_environment']} (held out of training)")
     for name, c in m["counts"].items():
         exposures = ", ".join(f"{k} {v}" for k, v in c["by_exposure"].items())
         lines.append(f"  {name:4s} {c['frames']:6d} frames ({c['visible']} with the target in view) in "

@@ -6,6 +6,7 @@ Keys (all optional except `name`); command-line options override them:
 name: sim-mini               # dataset name
 description: one line        # what the recipe is for (kept in manifest.json)
 test_fraction: 0.5           # share of sequences that go to the test set Q
+test_environment: office     # or: every sequence of this room (a recording's environment) is Q, none trains
 labeled: 1000                # frames with position labels in T_l (drawn from the training sequences)
 size: 160                    # resize frames to size x size (null: keep the recorded size)
 seed: 0                      # seed of the partition
@@ -48,6 +49,7 @@ _KINDS = (("name", lambda v: isinstance(v, str), "a name"),
           ("description", lambda v: isinstance(v, str), "a line of text"),
           ("test_fraction", _is_number, "a number"), ("labeled", _is_whole, "a whole number"),
           ("size", lambda v: v is None or _is_whole(v), "a whole number of px or null"),
+          ("test_environment", lambda v: v is None or (isinstance(v, str) and v != ""), "a room's name or null"),
           ("seed", _is_whole, "a whole number"), ("max_mocap_gap_s", _is_number, "a number of s"),
           ("led_guard_s", _is_number, "a number of s"),
           ("generate", lambda v: isinstance(v, dict), "a mapping of cfkit sim generate options"))
@@ -59,7 +61,8 @@ class SplitConfig:
 
     name: str = "dataset"
     description: str = ""
-    test_fraction: float = 0.5
+    test_fraction: float = 0.5  # unused when test_environment is set: Q is then that whole room
+    test_environment: str | None = None  # held-out room: its sequences are Q, the other rooms' T_l and T_u
     labeled: int = 1000
     size: int | None = None
     seed: int = 0

@@ -25,6 +25,7 @@ CLI_OWNED = {
     ("cfkit split", "--out"): "required unless --summary",
     ("cfkit split", "--labeled"): "None: the recipe's or SplitConfig's value (SplitConfig.override)",
     ("cfkit split", "--test-fraction"): "None: the recipe's or SplitConfig's value",
+    ("cfkit split", "--test-environment"): "None: the recipe's or SplitConfig's value",
     ("cfkit split", "--size"): "None: the recipe's or SplitConfig's value",
     ("cfkit split", "--seed"): "None: the recipe's or SplitConfig's value",
     ("cfkit split", "--summary"): "another mode of the command",

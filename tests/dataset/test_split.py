@@ -77,6 +77,34 @@ def test_sequences_named_in_train_sequences_stay_out_of_the_test_set(recordings,
     assert not (tmp_path / "unknown").exists() and not (tmp_path / "all").exists()
 
 
+def test_a_held_out_room_is_the_whole_test_set_and_nothing_of_it_trains(capsys, recordings, tmp_path):
+    # The four recordings rotate over the three rooms: mocap-lab, office, warehouse, mocap-lab.
+    out = tmp_path / "office"
+    assert main(["split", str(recordings), "--labeled", "60", "--seed", "1", "--test-environment", "office",
+                 "--out", str(out)]) == 0
+    assert "Q holds every sequence of the room office" in capsys.readouterr().out
+    held_out = open_dataset(out)
+    rooms = [source["environment"] for source in held_out.manifest["sources"]]
+    assert rooms == ["mocap-lab", "office", "warehouse", "mocap-lab"]
+    counts = held_out.manifest["counts"]
+    assert counts["Q"]["sequences"] == [1] and counts["T_u"]["sequences"] == [0, 2, 3]
+    assert counts["T_l"]["frames"] == 60 and set(counts["T_l"]["sequences"]) <= {0, 2, 3}
+    assert held_out.manifest["recipe"]["test_environment"] == "office"
+    two = build_dataset([recordings], SplitConfig(labeled=60, seed=1, test_environment="mocap-lab"), tmp_path / "lab")
+    assert two.manifest["counts"]["Q"]["sequences"] == [0, 3]  # every sequence of the room, not a fraction
+    labelled = []  # the errors come before any recording is labelled
+    with pytest.raises(ConfigError, match=r"^test_environment 'ofice' is no room of these recordings \(rooms "
+                                          r"present: mocap-lab, office, warehouse\)$"):
+        build_dataset([recordings], SplitConfig(labeled=60, test_environment="ofice"), tmp_path / "typo",
+                      on_progress=lambda done, total: labelled.append(done))
+    with pytest.raises(ConfigError, match="pins seq-0001 to training, but it is in the held-out room office"):
+        build_dataset([recordings], SplitConfig(labeled=60, test_environment="office", train_sequences=["seq-0001"]),
+                      tmp_path / "pinned", on_progress=lambda done, total: labelled.append(done))
+    assert labelled == [] and not (tmp_path / "typo").exists()
+    with pytest.raises(ConfigError, match="test_environment must be a room's name or null"):
+        SplitConfig(test_environment="")
+
+
 def test_same_inputs_and_seed_same_dataset(recordings, dataset, tmp_path):
     again = build_dataset([recordings], SplitConfig(name="sim", labeled=60, seed=1), tmp_path / "again")
     other = build_dataset([recordings], SplitConfig(name="sim", labeled=60, seed=2), tmp_path / "other")
