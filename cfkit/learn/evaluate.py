@@ -2,9 +2,11 @@
 
 Writes into the run directory `eval.json` (for the test split; `eval-<split>.json` for another) with
 `rho_u`, `rho_v`, `p30` (fraction; the threshold scaled by width / 320), `median_error_px`, `led_auc`,
-`count`, and the same under `subsets` for `led_on`, `led_off` and each exposure; and `predictions.npz` (per
-frame: `u`, `v`, `u_hat`, `v_hat`, `led`, `led_prob`, `visible`, `exposure`, `sequence`, `index` into the
-dataset) from which every figure can be recomputed. Position metrics use the frames with the target in view;
+`count`, and the same under `subsets` for `led_on`, `led_off` and each exposure, all with the decoder asked
+for (`decode`); `decoders`, the headline position figures (`DECODER_FIGURES`) of every decoder, argmax and
+barycenter, side by side; and `predictions.npz` (per frame, with the decoder asked for: `u`, `v`, `u_hat`,
+`v_hat`, `led`, `led_prob`, `visible`, `exposure`, `sequence`, `index` into the dataset) from which every
+figure of that decoder can be recomputed. Position metrics use the frames with the target in view;
 the LED AUC those with the target in view and a known LED state. The figures also go to the run's tracking
 sinks (`cfkit.learn.tracking.log_evaluation`: `RUN/tb/`, and the MLflow run the training logged to), at the
 last epoch trained.
@@ -34,6 +36,8 @@ from cfkit.learn.run import (
 from cfkit.learn.tracking import log_evaluation
 
 DECODERS = ("argmax", "barycenter")
+# eval.json's `decoders` block: these figures on every frame in view, for each decoder
+DECODER_FIGURES = ("p10", "p20", "p30", "gross_error_rate", "median_error_px", "rho_u", "rho_v", "count")
 EVAL_BATCH = 128  # frames per forward pass
 
 
@@ -116,11 +120,17 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
     rows = split_rows(dataset, split)
     if config["strategy"] == "dummy":
         u, v = read_dummy(run_dir)
-        predictions = prediction_table(dataset, rows, np.full(len(rows), u), np.full(len(rows), v),
-                                       np.full(len(rows), 0.5))
+        constant = prediction_table(dataset, rows, np.full(len(rows), u), np.full(len(rows), v),
+                                    np.full(len(rows), 0.5))
+        by_decoder = dict.fromkeys(DECODERS, constant)  # a constant point: no map to decode
     else:
-        predictions = model_predictions(load_trained(run_dir).model, dataset, rows, decode)
-    result = metrics_of(predictions, width, dataset.manifest.get("exposures", []))
+        # Every decoder through model_predictions, one forward pass each (cheap beside training), so decoding
+        # stays in one place; the one asked for is what eval.json's figures and predictions.npz hold.
+        model = load_trained(run_dir).model
+        by_decoder = {d: model_predictions(model, dataset, rows, d) for d in DECODERS}
+    figures = {d: metrics_of(table, width, dataset.manifest.get("exposures", [])) for d, table in by_decoder.items()}
+    predictions, result = by_decoder[decode], figures[decode]
+    result["decoders"] = {d: {k: f[k] for k in DECODER_FIGURES} for d, f in figures.items()}
     result.update({"split": name, "decode": decode, "strategy": config["strategy"],
                    "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256})
     write_evaluation(run_dir, name, result, predictions)

@@ -11,7 +11,7 @@ from cfkit.errors import ConfigError, InputError, Interrupted, OutputExists
 from cfkit.files import exclusive_lock
 from cfkit.learn import runtime
 from cfkit.learn.config import TrainConfig
-from cfkit.learn.evaluate import evaluate, metrics_of
+from cfkit.learn.evaluate import DECODER_FIGURES, evaluate, metrics_of
 from cfkit.learn.run import CHECKPOINT_FILE, CONFIG_FILE, EVAL_FILE, METRICS_FILE, PREDICTIONS_FILE, WEIGHTS_FILE
 from cfkit.learn.runtime import native_bf16, resolve_precision
 from cfkit.learn.train import train
@@ -115,6 +115,23 @@ def test_eval_figures_equal_those_recomputed_from_predictions(trained, tiny_data
     assert result["p30"] == pytest.approx(by_hand)
     assert set(result["subsets"]) >= {"led_on", "led_off"}
     assert json.loads((trained["bas_tl"] / EVAL_FILE).read_text())["p30"] == result["p30"]
+
+
+def test_eval_json_carries_both_decoders_figures_and_the_chosen_ones_at_the_top(trained, tiny_dataset):
+    run = trained["bas_tl"]
+    barycenter = evaluate(run, tiny_dataset, decode="barycenter")
+    with np.load(run / PREDICTIONS_FILE) as p:  # what the top level and predictions.npz hold: the chosen decoder
+        recomputed = metrics_of({k: p[k] for k in p.files}, 96, [])
+    argmax = evaluate(run, tiny_dataset)
+    assert set(argmax["decoders"]) == {"argmax", "barycenter"} and argmax["decoders"] == barycenter["decoders"]
+    for result, decoder in ((argmax, "argmax"), (barycenter, "barycenter")):
+        figures = result["decoders"][decoder]
+        assert set(figures) == set(DECODER_FIGURES) and all(figures[k] == result[k] for k in DECODER_FIGURES)
+    assert barycenter["decoders"]["barycenter"]["p30"] == pytest.approx(recomputed["p30"])
+    assert argmax["decoders"]["barycenter"]["median_error_px"] != argmax["median_error_px"]  # decoded apart
+    assert json.loads((run / EVAL_FILE).read_text())["decoders"] == argmax["decoders"]
+    dummy = evaluate(trained["dummy"], tiny_dataset)  # a constant point: both decoders give its figures
+    assert json.dumps(dummy["decoders"]["argmax"]) == json.dumps(dummy["decoders"]["barycenter"])
 
 
 def test_resume_continues_from_the_checkpoint(tiny_dataset, tmp_path):
