@@ -4,6 +4,8 @@
 dataset: ../data/sim-mini          # a dataset directory, or
 recipe: ../datasets/sim-mini.yaml  # a recipe: generated and split into OUT/dataset first
 seeds: 10                          # training seeds 0-9 (or a list: [0, 3, 7])
+held_out: [null, office]           # optional, with a recipe: every row on the ordinary split (null) and with
+                                   # each room held out (its sequences Q, the other rooms T_l/T_u; OUT/dataset-<room>)
 train: {epochs: 40, subset_seed: 0}  # options of every row (any `cfkit train` option, by its TrainConfig name)
 rows:                              # rows by hand: a name, a strategy, its options
   - {name: BAS-30, strategy: bas, labeled_fraction: 0.3}
@@ -14,7 +16,9 @@ grid:                              # and/or the product of these lists, one row 
   labeled_fraction: [0.1, 0.3]
 ```
 
-Relative paths are relative to the grid file's folder. `lambda` is `lam`. A grid row of `ledp` is paired with
+Relative paths are relative to the grid file's folder. Without `held_out` every trial trains on the one dataset
+(as `held_out: [null]`); with it the rows multiply by its entries, a trial of a held-out room named
+`<row>-<room>-s<seed>`. `lambda` is `lam`. A grid row of `ledp` is paired with
 the `bas` row of the same other options (the paper's BAS: LED-P's batches with lambda 0); `lambda` applies to
 `ledp` rows only (the others train with 0). Every trial of one seed sees the same labelled subset
 (`subset_seed`, default 0) and initialisation across rows, so a row and its base differ only in the pretext.
@@ -33,7 +37,7 @@ from cfkit.errors import ConfigError, InputError
 from cfkit.files import read_yaml
 from cfkit.learn.config import STRATEGIES, TrainConfig
 
-KEYS = ("dataset", "recipe", "seeds", "train", "rows", "grid")
+KEYS = ("dataset", "recipe", "seeds", "held_out", "train", "rows", "grid")
 # TrainConfig fields a grid may set; `dataset`, `out` and `seed` are the sweep's own.
 OPTIONS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("dataset", "out", "seed", "augment"))
 ALIASES = {"lambda": "lam"}
@@ -56,15 +60,18 @@ class SweepRow:
 
 @dataclass(frozen=True)
 class Trial:
-    """One run of a sweep: a row trained with one seed."""
+    """One run of a sweep: a row trained with one seed, on the ordinary split or with a room held out."""
 
     row: SweepRow
     seed: int
+    held_out: str | None = None  # the room whose sequences are Q (None: the ordinary split)
 
     @property
     def id(self) -> str:
-        """Its folder under `OUT/trials/`: the row's name in lower case, dashes for the rest, and the seed."""
-        return f"{slug(self.row.name)}-s{self.seed}"
+        """Its folder under `OUT/trials/`: the row's name in lower case, dashes for the rest, the held-out room,
+        and the seed."""
+        room = f"-{slug(self.held_out)}" if self.held_out is not None else ""
+        return f"{slug(self.row.name)}{room}-s{self.seed}"
 
 
 def slug(name: str) -> str:
@@ -80,10 +87,16 @@ class Sweep:
     seeds: tuple[int, ...]
     dataset: Path | None = None
     recipe: Path | None = None
+    held_out: tuple[str | None, ...] = (None,)  # the rooms held out, None the ordinary split (in-room)
 
     def __post_init__(self) -> None:
         if (self.dataset is None) == (self.recipe is None):
             raise ConfigError("a sweep needs a dataset or a recipe (one of the two)")
+        if not self.held_out or len(set(self.held_out)) != len(self.held_out):
+            raise ConfigError("held_out must list each room (or null, the ordinary split) once")
+        if self.dataset is not None and self.held_out != (None,):
+            raise ConfigError("held_out needs a recipe, from whose recordings each room is held out: a dataset "
+                              "directory is split already")
         if not self.rows:
             raise ConfigError("a sweep needs at least one row (rows: or grid:)")
         if not self.seeds:
@@ -99,22 +112,27 @@ class Sweep:
         for row in self.rows:
             if row.base is not None and row.base not in names:
                 raise ConfigError(f"row {row.name!r} is compared with {row.base!r}, which is no row of the sweep")
+        trials = [t.id for t in self.trials()]
+        if len(set(trials)) != len(trials):
+            raise ConfigError("a row's name and a held-out room make the same trial folder name as another row's")
 
     def trials(self) -> list[Trial]:
-        """Every (row, seed), seed by seed with the paired rows first: a stopped sweep has whole pairs."""
+        """Every (row, seed, held-out room), seed by seed and room by room with the paired rows first: a stopped
+        sweep has whole pairs."""
         paired = {r.name for r in self.rows if r.base} | {r.base for r in self.rows if r.base}
         order = sorted(self.rows, key=lambda r: r.name not in paired)
-        return [Trial(row, seed) for seed in self.seeds for row in order]
+        return [Trial(row, seed, room) for seed in self.seeds for room in self.held_out for row in order]
 
     def to_dict(self) -> dict:
         """What `OUT/sweep.json` holds: enough to know every trial the sweep should have."""
         return {"dataset": str(self.dataset) if self.dataset else None,
                 "recipe": str(self.recipe) if self.recipe else None, "seeds": list(self.seeds),
+                "held_out": list(self.held_out),
                 "rows": [{"name": r.name, "options": r.options, "base": r.base} for r in self.rows]}
 
     @classmethod
     def from_dict(cls, data: dict) -> Sweep:
-        """The sweep of a `to_dict` (`OUT/sweep.json`).
+        """The sweep of a `to_dict` (`OUT/sweep.json`; one written before `held_out` existed: the ordinary split).
 
         Raises:
             ConfigError: not such a mapping, or not a valid sweep.
@@ -122,7 +140,8 @@ class Sweep:
         try:
             return cls(tuple(SweepRow(r["name"], r["options"], r["base"]) for r in data["rows"]),
                        tuple(data["seeds"]), dataset=Path(data["dataset"]) if data["dataset"] else None,
-                       recipe=Path(data["recipe"]) if data["recipe"] else None)
+                       recipe=Path(data["recipe"]) if data["recipe"] else None,
+                       held_out=tuple(data.get("held_out", [None])))
         except (KeyError, TypeError) as exc:
             raise ConfigError(f"not a sweep ({exc})") from None
 
@@ -198,6 +217,12 @@ def _seeds(path: Path, value: object) -> tuple[int, ...]:
     return tuple(value)
 
 
+def _held_out(path: Path, value: object) -> tuple[str | None, ...]:
+    if not isinstance(value, list) or not value or not all(v is None or (isinstance(v, str) and v) for v in value):
+        raise InputError(path, "held_out: must be a non-empty list of room names (null: the ordinary split)")
+    return tuple(value)
+
+
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a grid file (see the module docstring).
 
@@ -207,7 +232,7 @@ def load_sweep(path: str | Path) -> Sweep:
     path = Path(path)
     data = read_yaml(path, "sweep grid")
     if not isinstance(data, dict):
-        raise InputError(path, "a sweep grid is a mapping (dataset or recipe, seeds, train, rows, grid)")
+        raise InputError(path, "a sweep grid is a mapping (dataset or recipe, seeds, held_out, train, rows, grid)")
     for key in data:
         if key not in KEYS:
             close = difflib.get_close_matches(str(key), KEYS, n=1)
@@ -230,7 +255,8 @@ def load_sweep(path: str | Path) -> Sweep:
     try:
         sweep = Sweep(tuple(rows), _seeds(path, data.get("seeds", 1)),
                       dataset=folder / data["dataset"] if data.get("dataset") else None,
-                      recipe=folder / data["recipe"] if data.get("recipe") else None)
+                      recipe=folder / data["recipe"] if data.get("recipe") else None,
+                      held_out=_held_out(path, data["held_out"]) if "held_out" in data else (None,))
         for row in sweep.rows:  # each row's options as TrainConfig checks them, before anything trains
             if row.strategy not in STRATEGIES:
                 raise ConfigError(f"row {row.name!r}: unknown strategy {row.strategy!r}; choose from "

@@ -1,10 +1,11 @@
 """Running a sweep: every trial an ordinary run directory, here on a process pool or on a Ray cluster.
 
 `OUT/` holds `sweep.json` (the sweep as parsed: every trial it should have), `trials/<id>/` (one run directory
-each: `cfkit train`, then `cfkit eval` on `Q`), `dataset/` when the grid names a recipe, and `results.csv`: one
-row per trial that ended (`status` done or failed, with its one-line error), rewritten whole (atomically) as
-trials end, so a stopped sweep keeps every finished row. Running the same sweep again skips the trials that are
-done, continues those stopped part way from their checkpoints, and retries the failed ones.
+each: `cfkit train`, then `cfkit eval` on `Q`), `dataset/` when the grid names a recipe (and `dataset-<room>/` for
+each room it holds out, from the same recordings), and `results.csv`: one row per trial that ended (`status` done
+or failed, with its one-line error), rewritten whole (atomically) as trials end, so a stopped sweep keeps every
+finished row. Running the same sweep again skips the trials that are done, continues those stopped part way from
+their checkpoints, and retries the failed ones.
 
 Backends: `local`, `jobs` trials at a time on this machine, each in a fresh process (spawn) on its share of the
 cores (one at a time: in this process); `ray`, each trial a Ray task asking for its CPUs (and a GPU with
@@ -27,7 +28,8 @@ from pathlib import Path
 
 from cfkit.errors import CfkitError, ConfigError, Interrupted
 from cfkit.files import write_text_atomic
-from cfkit.sweep.grid import Sweep, Trial
+from cfkit.learn.evaluate import DECODERS
+from cfkit.sweep.grid import Sweep, Trial, slug
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +42,12 @@ FIGURES = ("p30", "p20", "p10", "rho_u", "rho_v", "gross_error_rate", "median_er
 # P30 on the frames of each LED state and exposure (eval.json's `subsets`), as `p30_<subset>`
 SUBSETS = ("led_on", "led_off", "exposure_dark", "exposure_normal", "exposure_bright")
 SUBSET_FIGURES = tuple(f"p30_{name}" for name in SUBSETS)
-COLUMNS = ("trial", "row", "base", "seed", "status", "error", "strategy", "lam", "labeled_fraction", "labeled",
-           "subset_seed", "epochs", "mode", "variant", "options", *FIGURES, *SUBSET_FIGURES, "stalled", "train_s",
-           "dataset_manifest_sha256")
+# P30 and the median error with each decoder (eval.json's `decoders`), as `p30_argmax`, `median_error_px_barycenter`
+DECODED = ("p30", "median_error_px")
+DECODER_FIGURES = tuple(f"{figure}_{decoder}" for decoder in DECODERS for figure in DECODED)
+COLUMNS = ("trial", "row", "base", "held_out", "seed", "status", "error", "strategy", "lam", "labeled_fraction",
+           "labeled", "subset_seed", "epochs", "mode", "variant", "options", *FIGURES, *SUBSET_FIGURES,
+           *DECODER_FIGURES, "stalled", "train_s", "dataset_manifest_sha256")
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,7 @@ class TrialSpec:
     trial: str
     row: str
     base: str | None
+    held_out: str | None  # the room held out of its dataset (None: the ordinary split)
     seed: int
     options: dict
     dataset: str
@@ -76,7 +82,8 @@ def run_trial(spec: TrialSpec) -> dict:
         torch.set_num_threads(spec.threads)
     out = Path(spec.out)
     options = spec.options
-    row = {"trial": spec.trial, "row": spec.row, "base": spec.base or "", "seed": spec.seed, "status": "done",
+    row = {"trial": spec.trial, "row": spec.row, "base": spec.base or "", "held_out": spec.held_out or "",
+           "seed": spec.seed, "status": "done",
            "error": "", **{k: options.get(k, "") for k in ("strategy", "lam", "labeled_fraction", "labeled",
                                                               "subset_seed", "epochs", "mode", "variant")},
            "options": json.dumps(options, sort_keys=True)}
@@ -96,9 +103,10 @@ def run_trial(spec: TrialSpec) -> dict:
                                                 "trial": spec.trial})
             train(config, resume=resume, tracking=tracking)
         figures = read_eval(out) or {}
-        if any(k not in figures for k in FIGURES):
+        if any(k not in figures for k in (*FIGURES, "decoders")):
             figures = evaluate(out, spec.dataset)  # into the trial's MLflow run too (its tracking.json)
         row.update({k: figures[k] for k in (*FIGURES, "dataset_manifest_sha256")})
+        row.update({f"{k}_{d}": figures["decoders"][d][k] for d in DECODERS for k in DECODED})
         subsets = figures.get("subsets", {})
         row.update({f"p30_{name}": subsets[name]["p30"] for name in SUBSETS if name in subsets})
         stalled = run_stalled(out)
@@ -157,12 +165,19 @@ class SweepResult:
     failures: dict[str, str]  # trial -> its error
 
 
-def prepare_dataset(sweep: Sweep, out: Path) -> Path:
-    """The sweep's dataset: its `dataset` (checked), or its `recipe` generated and split into `OUT/dataset` (once).
+def dataset_dir(out: Path, held_out: str | None) -> Path:
+    """Where a sweep splits its recipe's recordings: `OUT/dataset`, or `OUT/dataset-<room>` with a room held out."""
+    return out / (DATASET_DIR if held_out is None else f"{DATASET_DIR}-{slug(held_out)}")
+
+
+def prepare_datasets(sweep: Sweep, out: Path) -> dict[str | None, Path]:
+    """The sweep's dataset for each entry of its `held_out` (None: the ordinary split): its `dataset` (checked),
+    or its `recipe` generated once and split into `dataset_dir` for each (once).
 
     Raises:
         InputError: the dataset is missing or damaged, the recipe unreadable.
-        ConfigError: a recipe without a `generate` block (it splits real recordings).
+        ConfigError: a recipe without a `generate` block (it splits real recordings), a held-out room that no
+            recording is in.
     """
     from cfkit.dataset.build import build_dataset
     from cfkit.dataset.format import open_dataset
@@ -171,22 +186,25 @@ def prepare_dataset(sweep: Sweep, out: Path) -> Path:
 
     if sweep.dataset is not None:
         open_dataset(sweep.dataset)  # a missing or damaged dataset fails here, not in every trial
-        return sweep.dataset
+        return {None: sweep.dataset}
     recipe = load_recipe(sweep.recipe)
     if not recipe.generate:
         raise ConfigError(f"the recipe {sweep.recipe} has no generate block to simulate its recordings: split "
                           "your recordings with it (cfkit split) and name the dataset in the grid (dataset:)")
-    recordings, dataset = out / "recordings", out / DATASET_DIR
-    if not (dataset / "manifest.json").is_file():
-        if not any(recordings.glob("*.mcap")):
-            options = {k: tuple(v) if isinstance(v, list) else v for k, v in recipe.generate.items()}
-            generate(GenerateConfig(out=recordings, workers=min(2, default_jobs()), **options))
-        build_dataset([recordings], recipe, dataset, force=True)
-    return dataset
+    recordings = out / "recordings"
+    datasets = {room: dataset_dir(out, room) for room in sweep.held_out}
+    for room, dataset in datasets.items():
+        if not (dataset / "manifest.json").is_file():
+            if not any(recordings.glob("*.mcap")):
+                options = {k: tuple(v) if isinstance(v, list) else v for k, v in recipe.generate.items()}
+                generate(GenerateConfig(out=recordings, workers=min(2, default_jobs()), **options))
+            build_dataset([recordings], recipe.override(test_environment=room), dataset, force=True)
+    return datasets
 
 
-def _specs(out: Path, dataset: Path, threads: int, trials: list[Trial], mlflow: str | None) -> list[TrialSpec]:
-    return [TrialSpec(t.id, t.row.name, t.row.base, t.seed, dict(t.row.options), str(dataset),
+def _specs(out: Path, datasets: dict[str | None, Path], threads: int, trials: list[Trial],
+           mlflow: str | None) -> list[TrialSpec]:
+    return [TrialSpec(t.id, t.row.name, t.row.base, t.held_out, t.seed, dict(t.row.options), str(datasets[t.held_out]),
                       str(out / TRIALS_DIR / t.id), threads, mlflow, out.resolve().name) for t in trials]
 
 
@@ -225,7 +243,7 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int |
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _claim(out, sweep)
-    dataset = prepare_dataset(sweep, out)
+    datasets = prepare_datasets(sweep, out)
     trials = sweep.trials()
     previous = {r["trial"]: r for r in read_results(out)}
     finished = {t: r for t, r in previous.items() if r.get("status") == "done"}
@@ -252,9 +270,9 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int |
         on_progress(progress)
     if todo:
         if backend == "ray":
-            _run_ray(_specs(out, dataset, 0, todo, mlflow), jobs or 1, address, started, record)
+            _run_ray(_specs(out, datasets, 0, todo, mlflow), jobs or 1, address, started, record)
         else:
-            _run_local(out, dataset, todo, jobs or default_jobs(), mlflow, started, record)
+            _run_local(out, datasets, todo, jobs or default_jobs(), mlflow, started, record)
     failures = {t: rows[t]["error"] for t in order if t in rows and rows[t]["status"] == "failed"}
     return SweepResult(out, out / RESULTS_FILE, progress.done, progress.failed, progress.skipped, failures)
 
@@ -297,7 +315,7 @@ def _use_threads(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
-def _run_local(out: Path, dataset: Path, todo: list[Trial], jobs: int, mlflow: str | None,
+def _run_local(out: Path, datasets: dict[str | None, Path], todo: list[Trial], jobs: int, mlflow: str | None,
                started: Callable[[int], None], record: Callable[[dict], None]) -> None:
     """`jobs` trials at a time: in this process if 1, else each in a spawned worker with its share of threads."""
     import multiprocessing
@@ -305,12 +323,12 @@ def _run_local(out: Path, dataset: Path, todo: list[Trial], jobs: int, mlflow: s
     import torch
 
     if jobs == 1:
-        for spec in _specs(out, dataset, 0, todo, mlflow):
+        for spec in _specs(out, datasets, 0, todo, mlflow):
             started(1)
             record(run_trial(spec))
         return
     threads = max(1, torch.get_num_threads() // jobs)
-    specs = _specs(out, dataset, threads, todo, mlflow)
+    specs = _specs(out, datasets, threads, todo, mlflow)
     # spawn: torch's thread pools do not survive fork. Leaving the block (Ctrl-C) terminates the workers, whose
     # train() saves its last finished epoch on the SIGINT they get too.
     with multiprocessing.get_context("spawn").Pool(jobs, initializer=_use_threads, initargs=(threads,)) as pool:
