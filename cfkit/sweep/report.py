@@ -9,6 +9,15 @@ power for a 5-point effect) and the paper's own unpaired one-sided Mann-Whitney 
 `table.tex`, `table.csv` and `paired.csv`, with `table1.png`/`.pdf` (P30 per row with its CI), `subsets.png`/`.pdf`
 (P30 on the LED-on and LED-off frames and per exposure; the Markdown has them as a second table) and, where LED-P
 rows differ in lambda, `sensitivity.png`/`.pdf` (P30 against lambda for each labelled share, the paper's Fig. 5).
+
+Table I and its figures are of the trials on the ordinary split. Trials with a room held out (the grid's
+`held_out`: trained on the other rooms, tested on that room's sequences) make the generalization table
+(`generalization.csv`, and a section of the Markdown): per held-out room and row, P30 on the held-out room, the
+row's P30 on the ordinary split (in room), and the retention, held-out P30 over in-room P30, seed by seed over the
+seeds both finished (trained with the same seed), as its mean with the Student t 95 % CI of
+those ratios, the method of the paired differences; and each paired row's difference from its base in that room.
+`decoders.png`/`.pdf` draws P30 and the median error of every row with the argmax and the barycenter decoder
+(results.csv's `p30_argmax`, ... columns; rows of older sweeps, without them, are skipped with a note).
 """
 
 from __future__ import annotations
@@ -24,11 +33,20 @@ import numpy as np
 
 from cfkit.errors import InputError, OutputExists
 from cfkit.files import write_text_atomic
-from cfkit.sweep.runner import FIGURES, RESULTS_FILE, SUBSET_FIGURES, SUBSETS, read_results, read_sweep
+from cfkit.learn.evaluate import DECODERS
+from cfkit.sweep.runner import (
+    DECODER_FIGURES,
+    FIGURES,
+    RESULTS_FILE,
+    SUBSET_FIGURES,
+    SUBSETS,
+    read_results,
+    read_sweep,
+)
 
 REPORT_DIR = "report"
-FILES = ("table.md", "table.tex", "table.csv", "paired.csv", "table1.png", "table1.pdf", "subsets.png",
-         "subsets.pdf", "sensitivity.png", "sensitivity.pdf")
+FILES = ("table.md", "table.tex", "table.csv", "paired.csv", "generalization.csv", "table1.png", "table1.pdf",
+         "subsets.png", "subsets.pdf", "sensitivity.png", "sensitivity.pdf", "decoders.png", "decoders.pdf")
 TRAINING_SETS = {"dummy": "T_l (mean)", "bas-tl": "T_l", "bas-tl-steps": "T_l", "bas": "T_l (LED-P's batches)",
                  "ledp": "T_l + T_u (LED)", "ub": "T_l + T_u (all labelled)"}
 UB_GAP = 0.02  # P+30 is undefined unless UB stands this far above the base (P30 as a fraction)
@@ -36,17 +54,23 @@ UB_GAP = 0.02  # P+30 is undefined unless UB stands this far above the base (P30
 
 @dataclass
 class RowSummary:
-    """One row of the table: its trials' figures by seed."""
+    """One row of the table (on the ordinary split, or with a room held out): its trials' figures by seed."""
 
     name: str
     strategy: str
     lam: str
     labeled_fraction: str
     base: str | None
+    held_out: str = ""  # the room held out of its training ("": the ordinary split)
     by_seed: dict[int, dict[str, float]] = field(default_factory=dict)
 
     def values(self, figure: str) -> np.ndarray:
         return np.array([f[figure] for _, f in sorted(self.by_seed.items())], dtype=np.float64)
+
+    @property
+    def label(self) -> str:
+        """Its name, with the held-out room where it has one: `BAS-30 (office held out)`."""
+        return f"{self.name} ({self.held_out} held out)" if self.held_out else self.name
 
 
 @dataclass(frozen=True)
@@ -55,7 +79,8 @@ class Report:
 
     markdown: str
     rows: list[RowSummary]
-    paired: list[dict]
+    paired: list[dict]  # Table I's (the ordinary split)
+    generalization: list[dict]  # `generalization()`: one entry per held-out room and row
     missing: list[str]
     failed: dict[str, str]
     files: list[Path]
@@ -64,21 +89,24 @@ class Report:
 def _number(value: str) -> float:
     try:
         return float(value)
-    except ValueError:
+    except (TypeError, ValueError):  # "" (not measured) or None (a short line of a hand-edited file)
         return math.nan
 
 
 def summarize(results: Iterable[dict]) -> tuple[list[RowSummary], dict[str, str]]:
-    """The done trials grouped by row (in the order rows first appear), and the failed trials' errors."""
-    rows: dict[str, RowSummary] = {}
+    """The done trials grouped by row and held-out room (in the order they first appear), and the failed trials'
+    errors."""
+    rows: dict[tuple[str, str], RowSummary] = {}
     failed = {}
     for r in results:
         if r.get("status") != "done":
             failed[r["trial"]] = r.get("error", "")
             continue
-        row = rows.setdefault(r["row"], RowSummary(r["row"], r["strategy"], r.get("lam", ""),
-                                                   r.get("labeled_fraction", ""), r.get("base") or None))
-        row.by_seed[int(r["seed"])] = {k: _number(r.get(k, "")) for k in (*FIGURES, *SUBSET_FIGURES)}
+        held_out = r.get("held_out") or ""
+        row = rows.setdefault((r["row"], held_out), RowSummary(r["row"], r["strategy"], r.get("lam", ""),
+                                                               r.get("labeled_fraction", ""), r.get("base") or None,
+                                                               held_out))
+        row.by_seed[int(r["seed"])] = {k: _number(r.get(k)) for k in (*FIGURES, *SUBSET_FIGURES, *DECODER_FIGURES)}
     return list(rows.values()), failed
 
 
@@ -90,7 +118,11 @@ def _ci(values: np.ndarray) -> tuple[float, float]:
 
 
 def _cell(values: np.ndarray, scale: float = 100.0, digits: int = 1) -> str:
-    mean, half = _ci(values)
+    return _format(*_ci(values), scale, digits)
+
+
+def _format(mean: float, half: float, scale: float = 100.0, digits: int = 1) -> str:
+    """`mean ± half` scaled (a fraction as %, by default), the mean alone without a CI, `-` without a mean."""
     if not math.isfinite(mean):
         return "-"
     return f"{mean * scale:.{digits}f} ± {half * scale:.{digits}f}" if math.isfinite(half) else \
@@ -175,28 +207,114 @@ def _table(header: tuple[str, ...], cells: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(c) + " |" for c in cells)]
 
 
-def _markdown(cells: list[list[str]], details: list[list[str]], paired: list[dict], missing: list[str],
-              failed: dict[str, str]) -> str:
+def _paired_line(p: dict, where: str = "") -> str:
+    """A paired row against its base, as the Markdown says it (`where`: e.g. ` with office held out`)."""
+    if p["pairs"] < 2:
+        return f"- {p['row']} against {p['base']}{where}: {p['pairs']} seed(s) finished by both, too few to pair."
+    return (f"- {p['row']} minus {p['base']} (its paired base){where}, over {p['pairs']} seeds in P30: "
+            f"{p['mean'] * 100:+.1f} points, 95 % CI [{p['ci_low'] * 100:+.1f}, {p['ci_high'] * 100:+.1f}], "
+            f"SD {p['sd'] * 100:.1f}; one-sided Wilcoxon signed-rank p = {p['wilcoxon_p']:.3f}; power for a "
+            f"5-point effect {p['power_5_points']:.0%}; the paper's one-sided Mann-Whitney U p = "
+            f"{p['mann_whitney_p']:.3f}.")
+
+
+def _markdown(cells: list[list[str]], details: list[list[str]], paired: list[dict]) -> list[str]:
     lines = _table(HEADER, cells)
     lines.append("")
     lines += _table(DETAIL_HEADER, details)
     lines.append("")
     lines.append("Means over the seeds ± the half-width of the 95 % confidence interval (Student t).")
-    for p in paired:
-        if p["pairs"] >= 2:
-            lines.append(
-                f"- {p['row']} minus {p['base']} (its paired base), over {p['pairs']} seeds in P30: "
-                f"{p['mean'] * 100:+.1f} points, 95 % CI [{p['ci_low'] * 100:+.1f}, {p['ci_high'] * 100:+.1f}], "
-                f"SD {p['sd'] * 100:.1f}; one-sided Wilcoxon signed-rank p = {p['wilcoxon_p']:.3f}; power for a "
-                f"5-point effect {p['power_5_points']:.0%}; the paper's one-sided Mann-Whitney U p = "
-                f"{p['mann_whitney_p']:.3f}.")
-        else:
-            lines.append(f"- {p['row']} against {p['base']}: {p['pairs']} seed(s) finished by both, too few to pair.")
-    if missing:
-        lines.append(f"- Missing (not finished): {len(missing)} trial(s): {', '.join(missing)}.")
-    for trial, error in failed.items():
-        lines.append(f"- Failed: {trial}: {error}")
-    return "\n".join(lines) + "\n"
+    lines += [_paired_line(p) for p in paired]
+    return lines
+
+
+GENERALIZATION_HEADER = ("model", "held out", "seeds", "P30 held out [%]", "P30 in room [%]", "retention [%]")
+
+
+def _retention(row: RowSummary, in_room: RowSummary | None) -> np.ndarray:
+    """Held-out P30 over in-room P30, seed by seed over the seeds both finished (none where in-room P30 is 0)."""
+    if in_room is None:
+        return np.array([])
+    seeds = sorted(set(row.by_seed) & set(in_room.by_seed))
+    return np.array([row.by_seed[s]["p30"] / in_room.by_seed[s]["p30"] for s in seeds
+                     if in_room.by_seed[s]["p30"] > 0])
+
+
+def generalization(rows: list[RowSummary]) -> list[dict]:
+    """Per held-out room and row: P30 there, the same row's in-room P30 and the retention (`_retention`), each as
+    mean and CI half-width (fractions; NaN where not defined), and under `paired`, for a row with a base, its
+    difference from its base in that room (`paired_statistics` over the room's rows; None for the others)."""
+    in_room = {r.name: r for r in rows if not r.held_out}
+    rooms: dict[str, list[RowSummary]] = {}
+    for row in rows:
+        if row.held_out:
+            rooms.setdefault(row.held_out, []).append(row)
+    out = []
+    for room, group in rooms.items():
+        paired = {p["row"]: p for p in paired_statistics(group)}
+        for row in group:
+            reference = in_room.get(row.name)
+            retention = _retention(row, reference)
+            (p30, p30_ci), (ref, ref_ci), (kept, kept_ci) = (
+                _ci(row.values("p30")), _ci(reference.values("p30")) if reference else (math.nan, math.nan),
+                _ci(retention))
+            out.append({"held_out": room, "row": row.name, "base": row.base or "", "seeds": len(row.by_seed),
+                        "p30_mean": p30, "p30_ci95": p30_ci, "in_room_p30_mean": ref, "in_room_p30_ci95": ref_ci,
+                        "retention_mean": kept, "retention_ci95": kept_ci, "retention_pairs": len(retention),
+                        "paired": paired.get(row.name)})
+    return out
+
+
+GENERALIZATION_COLUMNS = ("held_out", "row", "base", "seeds", "p30_mean", "p30_ci95", "in_room_p30_mean",
+                          "in_room_p30_ci95", "retention_mean", "retention_ci95", "retention_pairs")
+PAIRED_COLUMNS = ("pairs", "mean", "ci_low", "ci_high", "wilcoxon_p")  # generalization.csv's `minus_base_*`
+
+
+def _generalization_csv(entries: list[dict]) -> str:
+    return _csv([*GENERALIZATION_COLUMNS, *(f"minus_base_{k}" for k in PAIRED_COLUMNS)],
+                [[*(e[k] for k in GENERALIZATION_COLUMNS),
+                  *((e["paired"] or {}).get(k, "") for k in PAIRED_COLUMNS)] for e in entries])
+
+
+def _generalization_markdown(entries: list[dict]) -> list[str]:
+    cells = [[e["row"], e["held_out"], str(e["seeds"]), _format(e["p30_mean"], e["p30_ci95"]),
+              _format(e["in_room_p30_mean"], e["in_room_p30_ci95"]),
+              _format(e["retention_mean"], e["retention_ci95"])] for e in entries]
+    return ["", "Generalization: each row trained on the other rooms and tested on the held-out room's sequences, "
+            "beside the same row on the ordinary split (in room).", "", *_table(GENERALIZATION_HEADER, cells), "",
+            "Retention: held-out P30 over in-room P30, seed by seed over the seeds both finished (trained with the "
+            "same seed); its mean ± the half-width of the Student t 95 % CI of those ratios.",
+            *(_paired_line(e["paired"], f" with {e['held_out']} held out") for e in entries if e["paired"])]
+
+
+def _has_decoders(row: RowSummary) -> bool:
+    return all(np.isfinite(row.values(column)).any() for column in DECODER_FIGURES)
+
+
+def decoder_rows(rows: list[RowSummary]) -> list[list[str]]:
+    """P30 and the median error of each row with each decoder (mean ± CI), for the rows that have them."""
+    return [[r.label, *(_cell(r.values(f"p30_{d}")) for d in DECODERS),
+             *(_cell(r.values(f"median_error_px_{d}"), scale=1.0) for d in DECODERS)] for r in rows if _has_decoders(r)]
+
+
+DECODER_HEADER = ("model", *(f"P30 {d} [%]" for d in DECODERS), *(f"D̃ {d} [px]" for d in DECODERS))
+
+
+def _decoders_markdown(rows: list[RowSummary]) -> list[str]:
+    cells = decoder_rows(rows)
+    lines = ["", "Decoders: the same networks' maps decoded by argmax and by barycenter.", ""] if cells else []
+    if cells:
+        lines += _table(DECODER_HEADER, cells)
+    without = [r.label for r in rows if not _has_decoders(r)]
+    if without:
+        lines.append(f"- Decoders: {len(without)} row(s) without the decoder columns in results.csv (an older "
+                     f"sweep), left out of decoders.png: {', '.join(without)}.")
+    return lines
+
+
+def _notes(missing: list[str], failed: dict[str, str]) -> list[str]:
+    lines = [f"- Missing (not finished): {len(missing)} trial(s): {', '.join(missing)}."] if missing else []
+    return lines + [f"- Failed: {trial}: {error}" for trial, error in failed.items()]
 
 
 def _latex(cells: list[list[str]]) -> str:
@@ -302,6 +420,26 @@ def _sensitivity_figure(rows: list[RowSummary], path: Path) -> bool:
     return True
 
 
+def _decoders_figure(rows: list[RowSummary], path: Path) -> None:
+    """P30 and the median error of each row with each decoder, side by side (mean, 95 % CI)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9.6, 0.8 + 0.45 * len(rows)), sharey=True)
+    for ax, (figure, scale, label) in zip(axes, (("p30", 100.0, "P30 on Q [%]"),
+                                                 ("median_error_px", 1.0, "D̃ on Q [px]")), strict=True):
+        for i, decoder in enumerate(DECODERS):
+            offset = (i - (len(DECODERS) - 1) / 2) * 0.25
+            for y, row in enumerate(rows):
+                mean, half = _ci(row.values(f"{figure}_{decoder}"))
+                ax.errorbar(mean * scale, y + offset, xerr=half * scale if math.isfinite(half) else None, fmt="o",
+                            color=f"C{i}", capsize=3, label=decoder if y == 0 else None)
+        ax.set_xlabel(f"{label} (mean, 95 % CI)")
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(range(len(rows)), [r.label for r in rows])
+    axes[0].invert_yaxis()
+    axes[0].legend(fontsize=8)
+    _save(plt, fig, path)
+
+
 def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bool = False) -> Report:
     """Read `SWEEP_DIR/results.csv` and write the table and figures into `out` (default `SWEEP_DIR/report`).
 
@@ -324,30 +462,42 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bo
     sweep = read_sweep(sweep_dir)
     done = {r["trial"] for r in results if r.get("status") == "done"}
     missing = [t.id for t in sweep.trials() if t.id not in done and t.id not in failed] if sweep else []
-    if sweep is not None:  # the grid file's order of rows, not the order in which trials ran
+    if sweep is not None:  # the grid file's order of rooms and rows, not the order in which trials ran
         order = {r.name: i for i, r in enumerate(sweep.rows)}
-        rows.sort(key=lambda r: order.get(r.name, len(order)))
-    paired = paired_statistics(rows)
-    cells = table_rows(rows)
-    markdown = _markdown(cells, detail_rows(rows), paired, missing, failed)
+        rooms = {room or "": i for i, room in enumerate(sweep.held_out)}
+        rows.sort(key=lambda r: (rooms.get(r.held_out, len(rooms)), order.get(r.name, len(order))))
+    in_room = [r for r in rows if not r.held_out]  # Table I: the ordinary split
+    paired = paired_statistics(in_room)
+    cells = table_rows(in_room)
+    held_out = generalization(rows)
+    lines = _markdown(cells, detail_rows(in_room), paired)
+    lines += (_generalization_markdown(held_out) if held_out else []) + _decoders_markdown(rows)
+    markdown = "\n".join([*lines, *_notes(missing, failed)]) + "\n"
+    columns = (*FIGURES, *SUBSET_FIGURES, *DECODER_FIGURES)
     figures_by_row = [[r.name, r.strategy, r.lam, r.labeled_fraction, len(r.by_seed),
-                       *(x for k in (*FIGURES, *SUBSET_FIGURES) for x in _ci(r.values(k)))] for r in rows]
+                       *(x for k in columns for x in _ci(r.values(k)))] for r in in_room]
     texts = {
         "table.md": markdown, "table.tex": _latex(cells),
         "table.csv": _csv(["row", "strategy", "lam", "labeled_fraction", "seeds",
-                           *(f"{k}_{s}" for k in (*FIGURES, *SUBSET_FIGURES) for s in ("mean", "ci95"))],
-                          figures_by_row),
+                           *(f"{k}_{s}" for k in columns for s in ("mean", "ci95"))], figures_by_row),
         "paired.csv": _csv(list(paired[0]) if paired else ["row", "base"],
                            [list(p.values()) for p in paired]),
     }
+    if held_out:
+        texts["generalization.csv"] = _generalization_csv(held_out)
     files = []
     for name, text in texts.items():
         write_text_atomic(out / name, text)
         files.append(out / name)
-    _table_figure(rows, out / "table1.png")
-    _subsets_figure(rows, out / "subsets.png")
-    files += [out / "table1.png", out / "table1.pdf", out / "subsets.png", out / "subsets.pdf"]
-    if _sensitivity_figure(rows, out / "sensitivity.png"):
+    if in_room:
+        _table_figure(in_room, out / "table1.png")
+        _subsets_figure(in_room, out / "subsets.png")
+        files += [out / "table1.png", out / "table1.pdf", out / "subsets.png", out / "subsets.pdf"]
+    if _sensitivity_figure(in_room, out / "sensitivity.png"):
         files += [out / "sensitivity.png", out / "sensitivity.pdf"]
-    return Report(markdown, rows, paired, missing, failed, files)
+    decoded = [r for r in rows if _has_decoders(r)]
+    if decoded:
+        _decoders_figure(decoded, out / "decoders.png")
+        files += [out / "decoders.png", out / "decoders.pdf"]
+    return Report(markdown, rows, paired, held_out, missing, failed, files)
 

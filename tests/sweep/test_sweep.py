@@ -11,7 +11,7 @@ import pytest
 
 from cfkit.cli import main
 from cfkit.errors import InputError
-from cfkit.sweep.grid import load_sweep
+from cfkit.sweep.grid import Sweep, load_sweep
 from cfkit.sweep.report import build_report
 from cfkit.sweep.runner import RESULTS_FILE, read_results, run_sweep
 
@@ -84,6 +84,7 @@ def test_a_sweep_runs_resumes_records_a_failure_and_reports(tiny_dataset, tmp_pa
                                              "bas-s1", "led-p-s1", "dummy-s1", "ub-s1", "too-many-s1"]
     done = [r for r in results if r["status"] == "done"]
     assert len(done) == 8 and all(0.0 <= float(r["p30"]) <= 1.0 for r in done)
+    assert all(0.0 <= float(r["p30_barycenter"]) <= 1.0 and r["held_out"] == "" for r in done)
     assert {r["trial"] for r in results if r["status"] == "failed"} == {"too-many-s0", "too-many-s1"}
     assert all("labelled" in r["error"] or "labeled" in r["error"] for r in results if r["status"] == "failed")
     assert (out / "trials" / "led-p-s1" / "eval.json").is_file()  # an ordinary run directory
@@ -188,3 +189,98 @@ def test_each_trial_logs_to_tensorboard_and_to_the_sweeps_mlflow_experiment(tiny
     assert logged.data.tags["row"] == "UB" and logged.data.tags["seed"] == "0" and logged.info.status == "FINISHED"
     p30 = float(read_results(out)[0]["p30"])
     assert [m.value for m in client.get_metric_history(logged.info.run_id, "eval/Q/p30")] == [pytest.approx(p30)]
+
+
+def test_held_out_multiplies_the_rows_by_room_and_old_sweep_files_read_as_the_ordinary_split(tmp_path):
+    sweep = load_sweep(grid_file(tmp_path, "recipe: r.yaml\nseeds: 2\nheld_out: [null, office]\n"
+                                           "rows: [{name: BAS, strategy: bas}, "
+                                           "{name: LED-P, strategy: ledp, lambda: 0.001, base: BAS}]\n"))
+    assert sweep.held_out == (None, "office")
+    assert [t.id for t in sweep.trials()[:4]] == ["bas-s0", "led-p-s0", "bas-office-s0", "led-p-office-s0"]
+    assert len(sweep.trials()) == 8
+    assert Sweep.from_dict(json.loads(json.dumps(sweep.to_dict()))) == sweep
+    old = {k: v for k, v in sweep.to_dict().items() if k != "held_out"}  # a sweep.json from before held_out
+    assert Sweep.from_dict(old).held_out == (None,) and len(Sweep.from_dict(old).trials()) == 4
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("dataset: d\nheld_out: [office]\nrows: [{name: A, strategy: ub}]\n", "held_out needs a recipe"),
+    ("recipe: r\nheld_out: office\nrows: [{name: A, strategy: ub}]\n", "held_out: must be a non-empty list"),
+    ("recipe: r\nheld_out: [office, office]\nrows: [{name: A, strategy: ub}]\n", "each room .* once"),
+    ("recipe: r\nheld_out: [null, b]\nrows: [{name: A-b, strategy: ub}, {name: A, strategy: bas}]\n",
+     "same trial folder name"),
+])
+def test_a_bad_held_out_is_one_line(tmp_path, text, message):
+    with pytest.raises(InputError, match=message):
+        load_sweep(grid_file(tmp_path, text))
+
+
+def test_a_held_out_sweep_splits_each_room_from_one_set_of_recordings(tmp_path):
+    recipe = tmp_path / "tiny.yaml"
+    recipe.write_text("name: tiny\ntest_fraction: 0.34\nlabeled: 10\nsize: 32\n"
+                      "generate: {sequences: 3, duration_s: 4.0, fps: 5.0, seed: 1, distance_range_m: [0.2, 0.6]}\n",
+                      encoding="utf-8")
+    grid = grid_file(tmp_path, f"recipe: {recipe}\nheld_out: [null, office]\n"
+                               "rows: [{name: DUMMY, strategy: dummy}]\n")
+    out = tmp_path / "sweep"
+    assert run_sweep(load_sweep(grid), out, jobs=1).done == 2
+    office = json.loads((out / "dataset-office" / "manifest.json").read_text())
+    assert office["recipe"]["test_environment"] == "office" and office["counts"]["Q"]["sequences"] == [1]
+    assert json.loads((out / "dataset" / "manifest.json").read_text())["recipe"]["test_environment"] is None
+    results = {r["trial"]: r for r in read_results(out)}
+    assert results["dummy-office-s0"]["held_out"] == "office" and results["dummy-s0"]["held_out"] == ""
+    for r in results.values():  # DUMMY's constant point decodes alike
+        assert r["p30_argmax"] == r["p30_barycenter"] == r["p30"] and r["median_error_px_barycenter"]
+
+
+def test_the_generalization_table_and_the_decoder_figures_come_from_results_csv_alone(tmp_path):
+    """A hand-written results.csv: P30 in room and with each room held out, retention and the paired difference
+    per room, the decoders' figures, and an older row without the decoder columns."""
+    from cfkit.sweep.runner import COLUMNS, write_results
+
+    p30 = {("BAS-30", "", 0): 0.60, ("BAS-30", "", 1): 0.70, ("LED-P-30", "", 0): 0.62, ("LED-P-30", "", 1): 0.66,
+           ("BAS-30", "office", 0): 0.30, ("BAS-30", "office", 1): 0.42,
+           ("LED-P-30", "office", 0): 0.31, ("LED-P-30", "office", 1): 0.33,
+           ("BAS-30", "warehouse", 0): 0.45, ("BAS-30", "warehouse", 1): 0.35,
+           ("LED-P-30", "warehouse", 0): 0.50, ("LED-P-30", "warehouse", 1): 0.44}
+    rows = []
+    for (row, room, seed), value in p30.items():
+        ledp = row.startswith("LED")
+        decoders = {"p30_argmax": value, "p30_barycenter": value - 0.1, "median_error_px_argmax": 4.0,
+                    "median_error_px_barycenter": 5.0 + seed}
+        rows.append({**dict.fromkeys(COLUMNS, ""), "trial": f"{row}-{room}-s{seed}", "row": row, "held_out": room,
+                     "seed": seed, "status": "done", "strategy": "ledp" if ledp else "bas",
+                     "lam": 0.001 if ledp else 0.0, "labeled_fraction": 0.3, "base": "BAS-30" if ledp else "",
+                     "p30": value, "median_error_px": 4.0, **(decoders if room != "warehouse" else {})})
+    out = tmp_path / "sweep"
+    out.mkdir()
+    write_results(out, rows)
+    report = build_report(out)
+    lines = report.markdown.splitlines()
+    assert [r.label for r in report.rows][:3] == ["BAS-30", "LED-P-30", "BAS-30 (office held out)"]
+    assert [p["row"] for p in report.paired] == ["LED-P-30"]  # Table I: the ordinary split's rows only
+    assert lines[2].startswith("| BAS-30 | T_l (LED-P's batches) | 0 | 2 |") and lines[4] == ""
+    table = {(e["held_out"], e["row"]): e for e in report.generalization}
+    assert list(table) == [("office", "BAS-30"), ("office", "LED-P-30"), ("warehouse", "BAS-30"),
+                           ("warehouse", "LED-P-30")]
+    office = table["office", "BAS-30"]
+    assert office["p30_mean"] == pytest.approx(0.36) and office["in_room_p30_mean"] == pytest.approx(0.65)
+    ratios = [0.30 / 0.60, 0.42 / 0.70]  # seed by seed
+    assert office["retention_mean"] == pytest.approx(0.55) and office["retention_pairs"] == 2
+    assert office["retention_ci95"] == pytest.approx(12.706 * abs(ratios[0] - ratios[1]) / 2, rel=1e-3)
+    assert table["office", "BAS-30"]["paired"] is None
+    assert table["office", "LED-P-30"]["paired"]["mean"] == pytest.approx(-0.04)  # (0.01 - 0.09) / 2
+    assert table["warehouse", "LED-P-30"]["paired"]["mean"] == pytest.approx(0.07)
+    assert "| BAS-30 | office | 2 | 36.0 ± 76.2 | 65.0 ± 63.5 | 55.0 ± 63.5 |" in lines
+    assert "| LED-P-30 | office | 2 | 32.0 ± 12.7 | 64.0 ± 25.4 | 50.0 ± 0.0 |" in lines  # 0.31 / 0.62, 0.33 / 0.66
+    assert any(x.startswith("- LED-P-30 minus BAS-30 (its paired base) with warehouse held out, over 2 seeds in "
+                            "P30: +7.0 points") for x in lines)
+    # The decoders: each row's argmax and barycenter figures; the rows without the columns skipped, said so.
+    assert "| BAS-30 (office held out) | 36.0 ± 76.2 | 26.0 ± 76.2 | 4.0 ± 0.0 | 5.5 ± 6.4 |" in lines
+    assert any(x.startswith("- Decoders: 2 row(s) without the decoder columns") and "LED-P-30 (warehouse held out)"
+               in x for x in lines)
+    with open(out / "report" / "generalization.csv", encoding="utf-8") as f:
+        written = list(csv.DictReader(f))
+    assert float(written[1]["minus_base_mean"]) == pytest.approx(-0.04) and written[0]["minus_base_mean"] == ""
+    for name in ("decoders.png", "decoders.pdf", "table1.png"):
+        assert (out / "report" / name).is_file(), name
