@@ -12,8 +12,9 @@ from cfkit.cli.defaults import option
 
 def register(app: typer.Typer) -> None:
     app.command(epilog="Example: cfkit split recordings/sim-mini --recipe datasets/sim-mini.yaml "
-                       "--out data/sim-mini  (a room held out: ... --test-environment office --out "
-                       "data/sim-mini-office)")(split)
+                       "--out data/sim-mini\n\n"
+                       "Example: cfkit split recordings/sim-mini --recipe datasets/sim-mini.yaml "
+                       "--test-environment office --out data/sim-mini-office  (Q: the office room)")(split)
 
 
 def split(

@@ -12,8 +12,8 @@ from cfkit.cli.defaults import option
 SWEEP = "cfkit.sweep.runner:run_sweep"
 REPORT = "cfkit.sweep.report:build_report"
 SWEEP_EXAMPLE = ("Example: cfkit sweep experiments/table1-sim-mini.yaml --out sweeps/table1 --jobs 2  "
-                 "(then: cfkit report sweeps/table1)")
-REPORT_EXAMPLE = "Example: cfkit report sweeps/table1"
+                 "(then: cfkit report sweeps/table1; a room held out: experiments/generalization.yaml)")
+REPORT_EXAMPLE = "Example: cfkit report sweeps/table1  (or sweeps/generalization: the held-out rooms' table too)"
 
 
 def register(app: typer.Typer) -> None:
@@ -24,8 +24,8 @@ def register(app: typer.Typer) -> None:
 
 def sweep(
     config_file: Path = config_option(),  # read by its callback, before the other options
-    grid: Path = typer.Argument(..., help="Grid file (YAML): a dataset or recipe, seeds, train options, rows and "
-                                "grid (experiments/*.yaml)."),
+    grid: Path = typer.Argument(..., help="Grid file (YAML): a dataset or recipe, seeds, held-out rooms, train "
+                                "options, rows and grid (experiments/*.yaml)."),
     out: Path = typer.Option(..., "--out", help="Sweep directory: trials/<id>/ run directories, results.csv; "
                              "run the same command again to continue a stopped sweep."),
     backend: str = option(SWEEP, "backend", "--backend", help="local (a process pool here) or ray (Ray tasks; "
@@ -43,6 +43,9 @@ def sweep(
                                "$MLFLOW_TRACKING_URI, else mlruns/, where the mlflow extra is installed."),
 ) -> None:
     """Train and evaluate every (row, seed) of a grid file, each trial an ordinary run directory.
+
+    With held_out, every row also trains with each room held out (its sequences Q, the other rooms T_l and T_u),
+    on a dataset split from the recipe's recordings into --out/dataset-ROOM.
 
     Finished trials are skipped on a rerun, trials stopped part way continue from their checkpoints, failed ones
     are retried; a failed trial is recorded with its one-line error and does not stop the others. Ctrl-C stops
@@ -90,7 +93,9 @@ def report(
 ) -> None:
     """Print the paper's Table I from a sweep's results.csv (means and 95 % CIs over the seeds, the paired
     statistics of each LED-P row over its BAS, the paper's Mann-Whitney p) and write it as Markdown, LaTeX and
-    CSV with its figures (P30 per row; P30 against lambda where LED-P rows differ in lambda)."""
+    CSV with its figures (P30 per row; P30 against lambda where LED-P rows differ in lambda; argmax against
+    barycenter decoding). Where the sweep held rooms out, also the generalization table: P30 on each held-out
+    room, in room, their ratio (retention) and LED-P minus BAS per room."""
     from cfkit.sweep.report import build_report
 
     result = build_report(sweep_dir, out, force)
