@@ -302,9 +302,8 @@ DECODER_HEADER = ("model", *(f"P30 {d} [%]" for d in DECODERS), *(f"D̃ {d} [px]
 
 def _decoders_markdown(rows: list[RowSummary]) -> list[str]:
     cells = decoder_rows(rows)
-    lines = ["", "Decoders: the same networks' maps decoded by argmax and by barycenter.", ""] if cells else []
-    if cells:
-        lines += _table(DECODER_HEADER, cells)
+    lines = ["", "Decoders: the same networks' maps decoded by argmax and by barycenter.", "",
+             *_table(DECODER_HEADER, cells)] if cells else []
     without = [r.label for r in rows if not _has_decoders(r)]
     if without:
         lines.append(f"- Decoders: {len(without)} row(s) without the decoder columns in results.csv (an older "
