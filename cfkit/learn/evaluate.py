@@ -94,15 +94,23 @@ def prediction_table(dataset: DatasetDir, rows: np.ndarray, u_hat: np.ndarray, v
 def model_predictions(model: torch.nn.Module, dataset: DatasetDir, rows: np.ndarray,
                       decode: str = "argmax") -> dict[str, np.ndarray]:
     """The prediction table of a network (in eval mode, on the CPU) for `rows` of a dataset."""
-    _check_decoder(decode)
+    return predictions_by_decoder(model, dataset, rows, (decode,))[decode]
+
+
+def predictions_by_decoder(model: torch.nn.Module, dataset: DatasetDir, rows: np.ndarray,
+                           decoders: tuple[str, ...] = DECODERS) -> dict[str, dict[str, np.ndarray]]:
+    """The prediction table of each decoder, from one forward pass of the network over `rows`."""
+    for decode in decoders:
+        _check_decoder(decode)
     output = float_logits(model, dataset.images[rows], batch=EVAL_BATCH)
     if predicts_points(model):  # Frontnet: the point itself, whatever the decoder; no LED estimate
         height, width = dataset.image_size
         uv = point_to_pixels(torch.from_numpy(output), height, width).numpy()
-        return prediction_table(dataset, rows, uv[:, 0], uv[:, 1], np.full(len(rows), 0.5))
-    position, led_logits = output[:, 0], output[:, 1]
-    u_hat, v_hat = decode_argmax(position) if decode == "argmax" else decode_barycenter(sigmoid(position))
-    return prediction_table(dataset, rows, u_hat, v_hat, led_probability(led_logits))
+        table = prediction_table(dataset, rows, uv[:, 0], uv[:, 1], np.full(len(rows), 0.5))
+        return dict.fromkeys(decoders, table)
+    position, led = output[:, 0], led_probability(output[:, 1])
+    points = {"argmax": lambda: decode_argmax(position), "barycenter": lambda: decode_barycenter(sigmoid(position))}
+    return {d: prediction_table(dataset, rows, *points[d](), led) for d in decoders}
 
 
 def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str = "Q",
@@ -129,10 +137,8 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
                                     np.full(len(rows), 0.5))
         by_decoder = dict.fromkeys(DECODERS, constant)  # a constant point: no map to decode
     else:
-        # Every decoder through model_predictions, one forward pass each (cheap beside training), so decoding
-        # stays in one place; the one asked for is what eval.json's figures and predictions.npz hold.
-        model = load_trained(run_dir).model
-        by_decoder = {d: model_predictions(model, dataset, rows, d) for d in DECODERS}
+        # Every decoder from one forward pass; the one asked for is what eval.json's figures and predictions.npz hold.
+        by_decoder = predictions_by_decoder(load_trained(run_dir).model, dataset, rows)
     figures = {d: metrics_of(table, width, dataset.manifest.get("exposures", [])) for d, table in by_decoder.items()}
     predictions, result = by_decoder[decode], figures[decode]
     result["decoders"] = {d: {k: f[k] for k in DECODER_FIGURES} for d, f in figures.items()}
