@@ -264,6 +264,7 @@ class Renderer:
         exposure_s: float = 0.014,
         background: bool = True,
         with_coverage: bool = False,
+        backdrop: np.ndarray | None = None,
     ) -> RenderResult:
         """Render one radiance image.
 
@@ -274,14 +275,22 @@ class Renderer:
             exposure_s: exposure time, s (length of motion blur).
             background: draw the room; without it drones float in black (for geometry tests).
             with_coverage: also return the drones' coverage image.
+            backdrop: float32 radiance of the undistorted canvas (`canvas_size`) drawn instead of the room, its
+                lights and objects (synthetic backgrounds); the lens distortion and the drones' light apply to it.
+
+        Raises:
+            ValueError: a backdrop of another shape than the canvas.
 
         Returns:
             The radiance image (float32, image size) and optionally the coverage.
         """
         T_camera_world = T_world_camera.inverse()
         w, h = self.canvas_size
-        canvas = np.zeros((h, w), np.float32)
+        if backdrop is not None and backdrop.shape != (h, w):
+            raise ValueError(f"a backdrop must be {h}x{w} (the canvas), got {backdrop.shape}")
+        canvas = np.zeros((h, w), np.float32) if backdrop is None else backdrop.astype(np.float32, copy=True)
         coverage = np.zeros((h, w), np.float32) if with_coverage else None
+        background = background and backdrop is None
         if background:
             self._draw_room(canvas, T_world_camera, T_camera_world)
             self._draw_face_lights(canvas, T_camera_world)

@@ -101,14 +101,23 @@ class SceneRenderer:
             T_world_camera.inverse() @ scene.T_world_target,
         )
 
-    def render(self, scene: Scene, rng: np.random.Generator) -> np.ndarray:
-        """The uint8 camera frame of a scene; `rng` supplies the sensor noise."""
+    def render(self, scene: Scene, rng: np.random.Generator, others: tuple[TargetView, ...] = (),
+               backdrop: np.ndarray | None = None) -> np.ndarray:
+        """The uint8 camera frame of a scene; `rng` supplies the sensor noise.
+
+        Args:
+            scene: the scene.
+            rng: the sensor noise's random source.
+            others: more drones in the room beside the scene's target.
+            backdrop: radiance of the renderer's canvas drawn instead of the room (`Renderer.render`).
+        """
         exposure = EXPOSURES[scene.exposure]
         result = self.renderer.render(
             self.camera_pose(scene),
-            [TargetView(scene.T_world_target, scene.leds, scene.target_velocity)],
+            [TargetView(scene.T_world_target, scene.leds, scene.target_velocity), *others],
             CameraMotion(scene.observer_velocity, scene.observer_angular_velocity),
             exposure_s=exposure.exposure_ms / 1000.0,
+            backdrop=backdrop,
         )
         return self.sensor.capture(result.radiance, scene.exposure, rng)
 
@@ -123,6 +132,12 @@ def place_in_view(
     """World point at `distance_m` from the lens along the ray through pixel `(u, v)`."""
     ray = calibration.unproject(np.array([[u, v]]))[0]
     return T_world_camera.apply(ray / np.linalg.norm(ray) * distance_m)
+
+
+def inside_room(environment: Environment, position: np.ndarray) -> bool:
+    """Whether a drone at `position` (world, m) keeps clear of the room's walls, floor and ceiling."""
+    return bool(np.all(position > environment.room_min + np.array([0.3, 0.3, 0.15]))
+                and np.all(position < environment.room_max - np.array([0.3, 0.3, 0.3])))
 
 
 def sample_scene(
@@ -153,10 +168,7 @@ def sample_scene(
         v = rng.uniform(-m, 1 + m) * cal.height - 0.5
         distance = rng.uniform(*distance_range_m)
         target_position = place_in_view(cal, T_world_camera, u, v, distance)
-        inside = np.all(target_position > env.room_min + np.array([0.3, 0.3, 0.15])) and np.all(
-            target_position < env.room_max - [0.3, 0.3, 0.3]
-        )
-        if inside:
+        if inside_room(env, target_position):
             break
     tilt = rng.normal(0.0, np.deg2rad(6.0), 2)
     target_q = quat_from_euler(tilt[0], tilt[1], rng.uniform(-np.pi, np.pi))

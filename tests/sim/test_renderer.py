@@ -207,3 +207,28 @@ def test_every_room_has_led_like_lights_that_are_not_the_drone():
             scores.append(top_hat_score(with_lights) - top_hat_score(without))
         # Bright dots a lit LED's size show in most views of every room, without any drone in them.
         assert np.mean(np.array(scores) > 0.3) > 0.5, (name, np.round(scores, 2))
+
+
+def test_a_backdrop_replaces_the_room_and_the_drone_is_drawn_over_it(office):
+    rng = np.random.default_rng(5)
+    T_world_camera = random_camera(rng)
+    view = TargetView(Transform(np.eye(3), place_in_view(office.calibration, T_world_camera, 160.0, 160.0, 0.5)))
+    width, height = office.renderer.canvas_size
+    flat = np.full((height, width), 0.4, np.float32)
+    result = office.renderer.render(T_world_camera, [view], backdrop=flat, with_coverage=True)
+    clear = result.coverage < 1e-6
+    assert clear.mean() > 0.9 and np.allclose(result.radiance[clear], 0.4, atol=1e-4)  # no wall, light or object
+    assert not np.allclose(result.radiance[result.coverage > 0.99], 0.4, atol=0.05)
+    with pytest.raises(ValueError, match="backdrop"):
+        office.renderer.render(T_world_camera, [view], backdrop=flat[:-1])
+
+
+def test_other_drones_are_drawn_beside_the_scenes_target(office):
+    scene = sample_scene(office, np.random.default_rng(6), distance_range_m=(0.5, 1.0), out_of_frame_margin=0.0)
+    truth = office.ground_truth(scene)
+    u, v = (40.0, 280.0) if truth.u > 160 else (280.0, 280.0)
+    other = TargetView(Transform(np.eye(3), place_in_view(office.calibration, office.camera_pose(scene), u, v, 0.4)))
+    alone = office.render(scene, np.random.default_rng(1))
+    pair = office.render(scene, np.random.default_rng(1), (other,))
+    changed = np.argwhere(alone != pair)
+    assert len(changed) > 50 and np.hypot(changed[:, 1] - u, changed[:, 0] - v).max() < 60  # 0.1 m at 0.4 m: 46 px
