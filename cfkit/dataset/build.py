@@ -1,4 +1,5 @@
-"""`cfkit split`: recordings in, a dataset directory out.
+"""`cfkit split`: recordings in, a dataset directory out; and `write_frames`, generated frames in (the synthetic
+set `T_s`, multi-drone test sets), a dataset directory out.
 
 The partition is by sequence, never by frame: a fraction of the sequences becomes the test set `Q`; `T_l`
 is `labeled` frames with the target in view drawn from the training sequences; `T_u` is every other
@@ -6,7 +7,7 @@ training frame (its position labels are kept, flagged by `split == 1`, so the UB
 Everything derives from the inputs and the seed: same inputs and seed, same dataset.
 
 The directory is written under a temporary name and renamed at the end, so a failed or interrupted split
-never leaves a half-written dataset where a complete one is expected.
+(or write) never leaves a half-written dataset where a complete one is expected.
 """
 
 from __future__ import annotations
@@ -15,8 +16,9 @@ import json
 import logging
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,16 +29,21 @@ from cfkit import __version__
 from cfkit.dataset.format import (
     FORMAT_VERSION,
     IMAGES_FILE,
+    LABEL_KEYS,
     LABELS_FILE,
     MANIFEST_FILE,
     SPLIT_CODES,
+    TARGET_KEYS,
+    TARGETS_FILE,
     NpyFrameWriter,
     coverage_png,
 )
 from cfkit.dataset.labels import EXCLUDED_BAD_IMAGE, label_frames, read_sequence, sequence_metadata
 from cfkit.dataset.recipe import SplitConfig
+from cfkit.dataset.splits import split_name
 from cfkit.errors import ConfigError, InputError, OutputError, OutputExists
 from cfkit.files import exclusive_lock
+from cfkit.geometry.camera import CameraCalibration
 from cfkit.io.recording_reader import open_recording
 
 log = logging.getLogger(__name__)
@@ -102,23 +109,103 @@ def build_dataset(
     """
     started = time.perf_counter()
     out = Path(out)
+    with _locked_output(out, force):
+        files = find_recordings(inputs)
+        if len(files) < 2:
+            raise ConfigError(f"need at least 2 recordings to hold sequences out for testing, got {len(files)}")
+        if config.train_sequences:
+            _check_train_sequences([_sequence_id(path, sequence_metadata(open_recording(path))) for path in files],
+                                   config.train_sequences)
+        manifest = _write_atomically(out, lambda tmp: _build(files, config, tmp, on_progress))
+    return SplitResult(out, manifest, time.perf_counter() - started)
+
+
+def write_frames(
+    out: str | Path,
+    images: np.ndarray,
+    labels: dict[str, np.ndarray],
+    split: str,
+    manifest: dict,
+    calibration: CameraCalibration,
+    targets: dict[str, np.ndarray] | None = None,
+    force: bool = False,
+) -> SplitResult:
+    """Write generated frames, every one in one split, as a dataset directory (as `build_dataset` writes one:
+    under a lock, into a temporary directory renamed at the end).
+
+    Args:
+        out: the dataset directory to write.
+        images: uint8 `[N, H, W]`.
+        labels: per frame, in `cfkit.dataset.format`'s types: `u`, `v`, `visible`, `led`, `exposure`, `distance`,
+            `pose`, `sequence`; `split` is set here, and `timestamp` (0: no capture time) and `frame_id` (the
+            row) where absent.
+        split: the split of every frame (`T_l`, `T_u`, `Q`; `test` for `Q`).
+        manifest: the generator's entries: `name`, `description`, `seed`, `sources`, `exposures`, and whatever
+            else it records (`synthetic`, `generator`); the counts, image size and calibration are added here.
+        calibration: the camera calibration of `images`.
+        targets: every target's `u`, `v` and `visible`, `[N, K]` each (`TARGETS_FILE`), for a multi-drone set.
+        force: replace an existing `out`.
+
+    Raises:
+        ConfigError: an unknown split.
+        OutputExists: `out` exists and `force` is not set.
+        OutputError: another process is writing `out`, or it cannot be written.
+        ValueError: labels or targets missing or of another length than `images`.
+    """
+    started = time.perf_counter()
+    out = Path(out)
+    count = len(images)
+    arrays = {"timestamp": np.zeros(count, np.int64), "frame_id": np.arange(count, dtype=np.int64), **labels,
+              "split": np.full(count, SPLIT_CODES[split_name(split)], np.uint8)}
+    missing = [key for key in LABEL_KEYS if key not in arrays]
+    if missing or any(len(value) != count for value in arrays.values()):
+        raise ValueError(f"labels must hold {', '.join(LABEL_KEYS)} for each of the {count} frames; missing: "
+                         f"{', '.join(missing) or 'none'}")
+    if targets is not None and (set(targets) != set(TARGET_KEYS)
+                                or any(np.shape(value)[:1] != (count,) or np.ndim(value) != 2
+                                       for value in targets.values())):
+        raise ValueError(f"targets must be {', '.join(TARGET_KEYS)}, each [{count}, K]")
+
+    def write(tmp: Path) -> dict:
+        writer = NpyFrameWriter(tmp / IMAGES_FILE, images.shape[1:])
+        for image in images:
+            writer.append(image)
+        writer.close()
+        if targets is not None:
+            np.savez(tmp / TARGETS_FILE, **targets)
+        everything = {"format_version": FORMAT_VERSION, "cfkit_version": __version__, **manifest,
+                      "image_size": [calibration.height, calibration.width], "calibration": calibration.to_dict(),
+                      "counts": _counts(arrays, list(manifest["exposures"])), "frames": count, "excluded": {},
+                      "ground_truth_check": None}
+        if targets is not None:
+            everything["targets"] = int(np.shape(targets["u"])[1])
+        _write_tables(tmp, arrays, everything, calibration)
+        return everything
+
+    with _locked_output(out, force):
+        result = _write_atomically(out, write)
+    return SplitResult(out, result, time.perf_counter() - started)
+
+
+@contextmanager
+def _locked_output(out: Path, force: bool) -> Iterator[None]:
+    """Hold the lock of dataset directory `out`, which must not exist unless `force`.
+
+    Raises:
+        OutputExists: `out` exists and `force` is not set.
+        OutputError: another process is writing `out`.
+    """
     if out.exists() and not force:  # before the lock, which writes beside `out` (and again under it, below)
         raise OutputExists(out)
-    with exclusive_lock(out):  # a second `split --out` of this dataset fails at once, before touching its files
-        return _build_locked(inputs, config, out, force, on_progress, started)
+    with exclusive_lock(out):  # a second writer of this dataset fails at once, before touching its files
+        if out.exists() and not force:
+            raise OutputExists(out)
+        yield
 
 
-def _build_locked(inputs: list[str | Path], config: SplitConfig, out: Path, force: bool,
-                  on_progress: Callable[[int, int], None] | None, started: float) -> SplitResult:
-    """`build_dataset` under the dataset's lock."""
-    if out.exists() and not force:
-        raise OutputExists(out)
-    files = find_recordings(inputs)
-    if len(files) < 2:
-        raise ConfigError(f"need at least 2 recordings to hold sequences out for testing, got {len(files)}")
-    if config.train_sequences:
-        _check_train_sequences([_sequence_id(path, sequence_metadata(open_recording(path))) for path in files],
-                               config.train_sequences)
+def _write_atomically(out: Path, write: Callable[[Path], dict]) -> dict:
+    """`write(tmp)` into `out.partial`, renamed to `out` (replacing it) once complete; removed on any failure,
+    Ctrl-C included, so that no half-written directory stands where a dataset is expected."""
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -127,14 +214,14 @@ def _build_locked(inputs: list[str | Path], config: SplitConfig, out: Path, forc
     except OSError as exc:
         raise OutputError(out, exc.strerror or str(exc)) from exc
     try:
-        manifest = _build(files, config, tmp, on_progress)
+        manifest = write(tmp)
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return SplitResult(out, manifest, time.perf_counter() - started)
+    return manifest
 
 
 def _build(files: list[Path], config: SplitConfig, out: Path, on_progress) -> dict:
@@ -201,11 +288,16 @@ def _build(files: list[Path], config: SplitConfig, out: Path, on_progress) -> di
     arrays["distance"] = arrays["distance"].astype(np.float32)
     arrays["pose"] = arrays["pose"].astype(np.float32)
     arrays["split"] = _partition(arrays, [source["sequence_id"] for source in sources], config)
-    np.savez(out / LABELS_FILE, **arrays)
     manifest = _manifest(config, sources, exclusions, checks, arrays, calibration, exposures)
-    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2))
-    coverage_png(arrays, calibration, out / "coverage.png", config.name)
+    _write_tables(out, arrays, manifest, calibration)
     return manifest
+
+
+def _write_tables(out: Path, arrays: dict[str, np.ndarray], manifest: dict, calibration) -> None:
+    """labels.npz, manifest.json and coverage.png of a dataset directory."""
+    np.savez(out / LABELS_FILE, **arrays)
+    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2))
+    coverage_png(arrays, calibration, out / "coverage.png", manifest["name"])
 
 
 def _prefetch(function, items: list, ahead: int = 2):
@@ -290,7 +382,8 @@ def _warn_if_off(check: dict) -> None:
                     check["p99_error_px"], GROUND_TRUTH_P99_PX)
 
 
-def _manifest(config, sources, exclusions, checks, arrays, calibration, exposures) -> dict:
+def _counts(arrays: dict[str, np.ndarray], exposures: list[str]) -> dict:
+    """The manifest's counts per split: frames, in view, per LED state and exposure, and the sequences."""
     split = arrays["split"]
     counts = {}
     for name, code in SPLIT_CODES.items():
@@ -304,6 +397,10 @@ def _manifest(config, sources, exclusions, checks, arrays, calibration, exposure
             "by_exposure": {e: int((mask & (arrays["exposure"] == i)).sum()) for i, e in enumerate(exposures)},
             "sequences": sorted({int(s) for s in arrays["sequence"][mask]}),
         }
+    return counts
+
+
+def _manifest(config, sources, exclusions, checks, arrays, calibration, exposures) -> dict:
     check = None
     if checks:
         medians = [c["median_error_px"] for c in checks if c["median_error_px"] is not None]
@@ -323,8 +420,8 @@ def _manifest(config, sources, exclusions, checks, arrays, calibration, exposure
         "calibration": calibration.to_dict(),
         "exposures": exposures,
         "sources": sources,
-        "counts": counts,
-        "frames": len(split),
+        "counts": _counts(arrays, exposures),
+        "frames": len(arrays["split"]),
         "excluded": exclusions,
         "ground_truth_check": check,
     }
