@@ -8,6 +8,11 @@ dataset) from which every figure can be recomputed. Position metrics use the fra
 the LED AUC those with the target in view and a known LED state. The figures also go to the run's tracking
 sinks (`cfkit.learn.tracking.log_evaluation`: `RUN/tb/`, and the MLflow run the training logged to), at the
 last epoch trained.
+
+On a multi-drone set (`targets.npz`), `decode="multi"` finds every drone of a frame's position map instead
+(`decode_multi`; DUMMY: its one constant guess) and matches them to the targets in view: `eval-multi.json` holds
+the precision, recall and F1 at 30 px (scaled by width / 320) and their counts (`detection_metrics`), logged
+under `eval/<split>/multi/`.
 """
 
 from __future__ import annotations
@@ -17,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cfkit.dataset.format import DatasetDir, open_dataset
+from cfkit.dataset.format import DatasetDir, open_dataset, read_targets
 from cfkit.dataset.splits import split_name
 from cfkit.errors import ConfigError, InputError
-from cfkit.learn.decode import decode_argmax, decode_barycenter, led_probability, sigmoid
-from cfkit.learn.metrics import localization_metrics, roc_auc
+from cfkit.learn.decode import decode_argmax, decode_barycenter, decode_multi, led_probability, sigmoid
+from cfkit.learn.metrics import detection_metrics, localization_metrics, p_threshold_px, roc_auc
 from cfkit.learn.predict import float_logits
 from cfkit.learn.run import (
     load_trained,
@@ -30,10 +35,11 @@ from cfkit.learn.run import (
     read_metrics,
     upgrade_run_config,
     write_evaluation,
+    write_multi_evaluation,
 )
 from cfkit.learn.tracking import log_evaluation
 
-DECODERS = ("argmax", "barycenter")
+DECODERS = ("argmax", "barycenter", "multi")
 EVAL_BATCH = 128  # frames per forward pass
 
 
@@ -98,10 +104,12 @@ def model_predictions(model: torch.nn.Module, dataset: DatasetDir, rows: np.ndar
 
 def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str = "Q",
              decode: str = "argmax") -> dict:
-    """Evaluate a run on a split; writes eval.json and predictions.npz into the run directory.
+    """Evaluate a run on a split; writes eval.json and predictions.npz into the run directory (with
+    `decode="multi"`: eval-multi.json, see `evaluate_multi`).
 
     Raises:
-        InputError: not a run, corrupt weights, a dataset of another image size, an empty split.
+        InputError: not a run, corrupt weights, a dataset of another image size, an empty split; for `multi`, a
+            dataset without targets.npz.
         ConfigError: unknown split or decoder.
     """
     run_dir = Path(run_dir)
@@ -113,6 +121,9 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
     if list(config["image_size"]) != [height, width]:
         raise InputError(dataset.path, f"has {width}x{height} frames but the run was trained on "
                                        f"{config['image_size'][1]}x{config['image_size'][0]}")
+    if decode == "multi":  # before the split's rows: a set without targets is the error to report
+        targets = read_targets(dataset)
+        return evaluate_multi(run_dir, config, dataset, targets, name, split_rows(dataset, split))
     rows = split_rows(dataset, split)
     if config["strategy"] == "dummy":
         u, v = read_dummy(run_dir)
@@ -125,4 +136,34 @@ def evaluate(run_dir: str | Path, dataset: str | Path | DatasetDir, split: str =
                    "dataset": str(dataset.path), "dataset_manifest_sha256": dataset.sha256})
     write_evaluation(run_dir, name, result, predictions)
     log_evaluation(run_dir, name, result, step=len(read_metrics(run_dir)))
+    return result
+
+
+def evaluate_multi(run_dir: Path, config: dict, dataset: DatasetDir, targets: dict[str, np.ndarray], split: str,
+                   rows: np.ndarray) -> dict:
+    """Every drone of each frame of a multi-drone set against its targets in view; writes eval-multi.json.
+
+    Args:
+        run_dir: the run directory.
+        config: its config (today's strategy names).
+        dataset: a multi-drone set.
+        targets: its targets (`read_targets`).
+        split: the split's name.
+        rows: its rows.
+
+    Raises:
+        InputError: the run's weights are missing or corrupt.
+    """
+    if config["strategy"] == "dummy":
+        detections = [np.array([read_dummy(run_dir)])] * len(rows)
+    else:
+        logits = float_logits(load_trained(run_dir).model, dataset.images[rows], batch=EVAL_BATCH)
+        detections = [np.array(decode_multi(sigmoid(position))).reshape(-1, 2) for position in logits[:, 0]]
+    width = dataset.image_size[1]
+    result = detection_metrics(detections, targets["u"][rows], targets["v"][rows], targets["visible"][rows],
+                               p_threshold_px(width))
+    result.update({"split": split, "decode": "multi", "strategy": config["strategy"], "dataset": str(dataset.path),
+                   "dataset_manifest_sha256": dataset.sha256})
+    write_multi_evaluation(run_dir, split, result)
+    log_evaluation(run_dir, f"{split}/multi", result, step=len(read_metrics(run_dir)))
     return result

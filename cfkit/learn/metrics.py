@@ -1,6 +1,7 @@
 """The paper's metrics (section IV-H): Pearson correlations, P_k, P+_k, median error, LED AUC, and the
 statistics of its table (95 % confidence intervals over replicas, one-sided Mann-Whitney U), plus the paired
-comparison of two strategies trained on the same replicas (`paired_comparison`)."""
+comparison of two strategies trained on the same replicas (`paired_comparison`) and the precision and recall of
+several drones found in one frame (`match_detections`, `detection_metrics`)."""
 
 from __future__ import annotations
 
@@ -83,6 +84,61 @@ def localization_metrics(
     figures["median_error_px"] = float(np.median(errors)) if errors.size else float("nan")
     figures["count"] = int(errors.size)
     return figures
+
+
+def match_detections(detections: np.ndarray, targets: np.ndarray, threshold_px: float) -> int:
+    """How many detections match a target one to one: greedily, the closest pair first, pairs strictly closer
+    than `threshold_px`.
+
+    Args:
+        detections: `(M, 2)` image points `(u, v)`, px.
+        targets: `(K, 2)` the targets' image points, px.
+        threshold_px: the largest distance of a match (exclusive), px.
+    """
+    detections = np.asarray(detections, np.float64).reshape(-1, 2)
+    targets = np.asarray(targets, np.float64).reshape(-1, 2)
+    distance = np.hypot(detections[:, None, 0] - targets[None, :, 0], detections[:, None, 1] - targets[None, :, 1])
+    used_detections, used_targets = set(), set()
+    for flat in np.argsort(distance, axis=None, kind="stable"):
+        i, j = divmod(int(flat), len(targets))
+        if distance[i, j] >= threshold_px:
+            break
+        if i not in used_detections and j not in used_targets:
+            used_detections.add(i)
+            used_targets.add(j)
+    return len(used_detections)
+
+
+def detection_metrics(detections: list[np.ndarray], targets_u: np.ndarray, targets_v: np.ndarray,
+                      visible: np.ndarray, threshold_px: float) -> dict[str, float]:
+    """Precision, recall and F1 of the drones detected in each frame against the targets in view there.
+
+    Args:
+        detections: per frame, `(M, 2)` detected image points, px.
+        targets_u: `(N, K)` the targets' image columns, px.
+        targets_v: `(N, K)` their rows, px.
+        visible: `(N, K)` whether each target is in view (only those count).
+        threshold_px: the largest distance of a match (exclusive), px.
+
+    Returns:
+        `precision`, `recall`, `f1` (NaN where undefined), `true_positives`, `false_positives`, `false_negatives`,
+        `detections`, `targets` (in view), `frames`, `threshold_px`.
+    """
+    matched = found = present = 0
+    for points, u, v, seen in zip(detections, targets_u, targets_v, visible, strict=True):
+        points = np.asarray(points, np.float64).reshape(-1, 2)
+        targets = np.column_stack([u, v])[np.asarray(seen, bool)]
+        matched += match_detections(points, targets, threshold_px)
+        found += len(points)
+        present += len(targets)
+    precision = matched / found if found else float("nan")
+    recall = matched / present if present else float("nan")
+    f1 = float("nan")
+    if found and present:
+        f1 = 2 * precision * recall / (precision + recall) if matched else 0.0
+    return {"precision": precision, "recall": recall, "f1": f1, "true_positives": matched,
+            "false_positives": found - matched, "false_negatives": present - matched, "detections": found,
+            "targets": present, "frames": len(detections), "threshold_px": float(threshold_px)}
 
 
 def confidence_interval_95(values: np.ndarray) -> tuple[float, float]:

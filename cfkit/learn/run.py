@@ -11,6 +11,8 @@ A run directory holds:
 - `dummy.json`: DUMMY's constant guess `{"u": ..., "v": ...}` (instead of `model.pt`).
 - `eval.json` / `predictions.npz` after `cfkit eval` on the test split (`eval-<split>.json` and
   `predictions-<split>.npz` for another split; `cfkit.learn.evaluate` describes their contents).
+- `eval-multi.json` after `cfkit eval --decode multi` on a multi-drone set's test split (`eval-multi-<split>.json`
+  for another): the precision and recall of every drone found (`cfkit.learn.evaluate.evaluate_multi`).
 - `tb/`: TensorBoard event files of the training and of every evaluation (`cfkit.learn.tracking`).
 - `tracking.json`: where else the run was logged, `{"mlflow": {"tracking_uri": ..., "run_id": ...}}` (absent or
   `{}` when only TensorBoard), so that `cfkit eval` and `--resume` log to the same MLflow run.
@@ -43,6 +45,7 @@ CHECKPOINT_FILE = "checkpoint.pt"
 LABELED_FILE = "labeled_indices.npy"
 DUMMY_FILE = "dummy.json"
 EVAL_FILE = "eval.json"
+EVAL_MULTI_FILE = "eval-multi.json"
 PREDICTIONS_FILE = "predictions.npz"
 TENSORBOARD_DIR = "tb"
 TRACKING_FILE = "tracking.json"
@@ -59,6 +62,11 @@ _NOT_TORCH_FILE = (RuntimeError, EOFError, OSError, ValueError, KeyError, TypeEr
 def eval_file(split: str = TEST_SPLIT) -> str:
     """The name of the eval figures of a split (a dataset split name: `Q`, `T_l`, `T_u`)."""
     return EVAL_FILE if split == TEST_SPLIT else f"eval-{split}.json"
+
+
+def eval_multi_file(split: str = TEST_SPLIT) -> str:
+    """The name of the multi-drone detection figures of a split."""
+    return EVAL_MULTI_FILE if split == TEST_SPLIT else f"eval-multi-{split}.json"
 
 
 def predictions_file(split: str = TEST_SPLIT) -> str:
@@ -262,6 +270,11 @@ def write_evaluation(run_dir: Path, split: str, figures: dict, predictions: dict
     np.savez(buffer, **predictions)
     write_bytes_atomic(Path(run_dir) / predictions_file(split), buffer.getvalue())
     write_text_atomic(Path(run_dir) / eval_file(split), json.dumps(figures, indent=2))
+
+
+def write_multi_evaluation(run_dir: Path, split: str, figures: dict) -> None:
+    """Write a split's `eval-multi.json` (`eval_multi_file`)."""
+    write_text_atomic(Path(run_dir) / eval_multi_file(split), json.dumps(figures, indent=2))
 
 
 def read_eval(run_dir: Path, split: str = TEST_SPLIT) -> dict | None:

@@ -4,8 +4,10 @@ import pytest
 from cfkit.learn.decode import cell_centres, decode_argmax, decode_barycenter, decode_multi, led_probability
 from cfkit.learn.metrics import (
     confidence_interval_95,
+    detection_metrics,
     localization_metrics,
     mann_whitney_greater,
+    match_detections,
     p_threshold_px,
     pearson,
     precision_at,
@@ -106,3 +108,35 @@ def test_p_at_several_thresholds_and_the_gross_error_rate():
     figures = localization_metrics(u, u, errors, u, 96)
     assert figures["p10"] == pytest.approx(2 / 5) and figures["p20"] == pytest.approx(3 / 5)
     assert figures["p30"] == pytest.approx(4 / 5) and figures["gross_error_rate"] == pytest.approx(1 / 5)
+
+
+def test_detections_match_targets_one_to_one_closest_pair_first():
+    targets = np.array([[100.0, 100.0], [130.0, 100.0]])
+    # 12 px from the first and 18 px from the second target: it takes the first; the second detection, 25 px from
+    # the first target and 5 px from the second, takes the second.
+    assert match_detections([[112.0, 100.0], [125.0, 100.0]], targets, 30.0) == 2
+    # Two detections near one target: one match, the other a false positive even within 30 px of the other target.
+    assert match_detections([[100.0, 101.0], [101.0, 100.0]], targets[:1], 30.0) == 1
+    # Greedy by distance: (1) takes the only target, though (0) would also have matched it.
+    assert match_detections([[120.0, 100.0], [102.0, 100.0]], targets[:1], 30.0) == 1
+    assert match_detections([[130.0, 100.0]], targets[:1], 30.0) == 0  # 30 px is not within 30 px
+    assert match_detections(np.zeros((0, 2)), targets, 30.0) == 0
+    assert match_detections([[1.0, 1.0]], np.zeros((0, 2)), 30.0) == 0
+
+
+def test_precision_and_recall_count_detections_against_the_targets_in_view():
+    u = np.array([[100.0, 200.0], [100.0, 200.0], [50.0, 60.0]])
+    v = np.full((3, 2), 100.0)
+    visible = np.array([[True, True], [True, False], [False, False]])
+    detections = [np.array([[101.0, 100.0], [199.0, 99.0], [10.0, 10.0]]),  # 2 hits, 1 miss
+                  np.array([[200.0, 100.0]]),  # on a target out of view: a false positive; the one in view missed
+                  np.zeros((0, 2))]
+    figures = detection_metrics(detections, u, v, visible, 30.0)
+    assert (figures["true_positives"], figures["false_positives"], figures["false_negatives"]) == (2, 2, 1)
+    assert (figures["detections"], figures["targets"], figures["frames"]) == (4, 3, 3)
+    assert figures["precision"] == 0.5 and figures["recall"] == pytest.approx(2 / 3)
+    assert figures["f1"] == pytest.approx(2 * 0.5 * (2 / 3) / (0.5 + 2 / 3))
+    nothing = detection_metrics([np.zeros((0, 2))], u[:1], v[:1], visible[:1], 30.0)
+    assert np.isnan(nothing["precision"]) and nothing["recall"] == 0.0 and np.isnan(nothing["f1"])
+    wrong = detection_metrics([np.array([[0.0, 0.0]])], u[:1], v[:1], visible[:1], 30.0)
+    assert wrong["precision"] == wrong["recall"] == wrong["f1"] == 0.0
