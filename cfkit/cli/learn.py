@@ -118,10 +118,16 @@ def evaluate(
     run: Path = typer.Argument(..., help="Run directory (from cfkit train)."),
     dataset: Path = typer.Argument(..., help="Dataset directory."),
     split: str = option(EVALUATE, "split", "--split", help=f"{SPLITS_HELP}."),
-    decode: str = option(EVALUATE, "decode", "--decode", help="argmax or barycenter."),
+    decode: str = option(EVALUATE, "decode", "--decode", help="argmax, barycenter, or multi: every drone in the "
+                         "frame, on a multi-drone set (cfkit sim multi): precision and recall within 30 px "
+                         "(scaled), written to eval-multi.json."),
 ) -> None:
     """Compute the paper's metrics on a split: writes eval.json and predictions.npz into the run."""
-    from cfkit.cli.results import print_evaluation
+    from cfkit.cli.results import print_detection, print_evaluation
     from cfkit.learn.evaluate import evaluate as run_eval
 
-    print_evaluation(run, split, decode, run_eval(run, dataset, split, decode))
+    result = run_eval(run, dataset, split, decode)
+    if decode == "multi":
+        print_detection(run, split, result)
+    else:
+        print_evaluation(run, split, decode, result)

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from cfkit.text import known, number
+from cfkit.text import known, number, plural
 
 if TYPE_CHECKING:
     from cfkit.learn.config import TrainConfig  # imports torch: not at CLI start-up
@@ -69,6 +69,16 @@ def print_evaluation(run: Path, split: str, decode: str, result: dict) -> None:
     if missing:  # say why a figure is missing rather than print nan
         table.caption = "-: not defined: " + "; ".join(missing)
     Console().print(table)
+
+
+def print_detection(run: Path, split: str, result: dict) -> None:
+    """What `cfkit eval --decode multi` prints: precision, recall and F1 of every drone found, and their counts."""
+    typer.echo(f"{run} on {split} (multi, within {result['threshold_px']:g} px): precision "
+               f"{number(result['precision'], '.1%')}, recall {number(result['recall'], '.1%')}, F1 "
+               f"{number(result['f1'], '.3f')}; {plural(result['detections'], 'detection')} of "
+               f"{plural(result['targets'], 'target')} in view in {plural(result['frames'], 'frame')}: "
+               f"{result['true_positives']} found, {result['false_positives']} false, {result['false_negatives']} "
+               "missed")
 
 
 def print_export(result, out: Path) -> None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -10,6 +12,9 @@ from cfkit.cli import completion
 from cfkit.cli.config import config_option, write_effective_config
 from cfkit.cli.defaults import option, pair_text, port_option
 from cfkit.errors import ConfigError, OutputError
+
+if TYPE_CHECKING:
+    from cfkit.sim.synthetic import GeneratedFrames  # imports numpy and OpenCV: not at CLI start-up
 
 app = typer.Typer(
     help="The simulated world: rooms, drones and the AI-deck camera.",
@@ -20,6 +25,9 @@ app = typer.Typer(
 
 MAX_PREVIEW_FRAMES = 400
 GENERATE = "cfkit.record.generate:GenerateConfig"
+SYNTHETIC = "cfkit.sim.synthetic:SyntheticConfig"
+MULTI = "cfkit.sim.synthetic:MultiConfig"
+WRITE_FRAMES = "cfkit.dataset.build:write_frames"
 SERVE = "cfkit.sim.serve:ServeConfig"
 EFFECTIVE_CONFIG = "config.yaml"  # `cfkit sim generate`'s options, in its --out directory: --config reads it back
 
@@ -105,6 +113,83 @@ def generate(
     Console().print(coverage_table(reports))
     write_effective_config(out / EFFECTIVE_CONFIG)
     typer.echo(f"wrote {plural(len(reports), 'recording')}, coverage PNGs and {EFFECTIVE_CONFIG} to {out}")
+
+
+@app.command(epilog="Example: cfkit sim synthetic --out data/t-s --count 800 --workers 2  (then: cfkit train "
+                     "data/t-s --strategy bas-tl --out runs/t-s)")
+def synthetic(
+    out: Path = typer.Option(..., "--out", help="Dataset directory to write: every frame in T_l."),
+    count: int = option(SYNTHETIC, "count", "--count", help="Frames."),
+    size: int = option(SYNTHETIC, "size", "--size", help="Frames of SIZE x SIZE px (a multiple of 8)."),
+    seed: int = option(SYNTHETIC, "seed", "--seed", help="Seed: the same seed gives the same frames."),
+    distance_range: str = option(SYNTHETIC, "distance_range_m", "--distance-range", format=pair_text,
+                                 help="MIN,MAX camera-to-drone distance, m."),
+    workers: int = option(SYNTHETIC, "workers", "--workers", help="Parallel processes (the frames are the same)."),
+    force: bool = option(WRITE_FRAMES, "force", "--force", help="Replace an existing --out directory."),
+) -> None:
+    """Render the synthetic set T_s (EDNN's pre-training set) as a dataset directory.
+
+    The target drone in random poses (distance, bearing, yaw, a little roll and pitch, LEDs on or off) over random
+    backgrounds that are none of the rooms' scenes (noise, tiles, patches of the rooms' textures, painted clutter,
+    point lights) at random brightness and exposure; every frame position-labelled and in T_l, so that cfkit train
+    trains on it as on a split dataset."""
+    from cfkit.sim.synthetic import SyntheticConfig, render_synthetic
+
+    config = SyntheticConfig(count=count, size=size, seed=seed,
+                             distance_range_m=_pair(distance_range, "--distance-range"), workers=workers)
+    _write_generated(out, force, "T_l", "synthetic frames of the target drone (T_s)", config.seed,
+                     lambda on_progress: render_synthetic(config, on_progress))
+
+
+@app.command(epilog="Example: cfkit sim multi --out data/multi-2 --count 200 --targets 2  (then: cfkit eval RUN "
+                    "data/multi-2 --decode multi)")
+def multi(
+    out: Path = typer.Option(..., "--out", help="Dataset directory to write: every frame in Q, with targets.npz."),
+    count: int = option(MULTI, "count", "--count", help="Frames."),
+    targets: int = option(MULTI, "targets", "--targets", help="Drones in view in every frame (2 to 6)."),
+    size: int = option(MULTI, "size", "--size", help="Frames of SIZE x SIZE px (a multiple of 8)."),
+    seed: int = option(MULTI, "seed", "--seed", help="Seed: the same seed gives the same frames."),
+    env: list[str] = typer.Option(None, "--env", "--environment", autocompletion=completion.environments,
+                                  help="Rooms to rotate over (repeat the option); default: all."),
+    distance_range: str = option(MULTI, "distance_range_m", "--distance-range", format=pair_text,
+                                 help="MIN,MAX camera-to-drone distance, m."),
+    workers: int = option(MULTI, "workers", "--workers", help="Parallel processes (the frames are the same)."),
+    force: bool = option(WRITE_FRAMES, "force", "--force", help="Replace an existing --out directory."),
+) -> None:
+    """Render a multi-drone test set of the simulated rooms as a dataset directory.
+
+    Frames of the rooms as cfkit sim generate renders them, with several target drones in view at random poses:
+    every frame in Q, the usual labels of the first drone, and every drone's image point in targets.npz, for
+    cfkit eval --decode multi."""
+    from cfkit.sim.environments import environment_names
+    from cfkit.sim.synthetic import MultiConfig, render_multi
+
+    config = MultiConfig(count=count, targets=targets, size=size, seed=seed,
+                         environments=tuple(env) if env else tuple(environment_names()),
+                         distance_range_m=_pair(distance_range, "--distance-range"), workers=workers)
+    _write_generated(out, force, "Q", f"simulated rooms with {config.targets} target drones a frame", config.seed,
+                     lambda on_progress: render_multi(config, on_progress))
+
+
+def _write_generated(out: Path, force: bool, split: str, description: str, seed: int,
+                     render: Callable[[Callable[[int, int], None]], GeneratedFrames]) -> None:
+    """Render a generated set with a progress bar, write it as a dataset directory, print its counts."""
+    from cfkit.cli.common import dataset_lines, progress
+    from cfkit.dataset.build import write_frames
+    from cfkit.errors import OutputExists
+
+    if out.exists() and not force:  # before rendering, not after (write_frames checks again, under its lock)
+        raise OutputExists(out)
+    with progress() as bar:
+        task = bar.add_task("rendering", total=None, unit="frames")
+        frames = render(lambda done, total: bar.update(task, completed=done, total=total))
+    manifest = {"name": out.name, "description": description, "seed": seed, "synthetic": frames.synthetic,
+                "generator": frames.settings, "sources": frames.sources, "exposures": list(frames.exposures)}
+    result = write_frames(out, frames.images, frames.labels, split, manifest, frames.calibration, frames.targets,
+                          force)
+    for line in dataset_lines(result.path):
+        typer.echo(line)
+    typer.echo(f"wrote {result.path}")
 
 
 def coverage_table(reports: list):

@@ -50,6 +50,7 @@ CLI_OWNED = {
     ("cfkit sim preview", "--annotate"): "what to draw",
     ("cfkit sim generate", "--env"): "None: every room of cfkit.sim.environments",
     ("cfkit sim generate", "--force"): "replace the output directory",
+    ("cfkit sim multi", "--env"): "None: every room of cfkit.sim.environments",
     ("cfkit sim serve", "--seconds"): "how long the command serves",
     **dict.fromkeys([(c, "--config") for c in ("cfkit record", "cfkit train", "cfkit fly-track",
                                                "cfkit sim generate", "cfkit sweep")],

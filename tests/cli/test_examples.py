@@ -12,6 +12,8 @@ What is scaled down, and why (`TINY`: the command, a pattern of its example, wha
 |---|---|---|---|
 | `sim preview` | `--count 16` | `--count 2` | rendering |
 | `sim generate` | 24 sequences of 20 s at 8 fps, 2 workers | 2 of 4 s at 4 fps, 1 worker | seconds; two rooms |
+| `sim synthetic` | 800 frames, 2 workers | 16, 1 worker | rendering |
+| `sim multi` | 200 frames | 8 | rendering |
 | `split` | the recipe's 1000 labelled frames | `--labeled 8` | the tiny set has 16 training frames |
 | `train` | `--epochs 40` | `--epochs 1` | |
 | `export` | `--qat-epochs 2` | `--qat-epochs 0` | fine-tuning is most of its time |
@@ -40,14 +42,16 @@ from cfkit.cli import app, main
 ROOT = Path(__file__).resolve().parents[2]
 
 # The order in which the help pages' examples run: every command, where it stands in the pipeline.
-PIPELINE = ("sim envs", "sim preview", "sim generate", "sim serve", "demo", "record", "info", "recover", "split",
-            "train", "eval", "sweep", "report", "viz dataset", "viz run", "replay", "export", "fly-track", "console",
-            "track-report")
+PIPELINE = ("sim envs", "sim preview", "sim generate", "sim synthetic", "sim multi", "sim serve", "demo", "record",
+            "info", "recover", "split", "train", "eval", "sweep", "report", "viz dataset", "viz run", "replay",
+            "export", "fly-track", "console", "track-report")
 PARSE_ONLY = {"demo", "sim serve", "record", "fly-track", "console", "sweep"}
 TINY = {
     "sim preview": [(r"--count \d+", "--count 2")],
     "sim generate": [(r"--sequences \d+", "--sequences 2"), (r"--duration \d+", "--duration 4"),
                      (r"--fps \d+", "--fps 4"), (r"--workers \d+", "--workers 1")],
+    "sim synthetic": [(r"--count \d+", "--count 16"), (r"--workers \d+", "--workers 1")],
+    "sim multi": [(r"--count \d+", "--count 8")],
     "split": [(r"$", " --labeled 8")],
     "train": [(r"--epochs \d+", "--epochs 1")],
     "export": [(r"--qat-epochs \d+", "--qat-epochs 0")],

@@ -7,12 +7,21 @@ import pytest
 import torch
 
 from cfkit.cli import main
+from cfkit.dataset.format import open_dataset, read_targets
 from cfkit.errors import ConfigError, InputError, Interrupted, OutputExists
 from cfkit.files import exclusive_lock
 from cfkit.learn import runtime
 from cfkit.learn.config import TrainConfig
 from cfkit.learn.evaluate import evaluate, metrics_of
-from cfkit.learn.run import CHECKPOINT_FILE, CONFIG_FILE, EVAL_FILE, METRICS_FILE, PREDICTIONS_FILE, WEIGHTS_FILE
+from cfkit.learn.run import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    EVAL_FILE,
+    METRICS_FILE,
+    PREDICTIONS_FILE,
+    WEIGHTS_FILE,
+    eval_multi_file,
+)
 from cfkit.learn.runtime import native_bf16, resolve_precision
 from cfkit.learn.train import train
 
@@ -394,3 +403,45 @@ def test_a_second_training_into_the_same_run_directory_fails_at_once(capsys, tin
         assert len(message.strip().splitlines()) == 1 and f"{out}: another process (pid " in message, message
     assert run(capsys, "train", tiny_dataset, "--strategy", "dummy", "--out", out)[0] == 0  # free again
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # the lock file went with its lock
+
+
+@pytest.fixture(scope="module")
+def two_drone_set(tmp_path_factory):
+    """A multi-drone test set in the room and at the distances the tiny dataset's runs were trained on."""
+    out = tmp_path_factory.mktemp("multi") / "multi"
+    assert main(["sim", "multi", "--out", str(out), "--count", "24", "--targets", "2", "--env", "office",
+                 "--distance-range", "0.3,0.6", "--seed", "1"]) == 0
+    return out
+
+
+def test_multi_drone_evaluation_of_a_trained_run(trained, two_drone_set, capsys):
+    code, out, _ = run(capsys, "eval", trained["bas_tl"], two_drone_set, "--decode", "multi")
+    figures = json.loads((trained["bas_tl"] / eval_multi_file()).read_text())
+    assert code == 0 and "precision" in out and f"{figures['targets']} targets in view in 24 frames" in out
+    visible = read_targets(open_dataset(two_drone_set))["visible"]
+    assert figures["targets"] == visible.sum() and figures["frames"] == 24 and figures["threshold_px"] == 9.0
+    assert figures["true_positives"] + figures["false_positives"] == figures["detections"] > 0
+    assert figures["true_positives"] + figures["false_negatives"] == figures["targets"]
+    for name in ("precision", "recall", "f1"):
+        assert 0.0 <= figures[name] <= 1.0, (name, figures)
+    assert figures["recall"] == figures["true_positives"] / figures["targets"]
+    assert figures["split"] == "Q" and figures["decode"] == "multi"
+
+
+def test_multi_drone_evaluation_of_dummy_is_its_one_guess_per_frame(trained, two_drone_set):
+    figures = evaluate(trained["dummy"], two_drone_set, decode="multi")
+    assert figures["detections"] == 24 and figures["targets"] == 48  # every target in view
+    assert figures["precision"] == figures["true_positives"] / 24 <= 0.5
+    assert figures["recall"] == figures["true_positives"] / 48
+
+
+def test_a_synthetic_set_trains_and_has_no_targets_to_evaluate_on(capsys, tmp_path):
+    code, out, _ = run(capsys, "sim", "synthetic", "--out", tmp_path / "ts", "--count", "16", "--size", "32")
+    assert code == 0 and "T_l      16 frames (16 with the target in view)" in out
+    code, _, _ = run(capsys, "train", tmp_path / "ts", "--strategy", "bas-tl", "--epochs", "1", "--out",
+                     tmp_path / "run", "--mlflow", "off")
+    assert code == 0 and (tmp_path / "run" / WEIGHTS_FILE).is_file()
+    code, _, err = run(capsys, "eval", tmp_path / "run", tmp_path / "ts", "--split", "T_l", "--decode", "multi")
+    assert code == 2 and "has no targets.npz: not a multi-drone set" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run(capsys, "sim", "synthetic", "--out", tmp_path / "ts", "--count", "16")
+    assert code == 2 and "already exists" in err
