@@ -7,6 +7,10 @@ The Python API, for notebooks and scripts: the functions the command line calls,
     build_dataset(inputs, SplitConfig(...), out)        cfkit split: label and partition recordings into a dataset
     load_recipe(path) -> SplitConfig                    cfkit split --recipe: a recipe file (datasets/*.yaml)
     open_dataset(path) -> DatasetDir                    cfkit info DIR: a dataset's images, labels and splits
+    render_synthetic(SyntheticConfig(count=...))        cfkit sim synthetic: the synthetic set T_s's frames
+    render_multi(MultiConfig(count=..., targets=...))   cfkit sim multi: multi-drone frames of the rooms
+    write_frames(out, images, labels, split, ...)       ... written as a dataset directory
+    read_targets(dataset) -> dict                       every drone's point of a multi-drone set (targets.npz)
     train(TrainConfig(dataset=..., out=...)) -> Path    cfkit train: one run directory
     TrackingConfig(mlflow=...)                          train(..., tracking=): also log the run to MLflow
     evaluate(run, dataset, split="Q") -> dict           cfkit eval: the paper's metrics, written into the run
@@ -34,7 +38,10 @@ _API = {
     "open_recording": "cfkit.io.recording_reader",
     "build_dataset": "cfkit.dataset.build",
     "SplitConfig": "cfkit.dataset.recipe", "load_recipe": "cfkit.dataset.recipe",
-    "open_dataset": "cfkit.dataset.format",
+    "open_dataset": "cfkit.dataset.format", "read_targets": "cfkit.dataset.format",
+    "write_frames": "cfkit.dataset.build",
+    "render_synthetic": "cfkit.sim.synthetic", "SyntheticConfig": "cfkit.sim.synthetic",
+    "render_multi": "cfkit.sim.synthetic", "MultiConfig": "cfkit.sim.synthetic",
     "train": "cfkit.learn.train", "TrainConfig": "cfkit.learn.config", "TrackingConfig": "cfkit.learn.tracking",
     "evaluate": "cfkit.learn.evaluate",
     "load_trained": "cfkit.learn.run", "FloatPredictor": "cfkit.learn.predict",
@@ -44,7 +51,9 @@ __all__ = ["__version__", *_API]
 
 if TYPE_CHECKING:  # for type checkers and editors; at run time `__getattr__` imports them
     from cfkit.dataset.build import build_dataset as build_dataset
+    from cfkit.dataset.build import write_frames as write_frames
     from cfkit.dataset.format import open_dataset as open_dataset
+    from cfkit.dataset.format import read_targets as read_targets
     from cfkit.dataset.recipe import SplitConfig as SplitConfig
     from cfkit.dataset.recipe import load_recipe as load_recipe
     from cfkit.deploy.export import ExportConfig as ExportConfig
@@ -58,6 +67,10 @@ if TYPE_CHECKING:  # for type checkers and editors; at run time `__getattr__` im
     from cfkit.learn.train import train as train
     from cfkit.record.generate import GenerateConfig as GenerateConfig
     from cfkit.record.generate import generate as generate
+    from cfkit.sim.synthetic import MultiConfig as MultiConfig
+    from cfkit.sim.synthetic import SyntheticConfig as SyntheticConfig
+    from cfkit.sim.synthetic import render_multi as render_multi
+    from cfkit.sim.synthetic import render_synthetic as render_synthetic
 
 
 def __getattr__(name: str) -> Any:
