@@ -164,9 +164,10 @@ def summary_table(*columns: str, title: str | None = None):
 
 
 def dataset_lines(path: Path) -> list[str]:
-    """What `cfkit split` and `cfkit info DIR` print of a dataset directory: its counts and the LED gauges of `Q`."""
+    """What `cfkit split` and `cfkit info DIR` print of a dataset directory: its counts and the LED gauges of `Q`
+    (of `T_l` in a set without `Q`: the synthetic set `T_s`)."""
     from cfkit.dataset.format import open_dataset, summary_lines
     from cfkit.learn.gauges import gauge_line
 
     dataset = open_dataset(path)
-    return [*summary_lines(dataset), gauge_line(dataset)]
+    return [*summary_lines(dataset), gauge_line(dataset, "Q" if len(dataset.indices("Q")) else "T_l")]

@@ -438,6 +438,7 @@ def test_multi_drone_evaluation_of_dummy_is_its_one_guess_per_frame(trained, two
 def test_a_synthetic_set_trains_and_has_no_targets_to_evaluate_on(capsys, tmp_path):
     code, out, _ = run(capsys, "sim", "synthetic", "--out", tmp_path / "ts", "--count", "16", "--size", "32")
     assert code == 0 and "T_l      16 frames (16 with the target in view)" in out
+    assert "LED gauges on T_l (16 frames)" in out  # a set without Q: its T_l's
     code, _, _ = run(capsys, "train", tmp_path / "ts", "--strategy", "bas-tl", "--epochs", "1", "--out",
                      tmp_path / "run", "--mlflow", "off")
     assert code == 0 and (tmp_path / "run" / WEIGHTS_FILE).is_file()
