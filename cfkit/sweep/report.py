@@ -34,7 +34,7 @@ import numpy as np
 
 from cfkit.errors import InputError, OutputExists
 from cfkit.files import write_text_atomic
-from cfkit.learn.evaluate import DECODERS
+from cfkit.learn.evaluate import POINT_DECODERS
 from cfkit.sweep.orderings import OrderingCheck, ordering_checks, orderings_markdown
 from cfkit.sweep.runner import (
     DECODER_FIGURES,
@@ -297,11 +297,12 @@ def _has_decoders(row: RowSummary) -> bool:
 
 def decoder_rows(rows: list[RowSummary]) -> list[list[str]]:
     """P30 and the median error of each row with each decoder (mean ± CI), for the rows that have them."""
-    return [[r.label, *(_cell(r.values(f"p30_{d}")) for d in DECODERS),
-             *(_cell(r.values(f"median_error_px_{d}"), scale=1.0) for d in DECODERS)] for r in rows if _has_decoders(r)]
+    return [[r.label, *(_cell(r.values(f"p30_{d}")) for d in POINT_DECODERS),
+             *(_cell(r.values(f"median_error_px_{d}"), scale=1.0) for d in POINT_DECODERS)]
+            for r in rows if _has_decoders(r)]
 
 
-DECODER_HEADER = ("model", *(f"P30 {d} [%]" for d in DECODERS), *(f"D̃ {d} [px]" for d in DECODERS))
+DECODER_HEADER = ("model", *(f"P30 {d} [%]" for d in POINT_DECODERS), *(f"D̃ {d} [px]" for d in POINT_DECODERS))
 
 
 def _decoders_markdown(rows: list[RowSummary]) -> list[str]:
@@ -429,8 +430,8 @@ def _decoders_figure(rows: list[RowSummary], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(9.6, 0.8 + 0.45 * len(rows)), sharey=True)
     for ax, (figure, scale, label) in zip(axes, (("p30", 100.0, "P30 on Q [%]"),
                                                  ("median_error_px", 1.0, "D̃ on Q [px]")), strict=True):
-        for i, decoder in enumerate(DECODERS):
-            offset = (i - (len(DECODERS) - 1) / 2) * 0.25
+        for i, decoder in enumerate(POINT_DECODERS):
+            offset = (i - (len(POINT_DECODERS) - 1) / 2) * 0.25
             for y, row in enumerate(rows):
                 mean, half = _ci(row.values(f"{figure}_{decoder}"))
                 ax.errorbar(mean * scale, y + offset, xerr=half * scale if math.isfinite(half) else None, fmt="o",

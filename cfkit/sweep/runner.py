@@ -28,7 +28,7 @@ from pathlib import Path
 
 from cfkit.errors import CfkitError, ConfigError, Interrupted
 from cfkit.files import write_text_atomic
-from cfkit.learn.evaluate import DECODERS
+from cfkit.learn.evaluate import POINT_DECODERS
 from cfkit.sweep.grid import Sweep, Trial, slug
 
 log = logging.getLogger(__name__)
@@ -44,7 +44,7 @@ SUBSETS = ("led_on", "led_off", "exposure_dark", "exposure_normal", "exposure_br
 SUBSET_FIGURES = tuple(f"p30_{name}" for name in SUBSETS)
 # P30 and the median error with each decoder (eval.json's `decoders`), as `p30_argmax`, `median_error_px_barycenter`
 DECODED = ("p30", "median_error_px")
-DECODER_FIGURES = tuple(f"{figure}_{decoder}" for decoder in DECODERS for figure in DECODED)
+DECODER_FIGURES = tuple(f"{figure}_{decoder}" for decoder in POINT_DECODERS for figure in DECODED)
 COLUMNS = ("trial", "row", "base", "held_out", "seed", "status", "error", "strategy", "lam", "labeled_fraction",
            "labeled", "subset_seed", "epochs", "mode", "variant", "options", *FIGURES, *SUBSET_FIGURES,
            *DECODER_FIGURES, "stalled", "train_s", "dataset_manifest_sha256")
@@ -106,7 +106,7 @@ def run_trial(spec: TrialSpec) -> dict:
         if any(k not in figures for k in (*FIGURES, "decoders")):
             figures = evaluate(out, spec.dataset)  # into the trial's MLflow run too (its tracking.json)
         row.update({k: figures[k] for k in (*FIGURES, "dataset_manifest_sha256")})
-        row.update({f"{k}_{d}": figures["decoders"][d][k] for d in DECODERS for k in DECODED})
+        row.update({f"{k}_{d}": figures["decoders"][d][k] for d in POINT_DECODERS for k in DECODED})
         subsets = figures.get("subsets", {})
         row.update({f"p30_{name}": subsets[name]["p30"] for name in SUBSETS if name in subsets})
         stalled = run_stalled(out)
