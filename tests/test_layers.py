@@ -21,7 +21,7 @@ ALLOWED = {
     "deploy": BASE | {"learn", "dataset", "io"},
     "viz": BASE | {"io", "dataset", "learn"},
     "track": BASE | {"io", "flight", "learn", "deploy"},
-    "sweep": BASE | {"dataset", "learn", "record"},  # record: generating a recipe's recordings
+    "sweep": BASE | {"dataset", "learn", "record", "sim"},  # record, sim: a recipe's recordings, EDNN's T_s
     "pipeline": BASE | {"io", "sim", "flight", "dataset", "record", "learn", "deploy", "viz", "track"},
     "text": set(),  # a base module, listed last: counts and figures in printed text
 }

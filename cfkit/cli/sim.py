@@ -133,11 +133,11 @@ def synthetic(
     backgrounds that are none of the rooms' scenes (noise, tiles, patches of the rooms' textures, painted clutter,
     point lights) at random brightness and exposure; every frame position-labelled and in T_l, so that cfkit train
     trains on it as on a split dataset."""
-    from cfkit.sim.synthetic import SyntheticConfig, render_synthetic
+    from cfkit.sim.synthetic import SYNTHETIC_DESCRIPTION, SyntheticConfig, render_synthetic
 
     config = SyntheticConfig(count=count, size=size, seed=seed,
                              distance_range_m=_pair(distance_range, "--distance-range"), workers=workers)
-    _write_generated(out, force, "T_l", "synthetic frames of the target drone (T_s)", config.seed,
+    _write_generated(out, force, "T_l", SYNTHETIC_DESCRIPTION, config.seed,
                      lambda on_progress: render_synthetic(config, on_progress))
 
 
@@ -175,7 +175,7 @@ def _write_generated(out: Path, force: bool, split: str, description: str, seed:
                      render: Callable[[Callable[[int, int], None]], GeneratedFrames]) -> None:
     """Render a generated set with a progress bar, write it as a dataset directory, print its counts."""
     from cfkit.cli.common import dataset_lines, progress
-    from cfkit.dataset.build import write_frames
+    from cfkit.dataset.build import write_generated
     from cfkit.errors import OutputExists
 
     if out.exists() and not force:  # before rendering, not after (write_frames checks again, under its lock)
@@ -183,10 +183,7 @@ def _write_generated(out: Path, force: bool, split: str, description: str, seed:
     with progress() as bar:
         task = bar.add_task("rendering", total=None, unit="frames")
         frames = render(lambda done, total: bar.update(task, completed=done, total=total))
-    manifest = {"name": out.name, "description": description, "seed": seed, "synthetic": frames.synthetic,
-                "generator": frames.settings, "sources": frames.sources, "exposures": list(frames.exposures)}
-    result = write_frames(out, frames.images, frames.labels, split, manifest, frames.calibration, frames.targets,
-                          force)
+    result = write_generated(out, frames, split, description, seed, force)
     for line in dataset_lines(result.path):
         typer.echo(line)
     typer.echo(f"wrote {result.path}")

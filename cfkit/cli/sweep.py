@@ -67,7 +67,7 @@ def sweep(
                      for r in plan.rows)
         plan = dataclasses.replace(plan, rows=rows)
     if seeds is not None:
-        plan = dataclasses.replace(plan, seeds=plan.seeds[:seeds])
+        plan = plan.first_seeds(seeds)
     with progress() as bar:
         task = bar.add_task("sweep", total=len(plan.trials()))
 

@@ -192,6 +192,22 @@ def write_frames(
     return SplitResult(out, result, time.perf_counter() - started)
 
 
+
+def write_generated(out: str | Path, frames, split: str, description: str, seed: int,
+                    force: bool = False) -> SplitResult:
+    """A generated set (`cfkit.sim.synthetic.GeneratedFrames`: `cfkit sim synthetic`, `cfkit sim multi`) written
+    by `write_frames`, every frame in `split`, its manifest naming the generator's settings and seed.
+
+    Raises:
+        OutputExists, OutputError: as `write_frames`.
+    """
+    out = Path(out)
+    manifest = {"name": out.name, "description": description, "seed": seed, "synthetic": frames.synthetic,
+                "generator": frames.settings, "sources": frames.sources, "exposures": list(frames.exposures)}
+    return write_frames(out, frames.images, frames.labels, split, manifest, frames.calibration, frames.targets,
+                        force)
+
+
 @contextmanager
 def _locked_output(out: Path, force: bool) -> Iterator[None]:
     """Hold the lock of dataset directory `out`, which must not exist unless `force`.

@@ -48,6 +48,8 @@ MIN_SEPARATION_PX_AT_320 = 30.0
 _PLACEMENT_TRIES = 200
 
 
+SYNTHETIC_DESCRIPTION = "synthetic frames of the target drone (T_s)"  # its dataset's manifest says so
+
 @dataclass(frozen=True)
 class SyntheticConfig:
     """Options of `cfkit sim synthetic`.

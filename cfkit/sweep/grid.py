@@ -7,19 +7,23 @@ seeds: 10                          # training seeds 0-9 (or a list: [0, 3, 7])
 held_out: [null, office]           # optional, with a recipe: every row on the ordinary split (null) and with
                                    # each room held out (its sequences Q, the other rooms T_l/T_u; OUT/dataset-<room>)
 train: {epochs: 40, subset_seed: 0}  # options of every row (any `cfkit train` option, by its TrainConfig name)
-rows:                              # rows by hand: a name, a strategy, its options
+synthetic: {count: 800}            # optional: EDNN's T_s (`cfkit sim synthetic` options), built into OUT/synthetic
+rows:                              # rows by hand: a name, a strategy, its options (and its own seeds)
   - {name: BAS-30, strategy: bas, labeled_fraction: 0.3}
   - {name: LED-P-30, strategy: ledp, labeled_fraction: 0.3, lambda: 0.001, base: BAS-30}
+  - {name: EDNN, strategy: ednn, seeds: 5}
 grid:                              # and/or the product of these lists, one row each (named from its values)
   strategy: [bas, ledp]
   lambda: [0.01, 0.001]
   labeled_fraction: [0.1, 0.3]
 ```
 
-Relative paths are relative to the grid file's folder. Without `held_out` every trial trains on the one dataset
-(as `held_out: [null]`); with it the rows multiply by its entries, a trial of a held-out room named
-`<row>-<room>-s<seed>`. `lambda` is `lam`. A grid row of `ledp` is paired with
-the `bas` row of the same other options (the paper's BAS: LED-P's batches with lambda 0); `lambda` applies to
+Relative paths are relative to the grid file's folder (the dataset, the recipe, and the options `synthetic` and
+`encoder_weights`). A row's `seeds` replaces the grid's for that row. An `ednn` row without a `synthetic` option
+pre-trains on the grid's `synthetic:` set, rendered once at the dataset's image size. Without `held_out` every
+trial trains on the one dataset (as `held_out: [null]`); with it the rows multiply by its entries, a trial of a
+held-out room named `<row>-<room>-s<seed>`. `lambda` is `lam`. A grid row of `ledp` is paired with the `bas`
+row of the same other options (the paper's BAS: LED-P's batches with lambda 0); `lambda` applies to
 `ledp` rows only (the others train with 0). Every trial of one seed sees the same labelled subset
 (`subset_seed`, default 0) and initialisation across rows, so a row and its base differ only in the pretext.
 """
@@ -37,7 +41,10 @@ from cfkit.errors import ConfigError, InputError
 from cfkit.files import read_yaml
 from cfkit.learn.config import STRATEGIES, TrainConfig
 
-KEYS = ("dataset", "recipe", "seeds", "held_out", "train", "rows", "grid")
+KEYS = ("dataset", "recipe", "seeds", "held_out", "train", "synthetic", "rows", "grid")
+PATH_OPTIONS = ("synthetic", "encoder_weights")  # train options naming files: relative to the grid's folder
+SYNTHETIC_OPTIONS = ("count", "seed", "distance_range_m")  # what a grid's `synthetic:` may set
+SYNTHETIC_DIR = "synthetic"  # OUT/synthetic: the grid's T_s
 # TrainConfig fields a grid may set; `dataset`, `out` and `seed` are the sweep's own.
 OPTIONS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("dataset", "out", "seed", "augment"))
 ALIASES = {"lambda": "lam"}
@@ -52,6 +59,7 @@ class SweepRow:
     name: str
     options: dict = field(default_factory=dict)
     base: str | None = None
+    seeds: tuple[int, ...] | None = None  # its own seeds (None: the sweep's)
 
     @property
     def strategy(self) -> str:
@@ -88,6 +96,7 @@ class Sweep:
     dataset: Path | None = None
     recipe: Path | None = None
     held_out: tuple[str | None, ...] = (None,)  # the rooms held out, None the ordinary split (in-room)
+    synthetic: dict | None = None  # EDNN's T_s to render (`SYNTHETIC_OPTIONS`), for its rows without one
 
     def __post_init__(self) -> None:
         if (self.dataset is None) == (self.recipe is None):
@@ -99,8 +108,12 @@ class Sweep:
                               "directory is split already")
         if not self.rows:
             raise ConfigError("a sweep needs at least one row (rows: or grid:)")
-        if not self.seeds:
-            raise ConfigError("a sweep needs at least one seed")
+        if not self.seeds or any(r.seeds == () for r in self.rows):
+            raise ConfigError("a sweep and each of its rows need at least one seed")
+        for row in self.rows:
+            if row.strategy == "ednn" and not row.options.get("synthetic") and self.synthetic is None:
+                raise ConfigError(f"row {row.name!r}: ednn pre-trains on a synthetic set: give the row a synthetic: "
+                                  "dataset, or the grid a synthetic: block (e.g. {count: 800}) to render one")
         names = [r.name for r in self.rows]
         twice = sorted({n for n in names if names.count(n) > 1})
         if twice:
@@ -121,14 +134,22 @@ class Sweep:
         sweep has whole pairs."""
         paired = {r.name for r in self.rows if r.base} | {r.base for r in self.rows if r.base}
         order = sorted(self.rows, key=lambda r: r.name not in paired)
-        return [Trial(row, seed, room) for seed in self.seeds for room in self.held_out for row in order]
+        seeds = sorted({*self.seeds, *(s for r in self.rows for s in r.seeds or ())})
+        return [Trial(row, seed, room) for seed in seeds for room in self.held_out for row in order
+                if seed in (row.seeds or self.seeds)]
+
+    def first_seeds(self, count: int) -> Sweep:
+        """The sweep with only the first `count` seeds of the grid and of each row (a smoke run)."""
+        rows = tuple(dataclasses.replace(r, seeds=r.seeds[:count] if r.seeds else None) for r in self.rows)
+        return dataclasses.replace(self, seeds=self.seeds[:count], rows=rows)
 
     def to_dict(self) -> dict:
         """What `OUT/sweep.json` holds: enough to know every trial the sweep should have."""
         return {"dataset": str(self.dataset) if self.dataset else None,
                 "recipe": str(self.recipe) if self.recipe else None, "seeds": list(self.seeds),
-                "held_out": list(self.held_out),
-                "rows": [{"name": r.name, "options": r.options, "base": r.base} for r in self.rows]}
+                "held_out": list(self.held_out), "synthetic": self.synthetic,
+                "rows": [{"name": r.name, "options": r.options, "base": r.base,
+                          "seeds": list(r.seeds) if r.seeds else None} for r in self.rows]}
 
     @classmethod
     def from_dict(cls, data: dict) -> Sweep:
@@ -138,10 +159,11 @@ class Sweep:
             ConfigError: not such a mapping, or not a valid sweep.
         """
         try:
-            return cls(tuple(SweepRow(r["name"], r["options"], r["base"]) for r in data["rows"]),
+            return cls(tuple(SweepRow(r["name"], r["options"], r["base"],
+                                      tuple(r["seeds"]) if r.get("seeds") else None) for r in data["rows"]),
                        tuple(data["seeds"]), dataset=Path(data["dataset"]) if data["dataset"] else None,
                        recipe=Path(data["recipe"]) if data["recipe"] else None,
-                       held_out=tuple(data.get("held_out", [None])))
+                       held_out=tuple(data.get("held_out", [None])), synthetic=data.get("synthetic"))
         except (KeyError, TypeError) as exc:
             raise ConfigError(f"not a sweep ({exc})") from None
 
@@ -223,6 +245,20 @@ def _held_out(path: Path, value: object) -> tuple[str | None, ...]:
     return tuple(value)
 
 
+def _synthetic(path: Path, value: object) -> dict:
+    """A grid's `synthetic:` block: `SyntheticConfig` options by name (`distance_range` is `distance_range_m`)."""
+    if not isinstance(value, dict):
+        raise InputError(path, f"synthetic: must map options of cfkit sim synthetic ({', '.join(SYNTHETIC_OPTIONS)}) "
+                               "to values")
+    options = {}
+    for key, item in value.items():
+        name = {"distance_range": "distance_range_m"}.get(str(key), str(key).replace("-", "_"))
+        if name not in SYNTHETIC_OPTIONS:
+            raise InputError(path, f"unknown option {key!r} in synthetic:; valid: {', '.join(SYNTHETIC_OPTIONS)}")
+        options[name] = list(item) if isinstance(item, list | tuple) else item
+    return options
+
+
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a grid file (see the module docstring).
 
@@ -245,24 +281,28 @@ def load_sweep(path: str | Path) -> Sweep:
             raise InputError(path, f"rows[{i}] must be a mapping with a name")
         entry = dict(entry)
         name, base = str(entry.pop("name")), entry.pop("base", None)
+        seeds = _seeds(path, entry.pop("seeds")) if "seeds" in entry else None
         rows.append(SweepRow(name, {**common, **_options(path, entry, f"row {name!r}")},
-                             str(base) if base is not None else None))
+                             str(base) if base is not None else None, seeds))
     if "grid" in data:
         rows += [SweepRow(row_name({k: v for k, v in o.items() if k not in common}), o)
                  for o in _grid_rows(path, data["grid"], common)]
-    rows = _pair(rows)
     folder = path.parent
+    rows = [dataclasses.replace(r, options={k: str(folder / v) if k in PATH_OPTIONS and v else v
+                                            for k, v in r.options.items()}) for r in _pair(rows)]
     try:
         sweep = Sweep(tuple(rows), _seeds(path, data.get("seeds", 1)),
                       dataset=folder / data["dataset"] if data.get("dataset") else None,
                       recipe=folder / data["recipe"] if data.get("recipe") else None,
-                      held_out=_held_out(path, data["held_out"]) if "held_out" in data else (None,))
+                      held_out=_held_out(path, data["held_out"]) if "held_out" in data else (None,),
+                      synthetic=_synthetic(path, data["synthetic"]) if "synthetic" in data else None)
         for row in sweep.rows:  # each row's options as TrainConfig checks them, before anything trains
             if row.strategy not in STRATEGIES:
                 raise ConfigError(f"row {row.name!r}: unknown strategy {row.strategy!r}; choose from "
                                   f"{', '.join(STRATEGIES)}")
             try:
-                TrainConfig(dataset="-", out="-", **row.options)
+                rendered = {"synthetic": "-"} if row.strategy == "ednn" and not row.options.get("synthetic") else {}
+                TrainConfig(dataset="-", out="-", **{**row.options, **rendered})
             except (ConfigError, TypeError) as exc:
                 raise ConfigError(f"row {row.name!r}: {exc}") from None
     except ConfigError as exc:

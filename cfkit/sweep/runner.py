@@ -29,7 +29,7 @@ from pathlib import Path
 from cfkit.errors import CfkitError, ConfigError, Interrupted
 from cfkit.files import write_text_atomic
 from cfkit.learn.evaluate import POINT_DECODERS
-from cfkit.sweep.grid import Sweep, Trial, slug
+from cfkit.sweep.grid import SYNTHETIC_DIR, Sweep, Trial, slug
 
 log = logging.getLogger(__name__)
 
@@ -202,9 +202,33 @@ def prepare_datasets(sweep: Sweep, out: Path) -> dict[str | None, Path]:
     return datasets
 
 
+def prepare_synthetic(sweep: Sweep, out: Path, datasets: dict[str | None, Path]) -> Path | None:
+    """The grid's `synthetic:` set, rendered once into `OUT/synthetic` at the datasets' image size (None: the grid
+    has none, or no row needs it)."""
+    if sweep.synthetic is None or not any(r.strategy == "ednn" and not r.options.get("synthetic")
+                                          for r in sweep.rows):
+        return None
+    path = out / SYNTHETIC_DIR
+    if not (path / "manifest.json").is_file():
+        from cfkit.dataset.build import write_generated
+        from cfkit.dataset.format import open_dataset
+        from cfkit.sim.synthetic import SYNTHETIC_DESCRIPTION, SyntheticConfig, render_synthetic
+
+        side = open_dataset(next(iter(datasets.values()))).image_size[0]
+        options = {k: tuple(v) if isinstance(v, list) else v for k, v in sweep.synthetic.items()}
+        config = SyntheticConfig(size=side, workers=min(2, default_jobs()), **options)
+        write_generated(path, render_synthetic(config), "T_l", SYNTHETIC_DESCRIPTION, config.seed, force=True)
+    return path
+
+
 def _specs(out: Path, datasets: dict[str | None, Path], threads: int, trials: list[Trial],
-           mlflow: str | None) -> list[TrialSpec]:
-    return [TrialSpec(t.id, t.row.name, t.row.base, t.held_out, t.seed, dict(t.row.options), str(datasets[t.held_out]),
+           mlflow: str | None, synthetic: Path | None = None) -> list[TrialSpec]:
+    def options(row) -> dict:
+        if row.strategy == "ednn" and not row.options.get("synthetic") and synthetic is not None:
+            return {**row.options, "synthetic": str(synthetic)}
+        return dict(row.options)
+
+    return [TrialSpec(t.id, t.row.name, t.row.base, t.held_out, t.seed, options(t.row), str(datasets[t.held_out]),
                       str(out / TRIALS_DIR / t.id), threads, mlflow, out.resolve().name) for t in trials]
 
 
@@ -244,6 +268,7 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int |
     out.mkdir(parents=True, exist_ok=True)
     _claim(out, sweep)
     datasets = prepare_datasets(sweep, out)
+    synthetic = prepare_synthetic(sweep, out, datasets)
     trials = sweep.trials()
     previous = {r["trial"]: r for r in read_results(out)}
     finished = {t: r for t, r in previous.items() if r.get("status") == "done"}
@@ -270,9 +295,9 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int |
         on_progress(progress)
     if todo:
         if backend == "ray":
-            _run_ray(_specs(out, datasets, 0, todo, mlflow), jobs or 1, address, started, record)
+            _run_ray(_specs(out, datasets, 0, todo, mlflow, synthetic), jobs or 1, address, started, record)
         else:
-            _run_local(out, datasets, todo, jobs or default_jobs(), mlflow, started, record)
+            _run_local(_specs(out, datasets, 0, todo, mlflow, synthetic), jobs or default_jobs(), started, record)
     failures = {t: rows[t]["error"] for t in order if t in rows and rows[t]["status"] == "failed"}
     return SweepResult(out, out / RESULTS_FILE, progress.done, progress.failed, progress.skipped, failures)
 
@@ -315,20 +340,20 @@ def _use_threads(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
-def _run_local(out: Path, datasets: dict[str | None, Path], todo: list[Trial], jobs: int, mlflow: str | None,
-               started: Callable[[int], None], record: Callable[[dict], None]) -> None:
+def _run_local(specs: list[TrialSpec], jobs: int, started: Callable[[int], None],
+               record: Callable[[dict], None]) -> None:
     """`jobs` trials at a time: in this process if 1, else each in a spawned worker with its share of threads."""
     import multiprocessing
 
     import torch
 
     if jobs == 1:
-        for spec in _specs(out, datasets, 0, todo, mlflow):
+        for spec in specs:
             started(1)
             record(run_trial(spec))
         return
     threads = max(1, torch.get_num_threads() // jobs)
-    specs = _specs(out, datasets, threads, todo, mlflow)
+    specs = [_with_threads(s, threads) for s in specs]
     # spawn: torch's thread pools do not survive fork. Leaving the block (Ctrl-C) terminates the workers, whose
     # train() saves its last finished epoch on the SIGINT they get too.
     with multiprocessing.get_context("spawn").Pool(jobs, initializer=_use_threads, initargs=(threads,)) as pool:
@@ -378,5 +403,5 @@ def _run_ray(specs: list[TrialSpec], cpus: int, address: str | None, started: Ca
 
 
 def _with_threads(spec: TrialSpec, threads: int) -> TrialSpec:
-    """The spec a Ray task runs: torch limited to the CPUs the task asked for."""
+    """The spec a worker runs: torch limited to the CPUs the task asked for (a Ray task) or its share (the pool)."""
     return TrialSpec(**{**asdict(spec), "threads": threads})

@@ -47,6 +47,22 @@ def test_a_grid_is_the_product_of_its_lists_and_each_ledp_row_is_paired_with_its
     assert trials[-1].id == "ub-s5"  # the paired rows first within a seed
 
 
+def test_a_row_may_have_its_own_seeds_and_paths_are_the_grids(tmp_path):
+    sweep = load_sweep(grid_file(tmp_path, "dataset: data\nseeds: 2\n"
+                                           "synthetic: {count: 40, distance_range: [0.2, 0.5]}\n"
+                                           "rows: [{name: BAS, strategy: bas, seeds: [0, 1, 2, 3]},\n"
+                                           "       {name: LED-P, strategy: ledp, base: BAS, seeds: 4},\n"
+                                           "       {name: EDNN, strategy: ednn},\n"
+                                           "       {name: CLIP, strategy: clip, encoder_weights: w/clip}]\n"))
+    ids = [t.id for t in sweep.trials()]
+    assert [i for i in ids if i.startswith("ednn")] == ["ednn-s0", "ednn-s1"]  # the grid's seeds
+    assert [i for i in ids if i.startswith("bas")] == [f"bas-s{s}" for s in range(4)]
+    assert sweep.synthetic == {"count": 40, "distance_range_m": [0.2, 0.5]}
+    assert next(r for r in sweep.rows if r.name == "CLIP").options["encoder_weights"] == str(tmp_path / "w/clip")
+    assert [t.id for t in sweep.first_seeds(1).trials()] == ["bas-s0", "led-p-s0", "ednn-s0", "clip-s0"]
+    assert Sweep.from_dict(sweep.to_dict()) == sweep  # sweep.json keeps the rows' seeds and the synthetic block
+
+
 @pytest.mark.parametrize(("text", "message"), [
     ("dataset: d\nrows: [{name: A, strategy: ledp, lamda: 0.1}]\n", "unknown train option 'lamda'.*did you mean lam"),
     ("dataset: d\nrow: []\n", "unknown key 'row'; did you mean rows"),
@@ -55,6 +71,8 @@ def test_a_grid_is_the_product_of_its_lists_and_each_ledp_row_is_paired_with_its
     ("rows: [{name: A, strategy: ub}]\n", "needs a dataset or a recipe"),
     ("dataset: d\nseeds: 0\nrows: [{name: A, strategy: ub}]\n", "seeds: must be at least 1"),
     ("dataset: d\nrows: [{name: A, strategy: ub}, {name: A, strategy: bas}]\n", "A appear more than once"),
+    ("dataset: d\nrows: [{name: A, strategy: ednn}]\n", "row 'A': ednn pre-trains on a synthetic set"),
+    ("dataset: d\nsynthetic: {size: 96}\nrows: [{name: A, strategy: ednn}]\n", "unknown option 'size' in synthetic"),
 ])
 def test_a_bad_grid_is_one_line_naming_what_is_wrong(tmp_path, text, message):
     with pytest.raises(InputError, match=message):
@@ -310,3 +328,17 @@ def test_the_generalization_table_and_the_decoder_figures_come_from_results_csv_
     assert float(written[1]["minus_base_mean"]) == pytest.approx(-0.04) and written[0]["minus_base_mean"] == ""
     for name in ("decoders.png", "decoders.pdf", "table1.png"):
         assert (out / "report" / name).is_file(), name
+
+
+def test_an_ednn_row_pre_trains_on_the_synthetic_set_the_sweep_renders(tiny_dataset, tmp_path):
+    grid = grid_file(tmp_path, f"dataset: {tiny_dataset}\nseeds: 1\n"
+                               "synthetic: {count: 12, distance_range: [0.2, 0.6]}\n"
+                               "train: {epochs: 1, batch: 32, labeled: 40}\nrows: [{name: EDNN, strategy: ednn, "
+                               "pretext_epochs: 1}]\n")
+    out = tmp_path / "ednn-sweep"
+    assert run_sweep(load_sweep(grid), out, jobs=1).done == 1
+    manifest = json.loads((out / "synthetic" / "manifest.json").read_text())
+    assert manifest["synthetic"] and manifest["frames"] == 12 and manifest["image_size"] == [96, 96]
+    config = json.loads((out / "trials" / "ednn-s0" / "config.json").read_text())
+    assert config["train"]["synthetic"] == str(out / "synthetic")
+    assert json.loads((out / "trials" / "ednn-s0" / "metrics.jsonl").read_text().splitlines()[0])["samples"] == 12
