@@ -38,6 +38,7 @@ RESULTS_FILE = "results.csv"
 SWEEP_FILE = "sweep.json"
 TRIALS_DIR = "trials"
 DATASET_DIR = "dataset"
+WORKER_RETRIES = 2  # a Ray task whose worker dies runs again this often before its trial is recorded as failed
 FIGURES = ("p30", "p20", "p10", "rho_u", "rho_v", "gross_error_rate", "median_error_px", "led_auc")
 # P30 on the frames of each LED state and exposure (eval.json's `subsets`), as `p30_<subset>`
 SUBSETS = ("led_on", "led_off", "exposure_dark", "exposure_normal", "exposure_bright")
@@ -67,6 +68,16 @@ class TrialSpec:
     experiment: str = ""  # its MLflow experiment: the sweep's
 
 
+def trial_row(spec: TrialSpec, error: str = "") -> dict:
+    """A trial's `results.csv` row before its figures: done, or failed with `error`."""
+    options = spec.options
+    return {"trial": spec.trial, "row": spec.row, "base": spec.base or "", "held_out": spec.held_out or "",
+            "seed": spec.seed, "status": "failed" if error else "done",
+            "error": error, **{k: options.get(k, "") for k in ("strategy", "lam", "labeled_fraction", "labeled",
+                                                               "subset_seed", "epochs", "mode", "variant")},
+            "options": json.dumps(options, sort_keys=True)}
+
+
 def run_trial(spec: TrialSpec) -> dict:
     """Train (or continue) and evaluate one trial; returns its `results.csv` row. Never raises for a trial that
     fails (its row says why), except `Interrupted` (Ctrl-C), which stops the sweep."""
@@ -82,11 +93,7 @@ def run_trial(spec: TrialSpec) -> dict:
         torch.set_num_threads(spec.threads)
     out = Path(spec.out)
     options = spec.options
-    row = {"trial": spec.trial, "row": spec.row, "base": spec.base or "", "held_out": spec.held_out or "",
-           "seed": spec.seed, "status": "done",
-           "error": "", **{k: options.get(k, "") for k in ("strategy", "lam", "labeled_fraction", "labeled",
-                                                              "subset_seed", "epochs", "mode", "variant")},
-           "options": json.dumps(options, sort_keys=True)}
+    row = trial_row(spec)
     started = time.perf_counter()
     try:
         config = TrainConfig(dataset=spec.dataset, out=str(out), seed=spec.seed, **options)
@@ -365,8 +372,10 @@ def _run_local(specs: list[TrialSpec], jobs: int, started: Callable[[int], None]
 
 
 def _run_ray(specs: list[TrialSpec], cpus: int, address: str | None, started: Callable[[int], None],
-             record: Callable[[dict], None]) -> None:
-    """Each trial a Ray task of `cpus` CPUs (and one GPU where it trains on cuda)."""
+             record: Callable[[dict], None], trial: Callable[[TrialSpec], dict] = run_trial,
+             retries: int = WORKER_RETRIES) -> None:
+    """Each trial a Ray task of `cpus` CPUs (and one GPU where it trains on cuda). A task whose worker dies
+    (killed, out of memory, its node lost) runs again, `retries` times; after that its row says so."""
     try:
         import ray
     except ImportError:
@@ -379,24 +388,29 @@ def _run_ray(specs: list[TrialSpec], cpus: int, address: str | None, started: Ca
             ray.init(num_cpus=max(cpus, len(os.sched_getaffinity(0))), include_dashboard=False,
                      log_to_driver=False)
     try:
-        task = ray.remote(run_trial)
-        pending = [task.options(num_cpus=cpus, num_gpus=1 if s.options.get("device") == "cuda" else 0)
-                   .remote(_with_threads(s, cpus)) for s in specs]
+        task = ray.remote(trial)
+        of = {task.options(num_cpus=cpus, num_gpus=1 if s.options.get("device") == "cuda" else 0,
+                           max_retries=retries).remote(_with_threads(s, cpus)): s for s in specs}
+        pending = list(of)
         started(len(pending))
         try:
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1)
-                record(ray.get(ready[0]))
+                try:
+                    record(ray.get(ready[0]))
+                except ray.exceptions.RayTaskError as exc:
+                    cause = exc.as_instanceof_cause()
+                    if isinstance(cause, Interrupted):
+                        raise Interrupted("sweep stopped: run it again to go on") from None
+                    record(trial_row(of[ready[0]], f"{type(cause).__name__}: {cause}"))
+                except ray.exceptions.RayError as exc:  # its worker died on every try
+                    record(trial_row(of[ready[0]], f"its Ray worker died {retries + 1} times "
+                                                   f"({type(exc).__name__}); run the sweep again to retry it"))
         except KeyboardInterrupt:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise Interrupted("sweep stopped: the finished trials are in results.csv; run it again to go on") \
                 from None
-        except ray.exceptions.RayTaskError as exc:
-            cause = exc.as_instanceof_cause()
-            if isinstance(cause, Interrupted):
-                raise Interrupted("sweep stopped: run it again to go on") from None
-            raise
     finally:
         if started_here:
             ray.shutdown()

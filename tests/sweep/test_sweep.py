@@ -342,3 +342,30 @@ def test_an_ednn_row_pre_trains_on_the_synthetic_set_the_sweep_renders(tiny_data
     config = json.loads((out / "trials" / "ednn-s0" / "config.json").read_text())
     assert config["train"]["synthetic"] == str(out / "synthetic")
     assert json.loads((out / "trials" / "ednn-s0" / "metrics.jsonl").read_text().splitlines()[0])["samples"] == 12
+
+
+def test_a_trial_whose_ray_worker_dies_is_retried_then_recorded_not_lost(tmp_path):
+    """A real Ray worker killed (os._exit) on every try: the task runs again, then its row says so; the other
+    trial of the sweep is done."""
+    from cfkit.sweep.runner import TrialSpec, _run_ray, trial_row
+
+    attempts = tmp_path / "attempts"
+    attempts.mkdir()
+
+    def dies_or_runs(spec):
+        import os
+        import uuid
+
+        (attempts / f"{spec.trial}-{uuid.uuid4().hex}").touch()
+        if spec.trial == "dies-s0":
+            os._exit(1)  # the worker process is gone, as after a kill -9 or the OOM killer
+        return trial_row(spec)
+
+    specs = [TrialSpec(name, name.split("-")[0], None, None, 0, {"strategy": "ub"}, "-", str(tmp_path / name), 0,
+                       None, "sweep") for name in ("dies-s0", "runs-s0")]
+    rows = []
+    _run_ray(specs, 1, None, lambda count: None, rows.append, trial=dies_or_runs, retries=1)
+    by_trial = {r["trial"]: r for r in rows}
+    assert by_trial["runs-s0"]["status"] == "done"
+    assert by_trial["dies-s0"]["status"] == "failed" and "Ray worker died 2 times" in by_trial["dies-s0"]["error"]
+    assert len(list(attempts.glob("dies-s0-*"))) == 2  # tried, then tried again
