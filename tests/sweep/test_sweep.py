@@ -153,7 +153,16 @@ def test_the_report_says_which_trials_are_missing(tiny_dataset, tmp_path):
     assert build_report(out).missing == ["dummy-s1"]
 
 
-def test_the_ray_backend_runs_the_same_trials_as_the_pool(tiny_dataset, tmp_path):
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray for the module's Ray tests (`run_sweep` and `_run_ray` use a running one and leave it)."""
+    import ray
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def test_the_ray_backend_runs_the_same_trials_as_the_pool(tiny_dataset, tmp_path, local_ray):
     rows = "  - {name: DUMMY, strategy: dummy}\n  - {name: UB, strategy: ub, epochs: 1}\n"
     grid = tiny_grid(tmp_path, tiny_dataset, rows, seeds=1)
     local = run_sweep(load_sweep(grid), tmp_path / "local", jobs=1)
@@ -344,7 +353,7 @@ def test_an_ednn_row_pre_trains_on_the_synthetic_set_the_sweep_renders(tiny_data
     assert json.loads((out / "trials" / "ednn-s0" / "metrics.jsonl").read_text().splitlines()[0])["samples"] == 12
 
 
-def test_a_trial_whose_ray_worker_dies_is_retried_then_recorded_not_lost(tmp_path):
+def test_a_trial_whose_ray_worker_dies_is_retried_then_recorded_not_lost(tmp_path, local_ray):
     """A real Ray worker killed (os._exit) on every try: the task runs again, then its row says so; the other
     trial of the sweep is done."""
     from cfkit.sweep.runner import TrialSpec, _run_ray, trial_row
