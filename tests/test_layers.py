@@ -54,10 +54,24 @@ def test_every_import_between_packages_points_down():
     assert offenders == []
 
 
+def _sim_modules(path: Path) -> set[str]:
+    """The `cfkit.sim` modules a file imports."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("cfkit.sim."):
+            names.add(node.module)
+        elif isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names if alias.name.startswith("cfkit.sim.")}
+    return names
+
+
 def test_only_the_recording_in_virtual_time_steps_the_simulator():
-    users = sorted(str(path.relative_to(ROOT)) for path in ROOT.rglob("*.py")
-                   if _package(path) not in ("sim", "cli", "pipeline") and "sim" in _imports(path))
-    assert users == ["record/generate.py"]
+    users = {str(path.relative_to(ROOT)): _sim_modules(path) for path in ROOT.rglob("*.py")
+             if _package(path) not in ("sim", "cli", "pipeline") and "sim" in _imports(path)}
+    steppers = sorted(user for user, modules in users.items() if modules - {"cfkit.sim.synthetic"})
+    assert steppers == ["record/generate.py"]
+    # The others only render generated sets (EDNN's T_s, multi-drone frames), which steps no simulated time.
+    assert sorted(users) == ["__init__.py", "record/generate.py", "sweep/runner.py"]
 
 
 def test_the_table_names_every_package():

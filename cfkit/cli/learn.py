@@ -66,6 +66,9 @@ def train(
                                    "weights folder (Hugging Face layout, e.g. openai/clip-vit-base-patch32)."),
     head_width: int = option(TRAIN, "head_width", "--head-width", help="clip: hidden neurons of the head (the "
                              "paper's CLIP-16 and CLIP-512)."),
+    nproc: str = option(TRAIN, "nproc", "--nproc", help="Processes that train the run data-parallel "
+                        "(torch.distributed: gloo on CPUs, NCCL on GPUs), each on its share of every batch and of the "
+                        "cores; auto: one per core or GPU. The FCN's strategies."),
     out: Path = typer.Option(None, "--out", help="Run directory to write (must not exist unless --resume)."),
     resume: bool = option("cfkit.learn.train:train", "resume", "--resume", help="Continue an interrupted run from "
                           "its checkpoint."),
@@ -96,7 +99,8 @@ def train(
                          batch=batch, seed=seed, device=device, precision=precision, variant=variant,
                          compile=compile_model, pretext_epochs=pretext_epochs, bottleneck=bottleneck,
                          synthetic=str(synthetic) if synthetic else None,
-                         encoder_weights=str(encoder_weights) if encoder_weights else None, head_width=head_width)
+                         encoder_weights=str(encoder_weights) if encoder_weights else None, head_width=head_width,
+                         nproc=nproc if nproc == "auto" else _count(nproc, "--nproc"))
     tracking = TrackingConfig(mlflow=resolve_mlflow(mlflow))
     if dry_run:
         info = describe(config)
@@ -147,3 +151,13 @@ def evaluate(
         print_detection(run, split, result)
     else:
         print_evaluation(run, split, decode, result)
+
+
+def _count(text: str, name: str) -> int:
+    """An option's whole number, or a one-line error naming it."""
+    from cfkit.errors import ConfigError
+
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(f"{name} must be a whole number or auto, got {text!r}") from None

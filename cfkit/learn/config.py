@@ -116,6 +116,8 @@ class TrainConfig:
         synthetic: `ednn`'s synthetic dataset directory (`cfkit sim synthetic`).
         encoder_weights: `clip`'s local CLIP weights folder (Hugging Face layout).
         head_width: `clip`'s hidden neurons (the paper's CLIP-16 and CLIP-512).
+        nproc: processes that train the run data-parallel (`cfkit.learn.distributed`), or `auto`; like `device`,
+            it may change on `--resume`.
     """
 
     dataset: str
@@ -140,6 +142,7 @@ class TrainConfig:
     synthetic: str | None = None
     encoder_weights: str | None = None
     head_width: int = 16
+    nproc: int | str = 1
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -183,6 +186,11 @@ class TrainConfig:
             raise ConfigError(f"--pretext-epochs must be at least 1, got {self.pretext_epochs}")
         if self.bottleneck < 1 or self.head_width < 1:
             raise ConfigError("--bottleneck and --head-width must be at least 1")
+        if self.nproc != "auto" and (isinstance(self.nproc, bool) or not isinstance(self.nproc, int)
+                                     or self.nproc < 1):
+            raise ConfigError(f"--nproc must be a count of at least 1 or auto, got {self.nproc!r}")
+        if self.nproc not in (1, "auto") and (self.strategy in ALTERNATIVES or self.compile):
+            raise ConfigError("--nproc above 1 trains the FCN's strategies, without --compile")
 
     @property
     def total_epochs(self) -> int:

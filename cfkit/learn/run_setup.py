@@ -31,7 +31,7 @@ from cfkit.learn.runtime import resolve_device, resolve_precision
 
 log = logging.getLogger(__name__)
 # How a run executes may change on --resume, and where its directory is; what it computes may not.
-RESUMABLE_CHANGES = ("device", "compile", "out")
+RESUMABLE_CHANGES = ("device", "compile", "out", "nproc")
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,14 @@ def begin_run(config: TrainConfig, resume: bool = False) -> RunSetup:
     return RunSetup(out, dataset, (height, width), device, precision)
 
 
+def join_run(config: TrainConfig) -> RunSetup:
+    """The run directory another process began (`begin_run`), as a data-parallel rank sees it; writes nothing."""
+    out = Path(config.out)
+    dataset = open_dataset(config.dataset)
+    saved = read_config(out, require=("precision",))
+    return RunSetup(out, dataset, dataset.image_size, resolve_device(config.device), saved["precision"])
+
+
 def _resumed_precision(out: Path, config: TrainConfig) -> str:
     """The precision of the run `config` resumes, after checking it is that run."""
     if not is_run(out):
@@ -123,9 +131,10 @@ def save_training_state(out: Path, model: torch.nn.Module, optimizer: torch.opti
 
 def restore_training_state(out: Path, device: torch.device, model: torch.nn.Module,
                            optimizer: torch.optim.Optimizer, generators: dict[str, torch.Generator],
-                           epochs: int) -> int:
+                           epochs: int, main: bool = True) -> int:
     """Load the run's checkpoint into `model`, `optimizer` and `generators`; returns the epoch to continue at
-    (0 without a checkpoint). `metrics.jsonl` keeps the epochs the checkpoint covers."""
+    (0 without a checkpoint). `metrics.jsonl` keeps the epochs the checkpoint covers (the `main` process, the one
+    that writes the run directory, cuts it)."""
     state = load_checkpoint(out, device)
     if state is None:
         return 0
@@ -133,11 +142,14 @@ def restore_training_state(out: Path, device: torch.device, model: torch.nn.Modu
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         for name, g in generators.items():
+            if name.startswith("augment-") and name not in state["generators"]:
+                continue  # a data-parallel rank new to the run (resumed with more --nproc): its seeded start
             g.set_state(state["generators"][name])
         start_epoch = int(state["epoch"]) + 1
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise InputError(out / CHECKPOINT_FILE, f"corrupt checkpoint ({exc.__class__.__name__}: {exc!s:.80}); "
                                                 "cannot resume from it") from exc
-    truncate_metrics(out, start_epoch)
-    log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, epochs)
+    if main:
+        truncate_metrics(out, start_epoch)
+        log.info("resuming %s at epoch %d of %d", out, start_epoch + 1, epochs)
     return start_epoch

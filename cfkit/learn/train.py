@@ -11,11 +11,13 @@ learning-rate drop it warns if the run is still on the early loss plateau (`stal
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +36,7 @@ from cfkit.learn.config import (
     first_drop_epoch,
     learning_rate,
 )
+from cfkit.learn.distributed import Rank, join_group, resolve_nproc, run_ranks
 from cfkit.learn.figures import figure_frames, position_figure
 from cfkit.learn.losses import losses, position_prior, target_maps
 from cfkit.learn.model import LedPretextFCN, macs_per_frame, parameter_count
@@ -50,7 +53,7 @@ from cfkit.learn.run import (
     write_dummy,
     write_labeled,
 )
-from cfkit.learn.run_setup import RunSetup, begin_run, restore_training_state, save_training_state
+from cfkit.learn.run_setup import RunSetup, begin_run, join_run, restore_training_state, save_training_state
 from cfkit.learn.runtime import (
     CompiledForward,
     channels_last,
@@ -65,6 +68,9 @@ log = logging.getLogger(__name__)
 # A run whose task loss at the first learning-rate drop is still above this share of epoch 1's has stalled
 # (such runs ended far below the others; the README gives the figures).
 STALL_FRACTION = 0.95
+ALONE = Rank()  # training in one process
+RANKED = ("ledp", "bas", "bas-tl", "bas-tl-steps", "ub")  # the strategies `--nproc` trains data-parallel
+AUGMENT_SEED_STEP = 7919  # rank r augments with the seed + r times this
 
 
 def describe(config: TrainConfig) -> dict:
@@ -120,17 +126,37 @@ def train(
         MlflowMissing / TrackingError: `tracking` names an MLflow store and mlflow is missing or the store fails.
     """
     with exclusive_lock(Path(config.out)):  # a second `train --out` of this run fails at once
-        return _train(config, resume, on_batch, on_epoch, tracking)
+        setup = begin_run(config, resume)
+        world = resolve_nproc(config.nproc, config.device) if config.strategy in RANKED else 1
+        if world == 1:
+            return _train(config, setup, resume, on_batch, on_epoch, tracking)
+        return run_ranks(world, partial(_train_rank, config, resume, on_batch, on_epoch, tracking, setup),
+                         partial(_train_rank, config, resume, None, None, None, None))
 
 
-def _train(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict], None] | None,
-           on_epoch: Callable[[EpochReport], None] | None, tracking: TrackingConfig | None) -> Path:
-    """`train` under the run directory's lock."""
-    setup = begin_run(config, resume)
+def _train_rank(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict], None] | None,
+                on_epoch: Callable[[EpochReport], None] | None, tracking: TrackingConfig | None,
+                setup: RunSetup | None, rank: Rank, port: int) -> Path:
+    """One rank of a data-parallel run (`cfkit.learn.distributed`): rank 0 with the run it began, the others
+    joining it."""
+    setup = setup or join_run(config)
+    threads = torch.get_num_threads()
+    join_group(rank, port, setup.device)
+    try:
+        return _train(config, setup, resume, on_batch, on_epoch, tracking, rank)
+    finally:
+        torch.set_num_threads(threads)  # rank 0 is the caller's process: give it back its threads
+
+
+def _train(config: TrainConfig, setup: RunSetup, resume: bool, on_batch: Callable[[int, int, dict], None] | None,
+           on_epoch: Callable[[EpochReport], None] | None, tracking: TrackingConfig | None,
+           rank: Rank = ALONE) -> Path:
+    """`train` under the run directory's lock, in one process or as one `rank` of several."""
     out, dataset = setup.out, setup.dataset
     torch.manual_seed(config.seed)
     data = training_data(dataset, config)
-    write_labeled(out, data.labeled_rows)
+    if rank.main:
+        write_labeled(out, data.labeled_rows)
     if config.strategy == "dummy":
         write_dummy(out, float(np.nanmean(dataset.labels["u"][data.labeled_rows])),
                     float(np.nanmean(dataset.labels["v"][data.labeled_rows])))
@@ -140,18 +166,23 @@ def _train(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict
         return out
     keep_large_allocations()
     alternative = config.strategy in ALTERNATIVES
-    loop = AlternativeLoop(config, setup, data) if alternative else _EpochLoop(config, setup, data)
+    loop = AlternativeLoop(config, setup, data) if alternative else _EpochLoop(config, setup, data, rank)
     start_epoch = restore_training_state(out, setup.device, loop.model, loop.optimizer, loop.generators,
-                                         config.total_epochs) if resume else 0
+                                         config.total_epochs, main=rank.main) if resume else 0
     first_drop = None if alternative else first_drop_epoch(config)  # the plateau warning is the FCN's
     epoch = start_epoch
-    with RunTracker(out, tracking, resume_at=start_epoch if resume else None) as tracker:
-        tracker.start(read_config(out))
+    tracker = RunTracker(out, tracking, resume_at=start_epoch if resume else None) if rank.main else None
+    with tracker or contextlib.nullcontext():
+        if tracker:
+            tracker.start(read_config(out))
         try:
             for epoch in range(start_epoch, config.total_epochs):
                 report = loop.epoch(epoch, on_batch)
+                generators = _every_ranks_generators(loop, rank)
+                if not rank.main:
+                    continue
                 append_metrics(out, asdict(report))
-                save_training_state(out, loop.model, loop.optimizer, epoch, loop.generators)
+                save_training_state(out, loop.model, loop.optimizer, epoch, generators)
                 tracker.epoch(report.epoch, _tracked(report), {"train/position_maps": loop.position_maps()})
                 if epoch + 1 == first_drop:
                     _warn_if_stalled(out, config, loop.labelled_share * config.batch)
@@ -160,9 +191,26 @@ def _train(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict
         except KeyboardInterrupt as exc:
             raise Interrupted(f"stopped during epoch {epoch + 1}; epochs 1-{epoch} are saved in {out}: continue "
                               "with the same command and --resume") from exc
-        save_weights(out, loop.model.state_dict())
-        tracker.artifacts(out, (CONFIG_FILE, WEIGHTS_FILE))
+        if tracker:
+            save_weights(out, loop.model.state_dict())
+            tracker.artifacts(out, (CONFIG_FILE, WEIGHTS_FILE))
     return out
+
+
+def _every_ranks_generators(loop, rank: Rank) -> dict[str, torch.Generator]:
+    """The generators the checkpoint saves: this process's, and with several ranks every rank's augmentation
+    generator (`augment-<rank>`), gathered to each."""
+    if rank.world == 1:
+        return loop.generators
+    generators = {"batches": loop.batches}
+    for r, state in enumerate(rank.gather(loop.augmenter.generator.get_state())):
+        generators[augment_key(Rank(r, rank.world))] = torch.Generator().set_state(state)
+    return generators
+
+
+def augment_key(rank: Rank) -> str:
+    """A rank's augmentation generator in the checkpoint: `augment` (rank 0 and training alone), `augment-<r>`."""
+    return "augment" if rank.main else f"augment-{rank.rank}"
 
 
 def _tracked(report: EpochReport) -> dict[str, float]:
@@ -173,8 +221,8 @@ def _tracked(report: EpochReport) -> dict[str, float]:
 class _EpochLoop:
     """A run's model, optimizer and batch machinery, and one epoch of training with them."""
 
-    def __init__(self, config: TrainConfig, setup: RunSetup, data: TrainingData):
-        self.config, self.data = config, data
+    def __init__(self, config: TrainConfig, setup: RunSetup, data: TrainingData, rank: Rank = ALONE):
+        self.config, self.data, self.rank = config, data, rank
         self.mode: TrainingMode = TRAINING_MODES[config.mode]
         self.image_size, self.device = setup.image_size, setup.device
         height, width = setup.image_size
@@ -186,9 +234,15 @@ class _EpochLoop:
         self.model = model.to(setup.device, memory_format=self.memory_format)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.forward = CompiledForward(self.model, config.batch) if config.compile else self.model
-        self.augmenter = BatchAugmenter(height, width, config.augment, seed=config.seed, padding=self.mode.padding)
-        self.batches = torch.Generator().manual_seed(config.seed + 7)
-        self.generators = {"augment": self.augmenter.generator, "batches": self.batches}
+        if rank.world > 1:  # gradients averaged over the ranks in backward
+            from torch.nn.parallel import DistributedDataParallel
+
+            self.forward = DistributedDataParallel(self.model)
+        # Rank 0's augmentation is a process's training alone; each other rank draws its own.
+        self.augmenter = BatchAugmenter(height, width, config.augment, seed=config.seed + AUGMENT_SEED_STEP * rank.rank,
+                                        padding=self.mode.padding)
+        self.batches = torch.Generator().manual_seed(config.seed + 7)  # the same batch order on every rank
+        self.generators = {augment_key(rank): self.augmenter.generator, "batches": self.batches}
         self.use_bf16 = setup.precision == "bf16"
         # The paper normalises each loss term by the size of its set; per batch, by the count a batch holds on
         # average.
@@ -214,7 +268,7 @@ class _EpochLoop:
         order = data.epoch_order(self.batches)
         sums = {"loss": 0.0, "task": 0.0, "pretext": 0.0}
         for b in range(per_epoch):
-            index = order[b * config.batch:(b + 1) * config.batch]
+            index = self.rank.share(order[b * config.batch:(b + 1) * config.batch])
             images = data.images[index].float().div_(255.0)[:, None]
             images, u, v = self.augmenter(images, data.u[index], data.v[index])
             targets = target_maps(u, v, height, width, profile=mode.target)
@@ -236,9 +290,9 @@ class _EpochLoop:
                 on_batch(b + 1, per_epoch, {"epoch": epoch + 1, "loss_task": terms.task,
                                             "loss_pretext": terms.pretext,
                                             "samples_per_s": min(n, (b + 1) * config.batch) / max(elapsed, 1e-9)})
+        total, task, pretext = self.rank.sum([sums["loss"], sums["task"], sums["pretext"]])  # over every rank's share
         seconds = time.perf_counter() - started
-        return EpochReport(epoch + 1, sums["loss"] / n, sums["task"] / n, sums["pretext"] / n, lr, n, n / seconds,
-                           seconds)
+        return EpochReport(epoch + 1, total / n, task / n, pretext / n, lr, n, n / seconds, seconds)
 
 
 def stalled(metrics: list[dict], config: TrainConfig) -> bool | None:

@@ -1,0 +1,144 @@
+"""Data-parallel training of one run on several processes (`cfkit train --nproc N`), with torch.distributed:
+gloo on CPUs, NCCL on GPUs.
+
+This process is rank 0: it begins (or resumes) the run directory, holds its lock, shows the progress and writes
+every file; ranks 1 to N-1 are spawned processes that train beside it. Every rank draws the same batch order and
+takes its share of each batch (`rows[rank::N]`), augments it with its own generator, and DistributedDataParallel
+averages the gradients, so a step sees the whole batch of `--batch` frames, as one process would. Batch norm
+normalises each rank's share with its own statistics (32 frames of the paper's 64 on 2 ranks) and DDP keeps rank
+0's running statistics for evaluation: SyncBatchNorm would add an all-reduce per batch-norm layer and step, nine
+of them, a cost of the same order as this small network's convolutions on CPUs. The checkpoint holds every rank's
+augmentation generator, so `--resume` continues each rank where it stopped.
+
+`auto` processes: one per core on a CPU with more than one core (where one-thread processes keep activations
+channels-last and PyTorch's small convolutions and batch norms scale poorly across threads), one per GPU.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import socket
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
+
+import torch
+import torch.distributed as dist
+
+from cfkit.errors import ConfigError
+
+T = TypeVar("T")
+COLLECTIVE_TIMEOUT_S = 120  # a rank gone (killed, crashed) fails the others' next collective after this
+
+
+@dataclass(frozen=True)
+class Rank:
+    """Where this process stands in a run's process group (`Rank(0, 1)`: training alone)."""
+
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        """Rank 0: the process that writes the run directory and reports progress."""
+        return self.rank == 0
+
+    def share(self, index: torch.Tensor) -> torch.Tensor:
+        """This rank's rows of a batch's `index`."""
+        return index[self.rank::self.world] if self.world > 1 else index
+
+    def sum(self, values: list[float]) -> list[float]:
+        """`values` summed over the ranks (as they are when training alone)."""
+        if self.world == 1:
+            return values
+        tensor = torch.tensor(values, dtype=torch.float64)
+        dist.all_reduce(tensor)
+        return tensor.tolist()
+
+    def gather(self, state: torch.Tensor) -> list[torch.Tensor]:
+        """Every rank's `state` (a generator's), in rank order."""
+        if self.world == 1:
+            return [state]
+        states: list = [None] * self.world
+        dist.all_gather_object(states, state)
+        return states
+
+
+def resolve_nproc(nproc: int | str, device: str = "auto") -> int:
+    """The processes `--nproc` means: a count, or `auto` (module docstring).
+
+    Raises:
+        ConfigError: not a positive count or `auto`.
+    """
+    if nproc == "auto":
+        if device != "cpu" and torch.cuda.is_available():
+            return torch.cuda.device_count()
+        return max(1, len(os.sched_getaffinity(0)))
+    try:
+        count = int(nproc)
+    except (TypeError, ValueError):
+        count = 0
+    if count < 1:
+        raise ConfigError(f"--nproc must be a count of at least 1 or auto, got {nproc!r}")
+    return count
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def join_group(rank: Rank, port: int, device: torch.device) -> None:
+    """Join the run's process group on 127.0.0.1:`port` (gloo on a CPU, NCCL on GPUs) with this rank's share of
+    the cores."""
+    if device.type == "cuda":
+        torch.cuda.set_device(rank.rank % torch.cuda.device_count())
+    else:
+        torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) // rank.world))
+    dist.init_process_group("nccl" if device.type == "cuda" else "gloo", init_method=f"tcp://127.0.0.1:{port}",
+                            rank=rank.rank, world_size=rank.world,
+                            timeout=datetime.timedelta(seconds=COLLECTIVE_TIMEOUT_S))
+
+
+def _worker(rank: int, world: int, port: int, run: Callable[[Rank, int], object]) -> None:
+    """A spawned rank: train beside rank 0; Ctrl-C (sent to every process) is rank 0's to report."""
+    try:
+        run(Rank(rank, world), port)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def run_ranks(world: int, main: Callable[[Rank, int], T], worker: Callable[[Rank, int], object]) -> T:
+    """`main(rank, port)` as rank 0 in this process (its result is returned) and `worker(rank, port)` (picklable)
+    as ranks 1 to `world` - 1 in spawned processes.
+
+    A spawned rank that fails makes rank 0 fail at its next collective; whatever ends rank 0 early (an error,
+    Ctrl-C) ends the spawned ranks at once, so none is left behind.
+    """
+    import multiprocessing
+
+    port = _free_port()
+    context = multiprocessing.get_context("spawn")  # torch's thread pools do not survive fork
+    workers = [context.Process(target=_worker, args=(r, world, port, worker), daemon=True) for r in range(1, world)]
+    for process in workers:
+        process.start()
+    try:
+        result = main(Rank(0, world), port)
+    except BaseException:
+        for process in workers:
+            process.terminate()
+        raise
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+        for process in workers:
+            process.join()
+    failed = [f"rank {r}" for r, process in enumerate(workers, start=1) if process.exitcode]
+    if failed:
+        raise RuntimeError(f"{', '.join(failed)} of the run's processes failed")
+    return result
