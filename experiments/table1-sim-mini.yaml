@@ -4,12 +4,13 @@
 # LED-P-30 / BAS-30 pair. Each LED-P row's lambda is the paper's best for its share (0.001 for 10 and 30 %,
 # 0.0005 for 100 %), fixed before looking at Q. The alternatives: AE-P at both bottlenecks, Frontnet and EDNN
 # (pre-trained on a T_s of 800 frames the sweep renders, at sim-mini's distances) on all of T_l, as the paper
-# trains them. CLIP needs a local CLIP folder: experiments/clip-sim-mini.yaml. About 4 h of one core per 2 cores
-# (2 h); the fourth panel alone is experiments/alternatives-sim-mini.yaml.
+# trains them, AE-P's autoencoder for 10 epochs before the head's 40 (a CPU budget: an autoencoder epoch costs
+# about 9 of the head's). fp32 on every machine. CLIP needs a local CLIP folder: experiments/clip-sim-mini.yaml.
+# About 4 h of one core (2 h on 2 cores); the fourth panel alone is experiments/alternatives-sim-mini.yaml.
 #   cfkit sweep experiments/table1-sim-mini.yaml --out sweeps/table1-sim-mini && cfkit report sweeps/table1-sim-mini
 recipe: ../datasets/sim-mini.yaml
 seeds: 5
-train: {epochs: 40, subset_seed: 0}
+train: {epochs: 40, subset_seed: 0, precision: fp32}
 synthetic: {count: 800, seed: 0, distance_range: [0.15, 0.6]}
 rows:
   - {name: DUMMY, strategy: dummy, labeled_fraction: 0.3, epochs: 1}
@@ -20,8 +21,8 @@ rows:
   - {name: LED-P-30, strategy: ledp, labeled_fraction: 0.3, lambda: 0.001, base: BAS-30, seeds: 10}
   - {name: BAS-100, strategy: bas}
   - {name: LED-P-100, strategy: ledp, lambda: 0.0005, base: BAS-100}
-  - {name: AE-P-512, strategy: aep, bottleneck: 512}
-  - {name: AE-P-1024, strategy: aep, bottleneck: 1024}
+  - {name: AE-P-512, strategy: aep, bottleneck: 512, pretext_epochs: 10}
+  - {name: AE-P-1024, strategy: aep, bottleneck: 1024, pretext_epochs: 10}
   - {name: Frontnet, strategy: frontnet}
   - {name: EDNN, strategy: ednn}
   - {name: UB, strategy: ub}

@@ -47,7 +47,8 @@ class Phase:
         optimizer: its Adam; each group's `base_lr` is where the schedule starts.
         loss: the loss of a batch `(images [B, 1, H, W], u, v, rows)` (augmented; `rows` index `data`).
         augment: whether batches are augmented (CLIP's cached features are not).
-        onednn: whether the CPU's convolutions may run on oneDNN (`without_onednn`).
+        onednn: whether the CPU's convolutions may run on oneDNN; without (`without_onednn`), the phase runs in
+            fp32 whatever the run's precision (PyTorch's own bf16 kernels are slower than its fp32 ones).
     """
 
     name: str
@@ -62,7 +63,8 @@ class Phase:
 @contextmanager
 def without_onednn() -> Iterator[None]:
     """PyTorch's own CPU convolutions instead of oneDNN's, forward and backward: MS-SSIM's one-channel 1-D
-    Gaussian filters run 5x faster so, and AE-P's autoencoder step 2x (96x96, one thread)."""
+    Gaussian filters run 5x faster so, and AE-P's autoencoder step 2x (fp32, 96x96, one thread: 584 against 1309 ms
+    a batch of 64; in bf16 1686 without oneDNN, 1262 with it)."""
     flags = torch.backends.mkldnn.flags(enabled=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # the flags' note on TF32 for Intel GPUs
@@ -230,7 +232,7 @@ class AlternativeLoop:
             images, u, v = data.images[index].float().div_(255.0)[:, None], data.u[index], data.v[index]
             if phase.augment:
                 images, u, v = self.augmenter(images, u, v)
-            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.use_bf16):
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.use_bf16 and phase.onednn):
                 loss = phase.loss(images.to(self.device), u, v, index)
             phase.optimizer.zero_grad(set_to_none=True)
             loss.backward()
