@@ -46,7 +46,7 @@ def test_every_import_between_packages_points_down():
     offenders = []
     for path in sorted(ROOT.rglob("*.py")):
         package = _package(path)
-        if package in ("cli", "__init__"):
+        if package in ("cli", "__init__", "__main__"):
             continue  # the command line may use everything
         for imported in _imports(path) - {package}:
             if imported not in ALLOWED[package]:
@@ -75,5 +75,5 @@ def test_only_the_recording_in_virtual_time_steps_the_simulator():
 
 
 def test_the_table_names_every_package():
-    packages = {_package(path) for path in ROOT.rglob("*.py")} - {"cli", "__init__"}
+    packages = {_package(path) for path in ROOT.rglob("*.py")} - {"cli", "__init__", "__main__"}
     assert packages == set(ALLOWED)

@@ -122,9 +122,13 @@ def train(
 def train_with_progress(config: TrainConfig, resume: bool = False, tracking: TrackingConfig | None = None) -> Path:
     """`cfkit train` once its options are a config: the run with a progress bar, then its closing line."""
     from cfkit.cli.results import trained_line, training_progress
+    from cfkit.learn.distributed import launched_rank
     from cfkit.learn.run import read_tracking
     from cfkit.learn.train import train as run_training
 
+    rank = launched_rank()
+    if rank is not None and not rank.main:  # one of torchrun's processes: rank 0 reports
+        return run_training(config, resume=resume, tracking=tracking)
     with training_progress(config) as on_batch:
         path = run_training(config, resume=resume, on_batch=on_batch, tracking=tracking)
     typer.echo(trained_line(path))

@@ -10,6 +10,12 @@ normalises each rank's share with its own statistics (32 frames of the paper's 6
 of them, a cost of the same order as this small network's convolutions on CPUs. The checkpoint holds every rank's
 augmentation generator, so `--resume` continues each rank where it stopped.
 
+Under `torchrun` (several machines, or GPUs of one), every process runs `cfkit train` with the same options and the
+run directory on a path all of them see; the one torchrun makes rank 0 begins the run, the others join it:
+
+    torchrun --nnodes 2 --nproc-per-node 1 --rdzv-backend c10d --rdzv-endpoint HOST:29500 \\
+        $(which cfkit) train data/sim-mini --strategy bas --out /shared/runs/bas
+
 `auto` processes: one per core on a CPU with more than one core (where one-thread processes keep activations
 channels-last and PyTorch's small convolutions and batch norms scale poorly across threads), one per GPU.
 """
@@ -90,16 +96,42 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def join_group(rank: Rank, port: int, device: torch.device) -> None:
-    """Join the run's process group on 127.0.0.1:`port` (gloo on a CPU, NCCL on GPUs) with this rank's share of
-    the cores."""
+def launched_rank() -> Rank | None:
+    """The rank a launcher (`torchrun`: `RANK`, `WORLD_SIZE`, `MASTER_ADDR`, ...) started this process as (None:
+    not launched so, or alone)."""
+    try:
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        return Rank(int(os.environ["RANK"]), world) if world > 1 else None
+    except (KeyError, ValueError):
+        return None
+
+
+def join_group(rank: Rank, port: int | None, device: torch.device) -> None:
+    """Join the run's process group (gloo on a CPU, NCCL on GPUs) on 127.0.0.1:`port`, or where the launcher's
+    environment says (`port` None: torchrun's `MASTER_ADDR`/`MASTER_PORT`), with this rank's share of the cores
+    (its local share under a launcher: `LOCAL_WORLD_SIZE` processes on this machine)."""
+    local = int(os.environ.get("LOCAL_RANK", rank.rank)) if port is None else rank.rank
+    on_machine = int(os.environ.get("LOCAL_WORLD_SIZE", rank.world)) if port is None else rank.world
     if device.type == "cuda":
-        torch.cuda.set_device(rank.rank % torch.cuda.device_count())
+        torch.cuda.set_device(local % torch.cuda.device_count())
     else:
-        torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) // rank.world))
-    dist.init_process_group("nccl" if device.type == "cuda" else "gloo", init_method=f"tcp://127.0.0.1:{port}",
+        torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) // on_machine))
+    dist.init_process_group("nccl" if device.type == "cuda" else "gloo",
+                            init_method="env://" if port is None else f"tcp://127.0.0.1:{port}",
                             rank=rank.rank, world_size=rank.world,
                             timeout=datetime.timedelta(seconds=COLLECTIVE_TIMEOUT_S))
+
+
+def announce(rank: Rank, error: str | None) -> None:
+    """Rank 0 tells the others whether the run could begin (`error`: why not), or a rank hears it.
+
+    Raises:
+        ConfigError: on the other ranks, rank 0's error.
+    """
+    message = [error]
+    dist.broadcast_object_list(message, src=0)
+    if not rank.main and message[0] is not None:
+        raise ConfigError(f"rank 0 could not begin the run: {message[0]}")
 
 
 def _worker(rank: int, world: int, port: int, run: Callable[[Rank, int], object]) -> None:

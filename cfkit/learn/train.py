@@ -22,9 +22,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 
 from cfkit.dataset.format import open_dataset
-from cfkit.errors import Interrupted
+from cfkit.errors import CfkitError, Interrupted
 from cfkit.files import exclusive_lock
 from cfkit.learn.alternatives import AlternativeLoop
 from cfkit.learn.augment import BatchAugmenter
@@ -36,7 +37,7 @@ from cfkit.learn.config import (
     first_drop_epoch,
     learning_rate,
 )
-from cfkit.learn.distributed import Rank, join_group, resolve_nproc, run_ranks
+from cfkit.learn.distributed import Rank, announce, join_group, launched_rank, resolve_nproc, run_ranks
 from cfkit.learn.figures import figure_frames, position_figure
 from cfkit.learn.losses import losses, position_prior, target_maps
 from cfkit.learn.model import LedPretextFCN, macs_per_frame, parameter_count
@@ -125,6 +126,9 @@ def train(
         Interrupted: Ctrl-C; the last finished epoch is saved and `resume` continues from it.
         MlflowMissing / TrackingError: `tracking` names an MLflow store and mlflow is missing or the store fails.
     """
+    launched = launched_rank() if config.strategy in RANKED else None
+    if launched is not None:
+        return _train_launched(config, resume, on_batch, on_epoch, tracking, launched)
     with exclusive_lock(Path(config.out)):  # a second `train --out` of this run fails at once
         setup = begin_run(config, resume)
         world = resolve_nproc(config.nproc, config.device) if config.strategy in RANKED else 1
@@ -132,6 +136,28 @@ def train(
             return _train(config, setup, resume, on_batch, on_epoch, tracking)
         return run_ranks(world, partial(_train_rank, config, resume, on_batch, on_epoch, tracking, setup),
                          partial(_train_rank, config, resume, None, None, None, None))
+
+
+def _train_launched(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict], None] | None,
+                    on_epoch: Callable[[EpochReport], None] | None, tracking: TrackingConfig | None,
+                    rank: Rank) -> Path:
+    """One process of a run that torchrun started on every rank: rank 0 begins the run under its lock, then the
+    others join it."""
+    join_group(rank, None, resolve_device(config.device))
+    try:
+        if not rank.main:
+            announce(rank, None)
+            return _train(config, join_run(config), resume, None, None, None, rank)
+        with exclusive_lock(Path(config.out)):
+            try:
+                setup = begin_run(config, resume)
+            except CfkitError as exc:
+                announce(rank, str(exc))
+                raise
+            announce(rank, None)
+            return _train(config, setup, resume, on_batch, on_epoch, tracking, rank)
+    finally:
+        dist.destroy_process_group()
 
 
 def _train_rank(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict], None] | None,

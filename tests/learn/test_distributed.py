@@ -62,3 +62,17 @@ def test_a_rank_takes_its_share_of_each_batch():
     index = torch.arange(7)
     shares = [Rank(r, 3).share(index).tolist() for r in range(3)]
     assert shares == [[0, 3, 6], [1, 4], [2, 5]] and Rank().share(index).tolist() == list(range(7))
+
+
+def test_torchrun_starts_one_run_on_two_processes(tiny_dataset, tmp_path):
+    """`torchrun -m cfkit train ...`: the process torchrun makes rank 0 begins and writes the run, the other joins."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m", "cfkit",
+               "train", str(tiny_dataset), "--strategy", "bas-tl", "--epochs", "1", "--labeled", "40", "--precision",
+               "fp32", "--out", str(tmp_path / "run"), "--mlflow", "off"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.count("wrote ") == 1  # rank 0's closing line alone
+    assert len(task_losses(tmp_path / "run")) == 1 and (tmp_path / "run" / WEIGHTS_FILE).is_file()
