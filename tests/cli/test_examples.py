@@ -24,8 +24,8 @@ example flies real drones), `fly-track` (30 s of real-time flight; `tests/track/
 `console` (its example reads a real serial port; `tests/deploy/test_console.py` reads a simulated one) and
 `sweep` (hours of training; `tests/sweep/test_sweep.py` runs tiny grids); their outputs count as produced, and
 an example that reads one of them (`track-report`, `report`) is parsed and checked
-too. A file a user brings (`USER_FILES`: the cut-off recording `cfkit recover` repairs) is made from an earlier
-example's output.
+too. A file a user brings (`USER_FILES`: the cut-off recording `cfkit recover` repairs, the CLIP weights folder
+`train --strategy clip` reads, here a tiny random encoder) is made from an earlier example's output.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ import pytest
 import typer
 
 from cfkit.cli import app, main
+from tests.fakes.clip import save_tiny_clip
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -66,7 +67,13 @@ def cut_off(source: Path, destination: Path) -> None:
     destination.write_bytes(data[: len(data) // 2])
 
 
-USER_FILES = {Path("crashed.mcap"): (Path("recordings/sim-mini/seq-0000.mcap"), cut_off)}
+def tiny_clip(source: Path, destination: Path) -> None:
+    """A CLIP weights folder as a download lays it out, of a tiny randomly initialised encoder."""
+    save_tiny_clip(destination)
+
+
+USER_FILES = {Path("crashed.mcap"): (Path("recordings/sim-mini/seq-0000.mcap"), cut_off),
+              Path("weights/clip-vit-b32"): (Path("datasets"), tiny_clip)}
 
 
 def readme_examples() -> list[str]:

@@ -18,6 +18,7 @@ from cfkit.learn.networks import Autoencoder, ClipNetwork, Frontnet, pixels_to_p
 from cfkit.learn.predict import FloatPredictor
 from cfkit.learn.run import METRICS_FILE, WEIGHTS_FILE, load_trained
 from cfkit.learn.train import describe, train
+from tests.fakes.clip import save_tiny_clip
 
 
 @pytest.fixture(autouse=True)
@@ -32,14 +33,7 @@ def _one_thread():
 @pytest.fixture(scope="module")
 def clip_folder(tmp_path_factory):
     """A tiny randomly initialised CLIP vision encoder in the Hugging Face layout a real download has."""
-    from transformers import CLIPVisionConfig, CLIPVisionModelWithProjection
-
-    torch.manual_seed(0)
-    folder = tmp_path_factory.mktemp("clip") / "tiny-clip"
-    CLIPVisionModelWithProjection(CLIPVisionConfig(
-        hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=4, image_size=32,
-        patch_size=8, projection_dim=16)).save_pretrained(folder)
-    return folder
+    return save_tiny_clip(tmp_path_factory.mktemp("clip") / "tiny-clip")
 
 
 def config(dataset, out, **kw):
