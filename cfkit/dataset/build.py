@@ -9,6 +9,9 @@ Everything derives from the inputs and the seed: same inputs and seed, same data
 
 The directory is written under a temporary name and renamed at the end, so a failed or interrupted split
 (or write) never leaves a half-written dataset where a complete one is expected.
+
+Over 400 lines: the split of recordings and the writer of generated frames share the one locked, atomic way
+a dataset directory is written; apart, one would import the other's privates.
 """
 
 from __future__ import annotations

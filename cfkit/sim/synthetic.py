@@ -12,6 +12,9 @@ target drones in view at once.
 Frame `i` of a set with seed `K` derives from `(K, i)` alone, so the same seed gives the same frames whatever the
 number of worker processes. Frames are rendered at the AI-deck's 320x320 and resized with `cv2.INTER_AREA`, as
 `cfkit split` resizes recordings; labels are projected through the calibration of the resized image.
+
+Over 400 lines: both generated sets share the scene renderer, the drone's random pose, the parallel frame loop
+and the labels' assembly; the backdrops are drawn here because nothing else uses them.
 """
 
 from __future__ import annotations

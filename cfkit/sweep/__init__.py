@@ -6,5 +6,6 @@
   process pool here (`local`) or on Ray (`ray`); `OUT/results.csv` gets one row per finished or failed trial.
 - `report.py`: Table I from `results.csv` alone, with 95 % confidence intervals, the paired statistics of each
   LED-P row over its BAS and the paper's Mann-Whitney test, the generalization table of the held-out rooms and
-  argmax against barycenter; Markdown, LaTeX, CSV and figures.
+  argmax against barycenter; Markdown, LaTeX and CSV; `summary.py` reads results.csv into rows with their CIs,
+  `figures.py` draws them, `orderings.py` checks the paper's orderings of Table I on them.
 """

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from cfkit.sweep.report import RowSummary
+    from cfkit.sweep.summary import RowSummary
 
 NEAR_CHANCE = 0.10  # P30 (as a fraction) within this of DUMMY's counts as chance level
 

@@ -35,6 +35,7 @@ import numpy as np
 from cfkit.errors import InputError, OutputExists
 from cfkit.files import write_text_atomic
 from cfkit.learn.evaluate import POINT_DECODERS
+from cfkit.sweep.figures import decoders_figure, sensitivity_figure, subsets_figure, table_figure
 from cfkit.sweep.orderings import OrderingCheck, ordering_checks, orderings_markdown
 from cfkit.sweep.runner import (
     DECODER_FIGURES,
@@ -45,6 +46,7 @@ from cfkit.sweep.runner import (
     read_results,
     read_sweep,
 )
+from cfkit.sweep.summary import RowSummary, cell, ci, format_ci, has_decoders, summarize
 
 REPORT_DIR = "report"
 FILES = ("table.md", "table.tex", "table.csv", "paired.csv", "generalization.csv", "table1.png", "table1.pdf",
@@ -53,27 +55,6 @@ TRAINING_SETS = {"dummy": "T_l (mean)", "bas-tl": "T_l", "bas-tl-steps": "T_l", 
                  "ledp": "T_l + T_u (LED)", "ub": "T_l + T_u (all labelled)", "aep": "T_l + T_u (images), then T_l",
                  "ednn": "T_s, then T_l", "frontnet": "T_l", "clip": "T_l (frozen CLIP)"}
 UB_GAP = 0.02  # P+30 is undefined unless UB stands this far above the base (P30 as a fraction)
-
-
-@dataclass
-class RowSummary:
-    """One row of the table (on the ordinary split, or with a room held out): its trials' figures by seed."""
-
-    name: str
-    strategy: str
-    lam: str
-    labeled_fraction: str
-    base: str | None
-    held_out: str = ""  # the room held out of its training ("": the ordinary split)
-    by_seed: dict[int, dict[str, float]] = field(default_factory=dict)
-
-    def values(self, figure: str) -> np.ndarray:
-        return np.array([f[figure] for _, f in sorted(self.by_seed.items())], dtype=np.float64)
-
-    @property
-    def label(self) -> str:
-        """Its name, with the held-out room where it has one: `BAS-30 (office held out)`."""
-        return f"{self.name} ({self.held_out} held out)" if self.held_out else self.name
 
 
 @dataclass(frozen=True)
@@ -88,49 +69,6 @@ class Report:
     failed: dict[str, str]
     files: list[Path]
     orderings: list[OrderingCheck] = field(default_factory=list)
-
-
-def _number(value: str) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):  # "" (not measured) or None (a short line of a hand-edited file)
-        return math.nan
-
-
-def summarize(results: Iterable[dict]) -> tuple[list[RowSummary], dict[str, str]]:
-    """The done trials grouped by row and held-out room (in the order they first appear), and the failed trials'
-    errors."""
-    rows: dict[tuple[str, str], RowSummary] = {}
-    failed = {}
-    for r in results:
-        if r.get("status") != "done":
-            failed[r["trial"]] = r.get("error", "")
-            continue
-        held_out = r.get("held_out") or ""
-        row = rows.setdefault((r["row"], held_out), RowSummary(r["row"], r["strategy"], r.get("lam", ""),
-                                                               r.get("labeled_fraction", ""), r.get("base") or None,
-                                                               held_out))
-        row.by_seed[int(r["seed"])] = {k: _number(r.get(k)) for k in (*FIGURES, *SUBSET_FIGURES, *DECODER_FIGURES)}
-    return list(rows.values()), failed
-
-
-def _ci(values: np.ndarray) -> tuple[float, float]:
-    from cfkit.learn.metrics import confidence_interval_95
-
-    values = values[np.isfinite(values)]
-    return confidence_interval_95(values) if values.size else (math.nan, math.nan)
-
-
-def _cell(values: np.ndarray, scale: float = 100.0, digits: int = 1) -> str:
-    return _format(*_ci(values), scale, digits)
-
-
-def _format(mean: float, half: float, scale: float = 100.0, digits: int = 1) -> str:
-    """`mean ± half` scaled (a fraction as %, by default), the mean alone without a CI, `-` without a mean."""
-    if not math.isfinite(mean):
-        return "-"
-    return f"{mean * scale:.{digits}f} ± {half * scale:.{digits}f}" if math.isfinite(half) else \
-        f"{mean * scale:.{digits}f}"
 
 
 def _plus(row: RowSummary, rows: dict[str, RowSummary]) -> float:
@@ -184,9 +122,9 @@ def table_rows(rows: list[RowSummary]) -> list[list[str]]:
         lam = row.lam if row.strategy == "ledp" else ("0" if row.strategy == "bas" else "-")
         cells.append([
             row.name, TRAINING_SETS.get(row.strategy, row.strategy), lam, str(len(row.by_seed)),
-            "-" if dummy else _cell(row.values("rho_u")), "-" if dummy else _cell(row.values("rho_v")),
-            _cell(row.values("p30")), f"{plus * 100:.1f}" if math.isfinite(plus) else "-",
-            _cell(row.values("median_error_px"), scale=1.0), "-" if dummy else _cell(row.values("led_auc")),
+            "-" if dummy else cell(row.values("rho_u")), "-" if dummy else cell(row.values("rho_v")),
+            cell(row.values("p30")), f"{plus * 100:.1f}" if math.isfinite(plus) else "-",
+            cell(row.values("median_error_px"), scale=1.0), "-" if dummy else cell(row.values("led_auc")),
         ])
     return cells
 
@@ -202,8 +140,8 @@ def detail_rows(rows: list[RowSummary]) -> list[list[str]]:
         values = values[np.isfinite(values)]
         return f"{values.mean() * 100:.1f}" if values.size else "-"
 
-    return [[r.name, _cell(r.values("p10")), _cell(r.values("p20")), _cell(r.values("p30")),
-             _cell(r.values("gross_error_rate")), " / ".join(mean(r, f"p30_{s}") for s in SUBSETS[:2]),
+    return [[r.name, cell(r.values("p10")), cell(r.values("p20")), cell(r.values("p30")),
+             cell(r.values("gross_error_rate")), " / ".join(mean(r, f"p30_{s}") for s in SUBSETS[:2]),
              " / ".join(mean(r, f"p30_{s}") for s in SUBSETS[2:])] for r in rows]
 
 
@@ -260,8 +198,8 @@ def generalization(rows: list[RowSummary]) -> list[dict]:
             reference = in_room.get(row.name)
             retention = _retention(row, reference)
             (p30, p30_ci), (ref, ref_ci), (kept, kept_ci) = (
-                _ci(row.values("p30")), _ci(reference.values("p30")) if reference else (math.nan, math.nan),
-                _ci(retention))
+                ci(row.values("p30")), ci(reference.values("p30")) if reference else (math.nan, math.nan),
+                ci(retention))
             out.append({"held_out": room, "row": row.name, "base": row.base or "", "seeds": len(row.by_seed),
                         "p30_mean": p30, "p30_ci95": p30_ci, "in_room_p30_mean": ref, "in_room_p30_ci95": ref_ci,
                         "retention_mean": kept, "retention_ci95": kept_ci, "retention_pairs": len(retention),
@@ -281,9 +219,9 @@ def _generalization_csv(entries: list[dict]) -> str:
 
 
 def _generalization_markdown(entries: list[dict]) -> list[str]:
-    cells = [[e["row"], e["held_out"], str(e["seeds"]), _format(e["p30_mean"], e["p30_ci95"]),
-              _format(e["in_room_p30_mean"], e["in_room_p30_ci95"]),
-              _format(e["retention_mean"], e["retention_ci95"])] for e in entries]
+    cells = [[e["row"], e["held_out"], str(e["seeds"]), format_ci(e["p30_mean"], e["p30_ci95"]),
+              format_ci(e["in_room_p30_mean"], e["in_room_p30_ci95"]),
+              format_ci(e["retention_mean"], e["retention_ci95"])] for e in entries]
     return ["", "Generalization: each row trained on the other rooms and tested on the held-out room's sequences, "
             "beside the same row on the ordinary split (in room).", "", *_table(GENERALIZATION_HEADER, cells), "",
             "Retention: held-out P30 over in-room P30, seed by seed over the seeds both finished (trained with the "
@@ -291,15 +229,11 @@ def _generalization_markdown(entries: list[dict]) -> list[str]:
             *(_paired_line(e["paired"], f" with {e['held_out']} held out") for e in entries if e["paired"])]
 
 
-def _has_decoders(row: RowSummary) -> bool:
-    return all(np.isfinite(row.values(column)).any() for column in DECODER_FIGURES)
-
-
 def decoder_rows(rows: list[RowSummary]) -> list[list[str]]:
     """P30 and the median error of each row with each decoder (mean ± CI), for the rows that have them."""
-    return [[r.label, *(_cell(r.values(f"p30_{d}")) for d in POINT_DECODERS),
-             *(_cell(r.values(f"median_error_px_{d}"), scale=1.0) for d in POINT_DECODERS)]
-            for r in rows if _has_decoders(r)]
+    return [[r.label, *(cell(r.values(f"p30_{d}")) for d in POINT_DECODERS),
+             *(cell(r.values(f"median_error_px_{d}"), scale=1.0) for d in POINT_DECODERS)]
+            for r in rows if has_decoders(r)]
 
 
 DECODER_HEADER = ("model", *(f"P30 {d} [%]" for d in POINT_DECODERS), *(f"D̃ {d} [px]" for d in POINT_DECODERS))
@@ -309,7 +243,7 @@ def _decoders_markdown(rows: list[RowSummary]) -> list[str]:
     cells = decoder_rows(rows)
     lines = ["", "Decoders: the same networks' maps decoded by argmax and by barycenter.", "",
              *_table(DECODER_HEADER, cells)] if cells else []
-    without = [r.label for r in rows if not _has_decoders(r)]
+    without = [r.label for r in rows if not has_decoders(r)]
     if without:
         lines.append(f"- Decoders: {len(without)} row(s) without the decoder columns in results.csv (an older "
                      f"sweep), left out of decoders.png: {', '.join(without)}.")
@@ -340,108 +274,6 @@ def _csv(header: Iterable[str], rows: Iterable[Iterable[object]]) -> str:
     writer.writerow(header)
     writer.writerows(rows)
     return buffer.getvalue()
-
-
-def _pyplot():
-    """matplotlib's pyplot on the file-only backend (no display needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
-    return plt
-
-
-def _save(plt, fig, path: Path) -> None:
-    """`fig` as PNG and PDF beside each other (`path` with each suffix), then closed."""
-    fig.tight_layout()
-    for suffix in (".png", ".pdf"):
-        fig.savefig(path.with_suffix(suffix), dpi=150)
-    plt.close(fig)
-
-
-def _table_figure(rows: list[RowSummary], path: Path) -> None:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 0.5 + 0.45 * len(rows)))
-    for y, row in enumerate(rows):
-        values = row.values("p30")
-        mean, half = _ci(values)
-        ax.scatter(values * 100, np.full(values.size, y), s=12, color="0.6", zorder=1)
-        ax.errorbar(mean * 100, y, xerr=half * 100 if math.isfinite(half) else None, fmt="o", color="C0",
-                    capsize=3, zorder=2)
-    ax.set_yticks(range(len(rows)), [r.name for r in rows])
-    ax.invert_yaxis()
-    ax.set_xlabel("P30 on Q [%] (mean, 95 % CI; grey: seeds)")
-    ax.grid(axis="x", alpha=0.3)
-    _save(plt, fig, path)
-
-
-def _subsets_figure(rows: list[RowSummary], path: Path) -> None:
-    """Bars of each row's mean P30 on the LED-on and LED-off frames and on each exposure's frames."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(max(6.4, 1.2 * len(rows) + 2), 4.0))
-    width = 0.8 / len(SUBSETS)
-    for i, subset in enumerate(SUBSETS):
-        means = [float(np.nanmean(r.values(f"p30_{subset}"))) if np.isfinite(r.values(f"p30_{subset}")).any()
-                 else 0.0 for r in rows]
-        ax.bar(np.arange(len(rows)) + (i - (len(SUBSETS) - 1) / 2) * width, np.array(means) * 100, width,
-               label=subset.replace("_", " "))
-    ax.set_xticks(range(len(rows)), [r.name for r in rows], rotation=20, ha="right")
-    ax.set_ylabel("P30 on Q [%] (mean over the seeds)")
-    ax.legend(fontsize=8, ncol=3)
-    ax.grid(axis="y", alpha=0.3)
-    _save(plt, fig, path)
-
-
-def _sensitivity_figure(rows: list[RowSummary], path: Path) -> bool:
-    """P30 against lambda for each labelled share (LED-P rows), its BAS as a dashed line; False: nothing to draw."""
-    by_share: dict[str, list[tuple[float, RowSummary]]] = {}
-    for row in rows:
-        if row.strategy == "ledp" and math.isfinite(_number(row.lam)) and _number(row.lam) > 0:
-            by_share.setdefault(row.labeled_fraction, []).append((_number(row.lam), row))
-    if not any(len({lam for lam, _ in group}) >= 2 for group in by_share.values()):
-        return False
-    plt = _pyplot()
-    names = {r.name: r for r in rows}
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for i, (share, group) in enumerate(sorted(by_share.items())):
-        group.sort(key=lambda item: item[0])
-        label = f"{_number(share) * 100:g} % of T_l" if math.isfinite(_number(share)) else "all of T_l"
-        means = [_ci(r.values("p30")) for _, r in group]
-        ax.errorbar([lam for lam, _ in group], [m * 100 for m, _ in means],
-                    yerr=[h * 100 if math.isfinite(h) else 0 for _, h in means], marker="o", capsize=3,
-                    color=f"C{i}", label=f"LED-P, {label}")
-        base = names.get(group[0][1].base or "")
-        if base is not None:
-            ax.axhline(np.nanmean(base.values("p30")) * 100, color=f"C{i}", linestyle="--", alpha=0.7,
-                       label=f"{base.name}")
-    ax.set_xscale("log")
-    ax.set_xlabel("λ (pretext weight)")
-    ax.set_ylabel("P30 on Q [%]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    _save(plt, fig, path)
-    return True
-
-
-def _decoders_figure(rows: list[RowSummary], path: Path) -> None:
-    """P30 and the median error of each row with each decoder, side by side (mean, 95 % CI)."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(9.6, 0.8 + 0.45 * len(rows)), sharey=True)
-    for ax, (figure, scale, label) in zip(axes, (("p30", 100.0, "P30 on Q [%]"),
-                                                 ("median_error_px", 1.0, "D̃ on Q [px]")), strict=True):
-        for i, decoder in enumerate(POINT_DECODERS):
-            offset = (i - (len(POINT_DECODERS) - 1) / 2) * 0.25
-            for y, row in enumerate(rows):
-                mean, half = _ci(row.values(f"{figure}_{decoder}"))
-                ax.errorbar(mean * scale, y + offset, xerr=half * scale if math.isfinite(half) else None, fmt="o",
-                            color=f"C{i}", capsize=3, label=decoder if y == 0 else None)
-        ax.set_xlabel(f"{label} (mean, 95 % CI)")
-        ax.grid(axis="x", alpha=0.3)
-    axes[0].set_yticks(range(len(rows)), [r.label for r in rows])
-    axes[0].invert_yaxis()
-    axes[0].legend(fontsize=8)
-    _save(plt, fig, path)
 
 
 def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bool = False) -> Report:
@@ -481,7 +313,7 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bo
     markdown = "\n".join([*lines, *_notes(missing, failed)]) + "\n"
     columns = (*FIGURES, *SUBSET_FIGURES, *DECODER_FIGURES)
     figures_by_row = [[r.name, r.strategy, r.lam, r.labeled_fraction, len(r.by_seed),
-                       *(x for k in columns for x in _ci(r.values(k)))] for r in in_room]
+                       *(x for k in columns for x in ci(r.values(k)))] for r in in_room]
     texts = {
         "table.md": markdown, "table.tex": _latex(cells),
         "table.csv": _csv(["row", "strategy", "lam", "labeled_fraction", "seeds",
@@ -496,14 +328,14 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None, force: bo
         write_text_atomic(out / name, text)
         files.append(out / name)
     if in_room:
-        _table_figure(in_room, out / "table1.png")
-        _subsets_figure(in_room, out / "subsets.png")
+        table_figure(in_room, out / "table1.png")
+        subsets_figure(in_room, out / "subsets.png")
         files += [out / "table1.png", out / "table1.pdf", out / "subsets.png", out / "subsets.pdf"]
-    if _sensitivity_figure(in_room, out / "sensitivity.png"):
+    if sensitivity_figure(in_room, out / "sensitivity.png"):
         files += [out / "sensitivity.png", out / "sensitivity.pdf"]
-    decoded = [r for r in rows if _has_decoders(r)]
+    decoded = [r for r in rows if has_decoders(r)]
     if decoded:
-        _decoders_figure(decoded, out / "decoders.png")
+        decoders_figure(decoded, out / "decoders.png")
         files += [out / "decoders.png", out / "decoders.pdf"]
     return Report(markdown, rows, paired, held_out, missing, failed, files, orderings)
 

@@ -11,6 +11,9 @@ Backends: `local`, `jobs` trials at a time on this machine, each in a fresh proc
 cores (one at a time: in this process); `ray`, each trial a Ray task asking for its CPUs (and a GPU with
 `device: cuda`), on a local Ray started here or on the cluster at `address` (`auto`: the one this machine is part
 of). Every node must see the dataset and `OUT` at the same path (a shared file system).
+
+Over 400 lines: the pool and the Ray backend run the same trial specs and record into the same results file;
+the datasets they need are prepared here, once, before either starts.
 """
 
 from __future__ import annotations
