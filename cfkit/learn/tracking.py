@@ -250,6 +250,27 @@ class _Mlflow:
             self.client.set_terminated(self.run_id, status)
 
 
+def prepare_experiment(destination: str, experiment: str) -> None:
+    """Open the store and make `experiment` in it once, before several processes log to it at the same time: the
+    first use of a SQLite store creates its tables, which two processes at once fail (alembic's migration).
+
+    Raises:
+        MlflowMissing: mlflow is not installed.
+        TrackingError: the store cannot be opened.
+    """
+    import_mlflow()
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    try:
+        store, artifact_location = mlflow_store(destination)
+        _experiment_id(MlflowClient(store), experiment, artifact_location)
+    except MlflowException as exc:
+        raise TrackingError(destination, exc.message) from exc
+    except OSError as exc:
+        raise TrackingError(destination, exc.strerror or str(exc)) from exc
+
+
 def _experiment_id(client, name: str, artifact_location: str | None) -> str:
     """The id of experiment `name` in the client's store, which creates it if missing."""
     from mlflow.exceptions import MlflowException

@@ -279,6 +279,10 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", jobs: int |
     _claim(out, sweep)
     datasets = prepare_datasets(sweep, out)
     synthetic = prepare_synthetic(sweep, out, datasets)
+    if mlflow is not None:
+        from cfkit.learn.tracking import prepare_experiment
+
+        prepare_experiment(mlflow, out.resolve().name)  # the trials' processes then only add runs to it
     trials = sweep.trials()
     previous = {r["trial"]: r for r in read_results(out)}
     finished = {t: r for t, r in previous.items() if r.get("status") == "done"}

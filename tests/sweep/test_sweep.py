@@ -206,15 +206,16 @@ def test_each_trial_logs_to_tensorboard_and_to_the_sweeps_mlflow_experiment(tiny
 
     from cfkit.learn.tracking import mlflow_store
 
-    grid = tiny_grid(tmp_path, tiny_dataset, "  - {name: UB, strategy: ub, epochs: 1}\n", seeds=1)
+    grid = tiny_grid(tmp_path, tiny_dataset, "  - {name: UB, strategy: ub, epochs: 1}\n", seeds=2)
     out = tmp_path / "ub-sweep"
-    result = run_sweep(load_sweep(grid), out, jobs=1, mlflow=str(tmp_path / "mlruns"))
-    assert result.done == 1 and any((out / "trials" / "ub-s0" / "tb").iterdir())
+    # Two processes at once on a store nobody has opened yet: the sweep makes its tables first.
+    result = run_sweep(load_sweep(grid), out, jobs=2, mlflow=str(tmp_path / "mlruns"))
+    assert result.done == 2 and any((out / "trials" / "ub-s0" / "tb").iterdir())
     client = MlflowClient(mlflow_store(str(tmp_path / "mlruns"))[0])
     experiment = client.get_experiment_by_name("ub-sweep")
-    (logged,) = client.search_runs([experiment.experiment_id])
+    logged = next(r for r in client.search_runs([experiment.experiment_id]) if r.data.tags["seed"] == "0")
     assert logged.data.tags["row"] == "UB" and logged.data.tags["seed"] == "0" and logged.info.status == "FINISHED"
-    p30 = float(read_results(out)[0]["p30"])
+    p30 = float(next(r for r in read_results(out) if r["trial"] == "ub-s0")["p30"])
     assert [m.value for m in client.get_metric_history(logged.info.run_id, "eval/Q/p30")] == [pytest.approx(p30)]
 
 
