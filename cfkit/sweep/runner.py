@@ -24,6 +24,8 @@ import json
 import logging
 import os
 import shutil
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -348,10 +350,20 @@ def _claim(out: Path, sweep: Sweep) -> None:
     write_text_atomic(path, text)
 
 
-def _use_threads(threads: int) -> None:
+def _start_worker(threads: int) -> None:
+    """A pool worker: its share of threads, and a watch on the sweep's process (`stop_if_orphaned`)."""
     import torch
 
     torch.set_num_threads(threads)
+    threading.Thread(target=stop_if_orphaned, args=(os.getppid(),), daemon=True).start()
+
+
+def stop_if_orphaned(parent: int, every_s: float = 1.0) -> None:
+    """Interrupt this process (as Ctrl-C would: its training saves the last finished epoch) once `parent` is gone,
+    so that no worker trains on for a sweep that is no longer there (killed, or its terminal closed)."""
+    while os.getppid() == parent:
+        time.sleep(every_s)
+    os.kill(os.getpid(), signal.SIGINT)
 
 
 def _run_local(specs: list[TrialSpec], jobs: int, started: Callable[[int], None],
@@ -370,7 +382,7 @@ def _run_local(specs: list[TrialSpec], jobs: int, started: Callable[[int], None]
     specs = [_with_threads(s, threads) for s in specs]
     # spawn: torch's thread pools do not survive fork. Leaving the block (Ctrl-C) terminates the workers, whose
     # train() saves its last finished epoch on the SIGINT they get too.
-    with multiprocessing.get_context("spawn").Pool(jobs, initializer=_use_threads, initargs=(threads,)) as pool:
+    with multiprocessing.get_context("spawn").Pool(jobs, initializer=_start_worker, initargs=(threads,)) as pool:
         started(min(jobs, len(specs)))
         for i, row in enumerate(pool.imap_unordered(run_trial, specs)):
             record(row)

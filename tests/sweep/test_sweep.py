@@ -379,3 +379,46 @@ def test_a_trial_whose_ray_worker_dies_is_retried_then_recorded_not_lost(tmp_pat
     assert by_trial["runs-s0"]["status"] == "done"
     assert by_trial["dies-s0"]["status"] == "failed" and "Ray worker died 2 times" in by_trial["dies-s0"]["error"]
     assert len(list(attempts.glob("dies-s0-*"))) == 2  # tried, then tried again
+
+
+def test_a_pool_worker_stops_when_the_sweep_process_dies(tmp_path):
+    """The sweep's process killed outright (no cleanup of its pool): its worker interrupts itself, as Ctrl-C would,
+    instead of training on for nobody."""
+    import subprocess
+    import sys
+    import textwrap
+    import time
+
+    import psutil
+
+    script = tmp_path / "sweep.py"
+    script.write_text(textwrap.dedent('''
+        import multiprocessing, os, sys, time
+        from cfkit.sweep.runner import _start_worker
+
+        def task(path):
+            with open(path + ".tmp", "w") as f:
+                f.write(str(os.getpid()))
+            os.replace(path + ".tmp", path)
+            time.sleep(600)
+
+        if __name__ == "__main__":
+            pool = multiprocessing.get_context("spawn").Pool(1, initializer=_start_worker, initargs=(1,))
+            pool.apply_async(task, (sys.argv[1],))
+            while not os.path.exists(sys.argv[1]):
+                time.sleep(0.05)
+            os._exit(0)
+    '''))
+    subprocess.run([sys.executable, str(script), str(tmp_path / "pid")], timeout=120, check=True)
+    worker = int((tmp_path / "pid").read_text())
+
+    def gone() -> bool:
+        try:
+            return psutil.Process(worker).status() == psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return True
+
+    deadline = time.monotonic() + 60
+    while not gone() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert gone()
