@@ -153,7 +153,8 @@ def _default_node(module: str, node: ast.AST | _Imported, name: str) -> tuple[st
 
 
 def _evaluate(module: str, node: ast.expr, reference: str, name: str) -> Any:
-    """The value of a constant expression written in `module`: a literal, `field(default=...)` or a constant."""
+    """The value of a constant expression written in `module`: a literal, `field(default=...)`, a constant, or
+    two of these added (tuples joined)."""
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "field":
         value = next((k.value for k in node.keywords if k.arg == "default"), None)
         if value is None:
@@ -165,6 +166,8 @@ def _evaluate(module: str, node: ast.expr, reference: str, name: str) -> Any:
             return _evaluate(target.module, ast.Name(target.name), reference, name)
         if isinstance(target, ast.expr):
             return _evaluate(module, target, reference, name)
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Add):  # `FCN_STRATEGIES + ALTERNATIVES`
+        return _evaluate(module, node.left, reference, name) + _evaluate(module, node.right, reference, name)
     try:
         return ast.literal_eval(node)
     except ValueError:
