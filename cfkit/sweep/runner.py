@@ -350,12 +350,13 @@ def _claim(out: Path, sweep: Sweep) -> None:
     write_text_atomic(path, text)
 
 
-def _start_worker(threads: int) -> None:
-    """A pool worker: its share of threads, and a watch on the sweep's process (`stop_if_orphaned`)."""
+def _start_worker(threads: int, sweep: int) -> None:
+    """A pool worker: its share of threads, and a watch on the sweep's process `sweep` (`stop_if_orphaned`; its pid
+    from the sweep itself, as a worker started after the sweep died would read init's as its parent's)."""
     import torch
 
     torch.set_num_threads(threads)
-    threading.Thread(target=stop_if_orphaned, args=(os.getppid(),), daemon=True).start()
+    threading.Thread(target=stop_if_orphaned, args=(sweep,), daemon=True).start()
 
 
 def stop_if_orphaned(parent: int, every_s: float = 1.0) -> None:
@@ -382,7 +383,8 @@ def _run_local(specs: list[TrialSpec], jobs: int, started: Callable[[int], None]
     specs = [_with_threads(s, threads) for s in specs]
     # spawn: torch's thread pools do not survive fork. Leaving the block (Ctrl-C) terminates the workers, whose
     # train() saves its last finished epoch on the SIGINT they get too.
-    with multiprocessing.get_context("spawn").Pool(jobs, initializer=_start_worker, initargs=(threads,)) as pool:
+    pool = multiprocessing.get_context("spawn").Pool(jobs, initializer=_start_worker, initargs=(threads, os.getpid()))
+    with pool:
         started(min(jobs, len(specs)))
         for i, row in enumerate(pool.imap_unordered(run_trial, specs)):
             record(row)

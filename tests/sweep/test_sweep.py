@@ -382,43 +382,40 @@ def test_a_trial_whose_ray_worker_dies_is_retried_then_recorded_not_lost(tmp_pat
 
 
 def test_a_pool_worker_stops_when_the_sweep_process_dies(tmp_path):
-    """The sweep's process killed outright (no cleanup of its pool): its worker interrupts itself, as Ctrl-C would,
-    instead of training on for nobody."""
+    """The sweep's process killed outright (no cleanup of its pool) while its worker runs a trial: the worker
+    interrupts itself, as Ctrl-C would, instead of training on for nobody."""
+    import os
     import subprocess
     import sys
     import textwrap
-    import time
 
     import psutil
 
     script = tmp_path / "sweep.py"
     script.write_text(textwrap.dedent('''
-        import multiprocessing, os, sys, time
+        import multiprocessing, os, signal, sys
         from cfkit.sweep.runner import _start_worker
 
-        def task(path):
-            with open(path + ".tmp", "w") as f:
-                f.write(str(os.getpid()))
-            os.replace(path + ".tmp", path)
-            time.sleep(600)
+        def trial(started):
+            with open(started, "w") as fifo:
+                fifo.write(str(os.getpid()))
+            signal.pause()  # busy in its trial until a signal
 
         if __name__ == "__main__":
-            pool = multiprocessing.get_context("spawn").Pool(1, initializer=_start_worker, initargs=(1,))
-            pool.apply_async(task, (sys.argv[1],))
-            while not os.path.exists(sys.argv[1]):
-                time.sleep(0.05)
+            started, worker = sys.argv[1:]
+            pool = multiprocessing.get_context("spawn").Pool(1, initializer=_start_worker, initargs=(1, os.getpid()))
+            pool.apply_async(trial, (started,))
+            with open(started) as fifo:  # returns once the worker is in its trial
+                pid = fifo.read()
+            with open(worker, "w") as f:
+                f.write(pid)
             os._exit(0)
     '''))
-    subprocess.run([sys.executable, str(script), str(tmp_path / "pid")], timeout=120, check=True)
-    worker = int((tmp_path / "pid").read_text())
-
-    def gone() -> bool:
-        try:
-            return psutil.Process(worker).status() == psutil.STATUS_ZOMBIE
-        except psutil.NoSuchProcess:
-            return True
-
-    deadline = time.monotonic() + 60
-    while not gone() and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert gone()
+    os.mkfifo(tmp_path / "started")
+    subprocess.run([sys.executable, str(script), str(tmp_path / "started"), str(tmp_path / "worker")], timeout=120,
+                   check=True)
+    worker = psutil.Process(int((tmp_path / "worker").read_text()))
+    try:
+        worker.wait(timeout=60)
+    except psutil.TimeoutExpired:
+        assert worker.status() == psutil.STATUS_ZOMBIE  # gone, but not reaped by this container's init
