@@ -155,19 +155,6 @@ def fly(path: Path, seed: int, duration_s: float, report: DemoReport) -> None:
     report.flown(result)
 
 
-@contextlib.contextmanager
-def one_thread() -> Iterator[None]:
-    """Train on one thread inside the block: a 96-px network on small batches gains nothing from more."""
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
-
-
 def learn(out: Path, seed: int, report: DemoReport) -> Path:
     """Split the simulated recordings, train and evaluate each strategy briefly, export UB, replay the flight with
     it; returns the UB run (the network the tracking flight uses)."""
@@ -175,6 +162,7 @@ def learn(out: Path, seed: int, report: DemoReport) -> Path:
     from cfkit.dataset.format import open_dataset, summary_lines
     from cfkit.dataset.recipe import SplitConfig
     from cfkit.learn.config import TrainConfig
+    from cfkit.learn.runtime import torch_threads
 
     data = out / "data"
     build_dataset([out / "recordings"], SplitConfig(name="demo", labeled=240, size=96, test_fraction=0.25, seed=seed),
@@ -188,7 +176,7 @@ def learn(out: Path, seed: int, report: DemoReport) -> Path:
     report.line(f"training {background.strategy} ({background.labeled or 'all'} labels, "
                 f"{plural(background.epochs, 'epoch')}) "
                 "in a second process meanwhile")
-    with one_thread():
+    with torch_threads(1):  # a 96-px network on small batches gains nothing from more threads
         try:
             with training_in_background(background) as trained:
                 for config in configs.values():

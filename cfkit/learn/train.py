@@ -61,6 +61,7 @@ from cfkit.learn.runtime import (
     keep_large_allocations,
     resolve_device,
     resolve_precision,
+    torch_threads,
 )
 from cfkit.learn.tracking import RunTracker, TrackingConfig
 from cfkit.learn.training_data import TrainingData, training_data
@@ -166,12 +167,9 @@ def _train_rank(config: TrainConfig, resume: bool, on_batch: Callable[[int, int,
     """One rank of a data-parallel run (`cfkit.learn.distributed`): rank 0 with the run it began, the others
     joining it."""
     setup = setup or join_run(config)
-    threads = torch.get_num_threads()
-    join_group(rank, port, setup.device)
-    try:
+    with torch_threads():  # rank 0 is the caller's process: join_group's share of the cores ends with the run
+        join_group(rank, port, setup.device)
         return _train(config, setup, resume, on_batch, on_epoch, tracking, rank)
-    finally:
-        torch.set_num_threads(threads)  # rank 0 is the caller's process: give it back its threads
 
 
 def _train(config: TrainConfig, setup: RunSetup, resume: bool, on_batch: Callable[[int, int, dict], None] | None,

@@ -13,6 +13,7 @@ from cfkit.deploy import ccore
 from cfkit.deploy.intmodel import IntegerModel
 from cfkit.deploy.quantize import calibrate, to_integer
 from cfkit.learn.model import LedPretextFCN
+from cfkit.learn.runtime import torch_threads
 from tests.deploy.synthetic import randomize_batch_norm, train_model, write_dataset, write_run
 
 
@@ -41,10 +42,8 @@ def integer_model(variant: str, size: int, seed: int = 0) -> IntegerModel:
 @pytest.fixture(scope="session")
 def one_thread():
     """Torch on one thread: the machine's two cores are shared, and extra threads only contend."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+    with torch_threads(1):
+        yield
 
 
 @pytest.fixture(scope="session")

@@ -17,6 +17,7 @@ from cfkit.learn.model import parameter_count
 from cfkit.learn.networks import Autoencoder, ClipNetwork, Frontnet, pixels_to_point, point_to_pixels
 from cfkit.learn.predict import FloatPredictor
 from cfkit.learn.run import METRICS_FILE, WEIGHTS_FILE, load_trained
+from cfkit.learn.runtime import torch_threads
 from cfkit.learn.train import describe, train
 from tests.fakes.clip import save_tiny_clip
 
@@ -24,10 +25,8 @@ from tests.fakes.clip import save_tiny_clip
 @pytest.fixture(autouse=True)
 def _one_thread():
     # Bit-equal resumed runs need the same kernels as the uninterrupted one: one thread, whatever ran before.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+    with torch_threads(1):
+        yield
 
 
 @pytest.fixture(scope="module")

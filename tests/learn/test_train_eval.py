@@ -22,7 +22,7 @@ from cfkit.learn.run import (
     WEIGHTS_FILE,
     eval_multi_file,
 )
-from cfkit.learn.runtime import native_bf16, resolve_precision
+from cfkit.learn.runtime import native_bf16, resolve_precision, torch_threads
 from cfkit.learn.train import train
 
 
@@ -34,14 +34,10 @@ def config(dataset, out, **kw):
 def trained(tiny_dataset, tmp_path_factory):
     # One thread, whatever ran before: the layout (channels-last on one thread) and so the trained weights depend
     # on the thread count, and the suite's order used to decide it.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):
         root = tmp_path_factory.mktemp("runs")
         bas_tl = train(config(tiny_dataset, root / "bas-tl", strategy="bas-tl", epochs=60))
         dummy = train(config(tiny_dataset, root / "dummy", strategy="dummy"))
-    finally:
-        torch.set_num_threads(threads)
     return {"bas_tl": bas_tl, "dummy": dummy, "root": root}
 
 
@@ -95,8 +91,7 @@ def test_fp32_channels_last_training_computes_what_the_plain_layout_does(tiny_da
         ((model(x).sigmoid() - targets) ** 2).mean().backward()
     for (name, a), b in zip(plain.named_parameters(), packed.parameters(), strict=True):
         torch.testing.assert_close(b.grad, a.grad, rtol=1e-4, atol=1e-7, msg=name)
-    threads = torch.get_num_threads()
-    try:
+    with torch_threads():
         torch.set_num_threads(2)
         assert not runtime.channels_last("fp32", torch.device("cpu"))  # channels-last batch norm stops scaling
         torch.set_num_threads(1)
@@ -104,8 +99,6 @@ def test_fp32_channels_last_training_computes_what_the_plain_layout_does(tiny_da
         assert not runtime.channels_last("bf16", torch.device("cpu"))
         # A run trained channels-last saves plain tensors that load into a fresh model.
         run = train(config(tiny_dataset, tmp_path / "fp32", strategy="bas-tl", epochs=1, precision="fp32"))
-    finally:
-        torch.set_num_threads(threads)
     state = torch.load(run / WEIGHTS_FILE, weights_only=True)
     assert all(t.is_contiguous() for t in state.values())
     LedPretextFCN().load_state_dict(state)

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from cfkit.deploy import ccore
 
@@ -36,6 +35,7 @@ def tracking_run(tmp_path_factory) -> Path:
     from cfkit.deploy.quantize import calibrate, to_integer
     from cfkit.learn.config import TrainConfig
     from cfkit.learn.run import load_trained
+    from cfkit.learn.runtime import torch_threads
     from cfkit.learn.train import train
     from cfkit.record.generate import GenerateConfig, generate
 
@@ -43,16 +43,12 @@ def tracking_run(tmp_path_factory) -> Path:
     generate(GenerateConfig(out=root / "rec", sequences=8, duration_s=10.0, fps=8.0, seed=5,
                             environments=("mocap-lab",), led_mode="on", distance_range_m=(0.35, 0.9)))
     dataset = build_dataset([root / "rec"], _split(), root / "ds").path
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # two shared cores: more threads only contend
-    try:
+    with torch_threads(1):  # two shared cores: more threads only contend
         run = train(TrainConfig(dataset=str(dataset), out=str(root / "run"), strategy="ub", epochs=60, seed=0,
                                 device="cpu"))
         trained = load_trained(run)
         frames = np.asarray(open_dataset(dataset).images[:64])
         integer = to_integer(trained.model, trained.image_size, calibrate(trained.model, frames))
-    finally:
-        torch.set_num_threads(threads)
     (run / "model_int8.bin").write_bytes(write_blob(integer))
     return run
 
