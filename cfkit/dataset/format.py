@@ -19,6 +19,8 @@ says `synthetic` (backgrounds that are no room's scene) and holds the `generator
 
 from __future__ import annotations
 
+import os
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -120,6 +122,42 @@ class DatasetDir:
         import hashlib
 
         return hashlib.sha256((self.path / MANIFEST_FILE).read_bytes()).hexdigest()
+
+
+class FrameReader:
+    """Chosen frames of a dataset, read batch by batch with positional reads of `images.npy`.
+
+    `reader[i]` is frame `rows[i]` (an index array or slice gives a `[B, H, W]` batch, a copy). What it reads
+    is not mapped into the process, so a training run's resident memory does not grow with the dataset (the
+    kernel's page cache keeps the file); indexing the memory map would leave every frame read resident. An
+    in-memory array (not a memory map) is indexed directly.
+    """
+
+    def __init__(self, images: np.ndarray, rows: np.ndarray):
+        self.rows = np.asarray(rows, dtype=np.int64)
+        self.shape = (len(self.rows), *images.shape[1:])
+        self._images = images
+        self._fd: int | None = None
+        if isinstance(images, np.memmap) and images.filename is not None and images.flags.c_contiguous:
+            self._fd = os.open(images.filename, os.O_RDONLY)
+            self._offset = int(images.offset)
+            self._frame_bytes = int(np.prod(images.shape[1:])) * images.dtype.itemsize
+            weakref.finalize(self, os.close, self._fd)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, index: slice | np.ndarray) -> np.ndarray:
+        rows = self.rows[index]
+        if self._fd is None:
+            return np.asarray(self._images[rows])
+        rows = np.atleast_1d(rows)
+        out = np.empty((len(rows), *self.shape[1:]), dtype=self._images.dtype)
+        for frame, row in zip(out, rows, strict=True):
+            position = self._offset + int(row) * self._frame_bytes
+            if os.preadv(self._fd, [frame], position) != self._frame_bytes:
+                raise InputError(Path(self._images.filename), f"cut off: frame {row} could not be read whole")
+        return out if np.ndim(index) or isinstance(index, slice) else out[0]
 
 
 def open_dataset(path: str | Path) -> DatasetDir:

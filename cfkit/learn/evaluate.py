@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cfkit.dataset.format import DatasetDir, open_dataset, read_targets
+from cfkit.dataset.format import DatasetDir, FrameReader, open_dataset, read_targets
 from cfkit.dataset.splits import split_name
 from cfkit.errors import ConfigError, InputError
 from cfkit.learn.decode import decode_argmax, decode_barycenter, decode_multi, led_probability, sigmoid
@@ -109,7 +109,7 @@ def predictions_by_decoder(model: torch.nn.Module, dataset: DatasetDir, rows: np
     """The prediction table of each decoder, from one forward pass of the network over `rows`."""
     for decode in decoders:
         _check_decoder(decode, POINT_DECODERS)
-    output = float_logits(model, dataset.images[rows], batch=EVAL_BATCH)
+    output = float_logits(model, FrameReader(dataset.images, rows), batch=EVAL_BATCH)
     if predicts_points(model):  # Frontnet: the point itself, whatever the decoder; no LED estimate
         height, width = dataset.image_size
         uv = point_to_pixels(torch.from_numpy(output), height, width).numpy()
@@ -180,7 +180,7 @@ def evaluate_multi(run_dir: Path, config: dict, dataset: DatasetDir, targets: di
         detections = [np.array([read_dummy(run_dir)])] * len(rows)
     else:
         model = load_trained(run_dir).model
-        output = float_logits(model, dataset.images[rows], batch=EVAL_BATCH)
+        output = float_logits(model, FrameReader(dataset.images, rows), batch=EVAL_BATCH)
         if predicts_points(model):  # Frontnet finds one drone a frame
             height, width = dataset.image_size
             detections = list(point_to_pixels(torch.from_numpy(output), height, width).numpy()[:, None, :])

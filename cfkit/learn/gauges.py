@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cfkit.dataset.format import DatasetDir, open_dataset
+from cfkit.dataset.format import DatasetDir, FrameReader, open_dataset
 from cfkit.learn.metrics import roc_auc
 
 HALF_SPAN_M = 0.092 / 2 + 0.045 / 2  # the Crazyflie 2.1 from its centre to a propeller tip, m
@@ -95,12 +95,12 @@ def led_gauges(dataset: DatasetDir | str | Path, split: str = "Q") -> LedGauges:
     rows = rows[(labels["led"][rows] >= 0) & labels["visible"][rows] & np.isfinite(labels["u"][rows])]
     calibration = dataset.calibration
     fx = calibration.fx * dataset.images.shape[2] / calibration.width
-    return frame_gauges(dataset.images[rows], labels["u"][rows], labels["v"][rows], labels["distance"][rows],
-                        labels["led"][rows] == 1, fx, split)
+    return frame_gauges(FrameReader(dataset.images, rows), labels["u"][rows], labels["v"][rows],
+                        labels["distance"][rows], labels["led"][rows] == 1, fx, split)
 
 
-def frame_gauges(images: np.ndarray, u: np.ndarray, v: np.ndarray, distance_m: np.ndarray, lit: np.ndarray,
-                 fx_px: float, split: str = "frames") -> LedGauges:
+def frame_gauges(images: np.ndarray | FrameReader, u: np.ndarray, v: np.ndarray, distance_m: np.ndarray,
+                 lit: np.ndarray, fx_px: float, split: str = "frames") -> LedGauges:
     """The gauges of frames `[N, H, W]` with the target visible at `(u, v)`, `distance_m` away, LEDs `lit` or not.
 
     `fx_px` is the focal length at the frames' width; `split` only names the result.

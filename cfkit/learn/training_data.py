@@ -1,5 +1,5 @@
 """The frames one training run learns from: `select_labeled` draws the `T_l` subsample, `training_data`
-gathers a strategy's frames and labels into memory, and `TrainingData.epoch_order` orders an epoch."""
+gathers a strategy's frames (read batch by batch) and labels, and `TrainingData.epoch_order` orders an epoch."""
 
 from __future__ import annotations
 
@@ -8,16 +8,32 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cfkit.dataset.format import DatasetDir
+from cfkit.dataset.format import DatasetDir, FrameReader
 from cfkit.errors import ConfigError, InputError
 from cfkit.learn.config import JOINED, TrainConfig
 
 
+class TrainingFrames:
+    """A run's frames: `frames[index]` is a uint8 tensor `[B, H, W]` read from the dataset (`FrameReader`), so the
+    frames are not held in memory; `index` a tensor or array of positions, or a slice."""
+
+    def __init__(self, reader: FrameReader):
+        self.reader = reader
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    def __getitem__(self, index: torch.Tensor | np.ndarray | slice) -> torch.Tensor:
+        if isinstance(index, torch.Tensor):
+            index = index.numpy()
+        return torch.from_numpy(self.reader[index])
+
+
 @dataclass
 class TrainingData:
-    """The frames one run trains on, in memory (uint8), with their labels."""
+    """The frames one run trains on (read batch by batch) and their labels, in memory."""
 
-    images: torch.Tensor  # [N, H, W] uint8
+    images: TrainingFrames  # [N, H, W] uint8
     u: torch.Tensor  # px, NaN where no usable position label
     v: torch.Tensor
     labelled: torch.Tensor  # bool: the position label is used
@@ -82,8 +98,8 @@ def gather(dataset: DatasetDir, rows: np.ndarray, labelled_rows: np.ndarray, lab
     visible = labels["visible"][rows]
     u = np.where(labelled & visible, labels["u"][rows], np.nan).astype(np.float32)
     v = np.where(labelled & visible, labels["v"][rows], np.nan).astype(np.float32)
-    images = torch.from_numpy(np.ascontiguousarray(dataset.images[rows]))
-    return TrainingData(images, torch.from_numpy(u), torch.from_numpy(v), torch.from_numpy(labelled),
+    return TrainingData(TrainingFrames(FrameReader(dataset.images, rows)), torch.from_numpy(u), torch.from_numpy(v),
+                        torch.from_numpy(labelled),
                         torch.from_numpy(labels["led"][rows].astype(np.int64)),
                         labelled_rows if labeled_rows is None else labeled_rows, rows,
                         samples_per_epoch or len(rows))

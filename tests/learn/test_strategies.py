@@ -35,7 +35,8 @@ def test_bas_trains_on_ledps_batches_and_differs_only_in_the_pretext(tiny_datase
     assert len(bas.rows) > len(bas.labeled_rows) == 40  # T_u joined in
     for name in ("rows", "labeled_rows"):
         np.testing.assert_array_equal(getattr(bas, name), getattr(ledp, name))
-    for name in ("images", "u", "v", "labelled", "led"):
+    assert torch.equal(bas.images[:], ledp.images[:])
+    for name in ("u", "v", "labelled", "led"):
         assert torch.equal(torch.nan_to_num(getattr(bas, name)), torch.nan_to_num(getattr(ledp, name))), name
     assert bas.samples_per_epoch == ledp.samples_per_epoch == len(bas.rows)
     # One seed: the same first batch (same initialisation, order and augmentation), so the same task loss before
