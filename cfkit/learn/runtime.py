@@ -61,10 +61,14 @@ def resolve_precision(name: str, device: torch.device) -> str:
     return name
 
 
-def channels_last(precision: str, device: torch.device) -> bool:
-    """Whether training keeps activations channels-last: fp32 on a CPU running one thread, where it is faster
-    (on more threads PyTorch's channels-last batch norm stops scaling; measurements in the README)."""
-    return precision == "fp32" and device.type == "cpu" and torch.get_num_threads() == 1
+def channels_last(precision: str, device: torch.device, capability: str | None = None) -> bool:
+    """Whether training keeps activations channels-last: fp32 on a CPU running one thread, or on an AVX512 CPU
+    (`capability`: torch's word for this CPU's vector unit), where it is faster. On more threads of an AVX2 CPU
+    PyTorch's channels-last batch norm stops scaling and the plain layout wins (measurements in the README)."""
+    if precision != "fp32" or device.type != "cpu":
+        return False
+    capability = torch.backends.cpu.get_cpu_capability() if capability is None else capability
+    return torch.get_num_threads() == 1 or capability.startswith("AVX512")
 
 
 def keep_large_allocations() -> None:

@@ -93,9 +93,11 @@ def test_fp32_channels_last_training_computes_what_the_plain_layout_does(tiny_da
         torch.testing.assert_close(b.grad, a.grad, rtol=1e-4, atol=1e-7, msg=name)
     with torch_threads():
         torch.set_num_threads(2)
-        assert not runtime.channels_last("fp32", torch.device("cpu"))  # channels-last batch norm stops scaling
+        # On AVX2 channels-last batch norm stops scaling over threads; on AVX512 channels-last still wins.
+        assert not runtime.channels_last("fp32", torch.device("cpu"), capability="AVX2")
+        assert runtime.channels_last("fp32", torch.device("cpu"), capability="AVX512")
         torch.set_num_threads(1)
-        assert runtime.channels_last("fp32", torch.device("cpu"))
+        assert runtime.channels_last("fp32", torch.device("cpu"), capability="AVX2")
         assert not runtime.channels_last("bf16", torch.device("cpu"))
         # A run trained channels-last saves plain tensors that load into a fresh model.
         run = train(config(tiny_dataset, tmp_path / "fp32", strategy="bas-tl", epochs=1, precision="fp32"))

@@ -165,7 +165,9 @@ def local_ray():
 def test_the_ray_backend_runs_the_same_trials_as_the_pool(tiny_dataset, tmp_path, local_ray):
     rows = "  - {name: DUMMY, strategy: dummy}\n  - {name: UB, strategy: ub, epochs: 1}\n"
     grid = tiny_grid(tmp_path, tiny_dataset, rows, seeds=2)
-    local = run_sweep(load_sweep(grid), tmp_path / "local", jobs=1)
+    # One thread a trial on both (a pool of 2; Ray's 1 CPU a task): the same seed and thread count train the same
+    # run, bit for bit (channels-last training rounds differently on another thread count).
+    local = run_sweep(load_sweep(grid), tmp_path / "local", jobs=2)
     on_ray = run_sweep(load_sweep(grid), tmp_path / "ray", backend="ray", jobs=1)  # 1 CPU a task: 2 at once
     assert (local.done, on_ray.done, on_ray.failed) == (4, 4, 0)
     figures = [{r["trial"]: r["p30"] for r in read_results(d)} for d in (tmp_path / "local", tmp_path / "ray")]
