@@ -125,3 +125,25 @@ def check_input_size(height: int, width: int) -> None:
     if height % STRIDE or width % STRIDE or height < 2 * STRIDE or width < 2 * STRIDE:
         raise ValueError(f"the model takes images whose sides are multiples of {STRIDE} px (at least "
                          f"{2 * STRIDE}), got {width}x{height}")
+
+
+def folded_for_inference(model: LedPretextFCN) -> LedPretextFCN:
+    """An eval-mode copy of `model` with each batch norm folded into the convolution before it.
+
+    The same function up to float rounding (about 1e-7 of the logits), in half the passes over the activations:
+    inference's batch norms are affine maps of memory-bound size at 320x320.
+    """
+    import copy
+
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    folded = copy.deepcopy(model).eval()
+    layers, kept = list(folded.layers), []
+    for layer in layers:
+        if isinstance(layer, nn.BatchNorm2d) and kept and isinstance(kept[-1], nn.Conv2d):
+            kept[-1] = fuse_conv_bn_eval(kept[-1], layer)
+        else:
+            kept.append(layer)
+    folded.layers = nn.Sequential(*kept)
+    return folded
+

@@ -12,6 +12,7 @@ runs without torch).
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -65,18 +66,48 @@ def to_frame(value: np.ndarray | float, frame_side: int, model_side: int) -> np.
 def float_logits(model, images: np.ndarray, batch: int | None = None) -> np.ndarray:
     """The network's logits `[N, 2, h, w]` (float32) for uint8 images `[N, H, W]` at its input size.
 
-    fp32, inference mode; `batch` frames at a time (None: all at once). The batch size is the caller's:
-    the CPU kernels round differently for different batch shapes.
+    fp32, inference mode, through `inference_network`; `batch` frames at a time (None: all at once). The batch
+    size is the caller's: the CPU kernels round differently for different batch shapes. `images` is anything
+    sliceable into uint8 batches (an array, a `FrameReader`).
     """
     import torch
 
+    network, memory_format = inference_network(model)
     batch = batch or max(1, len(images))
     out = []
     with torch.inference_mode():
         for start in range(0, len(images), batch):
             x = torch.from_numpy(np.asarray(images[start:start + batch], dtype=np.float32) / 255.0)[:, None]
-            out.append(model(x).float().numpy())
+            out.append(network(x.contiguous(memory_format=memory_format)).float().numpy())
     return np.concatenate(out) if out else np.zeros((0, 2, 0, 0), np.float32)
+
+
+# model -> (its parameters' and buffers' versions, the network inference runs, its layout)
+_INFERENCE_NETWORKS = weakref.WeakKeyDictionary()
+
+
+def inference_network(model):
+    """What `float_logits` runs for `model`, and in which memory layout.
+
+    An FCN in eval mode runs with its batch norms folded into its convolutions (`folded_for_inference`), channels-
+    last where training would use that layout (`cfkit.learn.runtime.channels_last`): 1.8x the frames/s at 320x320,
+    batch 64, on a 2-core AVX512 CPU (docs/speed.md). The copy is remade when the model's weights change. Any
+    other network, or a model in training mode, runs as it is.
+    """
+    import torch
+
+    from cfkit.learn.model import LedPretextFCN, folded_for_inference
+    from cfkit.learn.runtime import channels_last
+
+    if not isinstance(model, LedPretextFCN) or model.training or next(model.parameters()).device.type != "cpu":
+        return model, torch.contiguous_format
+    versions = tuple(t._version for t in (*model.parameters(), *model.buffers()))
+    cached = _INFERENCE_NETWORKS.get(model)
+    if cached is None or cached[0] != versions:
+        memory_format = torch.channels_last if channels_last("fp32", torch.device("cpu")) else torch.contiguous_format
+        cached = (versions, folded_for_inference(model).to(memory_format=memory_format), memory_format)
+        _INFERENCE_NETWORKS[model] = cached
+    return cached[1], cached[2]
 
 
 @dataclass
