@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+from torch.profiler import record_function
 
 from cfkit.dataset.format import open_dataset
 from cfkit.errors import CfkitError, Interrupted
@@ -293,18 +294,26 @@ class _EpochLoop:
         sums = {"loss": 0.0, "task": 0.0, "pretext": 0.0}
         for b in range(per_epoch):
             index = self.rank.share(order[b * config.batch:(b + 1) * config.batch])
-            images = data.images[index].float().div_(255.0)[:, None]
-            images, u, v = self.augmenter(images, data.u[index], data.v[index])
-            targets = target_maps(u, v, height, width, profile=mode.target)
-            images = images.to(device, non_blocking=True).contiguous(memory_format=self.memory_format)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.use_bf16):
+            # The phases are named for torch.profiler (benchmarks/profile_step.py); free when it is off.
+            with record_function("cfkit.load"):
+                images = data.images[index].float().div_(255.0)[:, None]
+            with record_function("cfkit.augment"):
+                images, u, v = self.augmenter(images, data.u[index], data.v[index])
+            with record_function("cfkit.targets"):
+                targets = target_maps(u, v, height, width, profile=mode.target)
+                images = images.to(device, non_blocking=True).contiguous(memory_format=self.memory_format)
+            with record_function("cfkit.forward"), torch.autocast(device.type, dtype=torch.bfloat16,
+                                                                  enabled=self.use_bf16):
                 logits = self.forward(images)
-            terms = losses(logits, targets.to(device), data.labelled[index].to(device), data.led[index].to(device),
-                           config.lam, task_count=len(index) * self.labelled_share,
-                           pretext_count=len(index) * self.led_known_share, pretext_loss=mode.pretext_loss)
-            self.optimizer.zero_grad(set_to_none=True)
-            terms.total.backward()
-            self.optimizer.step()
+            with record_function("cfkit.loss"):
+                terms = losses(logits, targets.to(device), data.labelled[index].to(device),
+                               data.led[index].to(device), config.lam, task_count=len(index) * self.labelled_share,
+                               pretext_count=len(index) * self.led_known_share, pretext_loss=mode.pretext_loss)
+            with record_function("cfkit.backward"):
+                self.optimizer.zero_grad(set_to_none=True)
+                terms.total.backward()
+            with record_function("cfkit.optimizer"):
+                self.optimizer.step()
             weight = len(index)
             sums["loss"] += float(terms.total.detach()) * weight
             sums["task"] += terms.task * weight
