@@ -1,26 +1,37 @@
-"""Training and inference speed of cfkit at 320x320, against a loop like the public reference code's.
+"""Training and inference speed of cfkit at 320x320, against the public reference code or a stand-in for it.
 
-One run, same data (a simulated dataset at 320x320), same model (`reference` variant), same allocator
-settings for both loops (glibc's thresholds raised, as `cfkit train` does; the reference notes show the
-default allocator halves both):
+One run, same data (a simulated dataset at 320x320), the loops measured in turn, alternating (the machine's load
+drifts), medians over repeats.
 
-- baseline: a plain eager fp32 loop that augments sample by sample on the CPU, as the public reference code
-  does (a `torch.utils.data.Dataset` whose `__getitem__` reads one frame, casts it to float64, flips, rotates
-  and shifts it with OpenCV and draws its target map at input resolution; a `DataLoader` batches 64);
-- cfkit: `cfkit train` itself (`--precision auto`: bf16 autocast where the CPU has AMX or AVX512-BF16, fp32
-  where it would be emulated; whole-batch augmentation, target maps from a table), eager and
-  with `--compile` (`torch.compile` of the training step; the samples/s are the second epoch's, so the one-off
-  compilation in the first is left out and printed apart).
+With `--reference REPO --reference-python PY` (a clone of idsia-robotics/leds-as-pretext and the venv that
+`benchmarks/reference_env.sh` builds for it), the peer is the reference itself: `benchmarks/reference_loop.py`
+runs its unmodified `train()` fed by its own `get_dataset(augment=True)` DataLoader, on the same frames written in
+its HDF5 layout, in a process of that venv: under glibc's default allocator (as users run it) and with the
+allocator thresholds cfkit sets for its users (`MALLOC_MMAP_THRESHOLD_`, `MALLOC_TRIM_THRESHOLD_`); and its model's
+bare forward, backward and Adam step on random tensors (the loop without its data pipeline). Ratios of cfkit
+against each are printed; targets 6x the reference as published, 2.5x the tuned one.
 
-It prints samples/s of each (median over repeats, alternating the two), their ratio (target: at least 4x),
-the fraction of this CPU's measured matmul peak (in the precision `auto` picks) that cfkit's training
-reaches, and inference frames/s at batch 1 and 64. Run: `python benchmarks/train_speed.py [--frames 512] [--repeats 3]`.
+Without `--reference` the peer is a stand-in, and the output says so: a plain eager fp32 loop that augments
+sample by sample on the CPU, as the reference code does (a `torch.utils.data.Dataset` whose `__getitem__` reads one
+frame, casts it to float64, flips, rotates and shifts it with OpenCV and draws its target map at input resolution;
+a `DataLoader` batches 64), with the allocator tuned.
+
+cfkit is `cfkit train` itself (`--precision`, fp32 by default as the reference trains; whole-batch augmentation,
+target maps from a table), eager and with `--compile` (`torch.compile` of the training step; the samples/s are the
+second epoch's, so the one-off compilation in the first is left out and printed apart).
+
+It also prints the fraction of this CPU's measured matmul peak (in cfkit's precision) that cfkit's training
+reaches, and inference frames/s at batch 1 and 64. Run: `python benchmarks/train_speed.py [--frames 512]
+[--repeats 3] [--reference REPO --reference-python PY]`.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -35,6 +46,7 @@ from cfkit.dataset.format import open_dataset
 from cfkit.dataset.recipe import SplitConfig
 from cfkit.learn.config import TrainConfig
 from cfkit.learn.model import LedPretextFCN, macs_per_frame
+from cfkit.learn.predict import inference_network
 from cfkit.learn.run import read_metrics
 from cfkit.learn.runtime import keep_large_allocations, resolve_precision
 from cfkit.learn.train import train
@@ -99,13 +111,31 @@ def baseline_samples_per_s(dataset_dir: Path, seconds: float) -> float:
                 return done / (time.perf_counter() - started)
 
 
-def cfkit_samples_per_s(dataset_dir: Path, work: Path, repeat: int, compile_step: bool) -> tuple[float, float]:
+def cfkit_samples_per_s(dataset_dir: Path, work: Path, repeat: int, compile_step: bool,
+                        precision: str) -> tuple[float, float]:
     """Samples/s of `cfkit train`'s second epoch (allocations warm, compiled) and how much longer the first took."""
     out = work / f"cfkit-{repeat}-{'compiled' if compile_step else 'eager'}"
     train(TrainConfig(dataset=str(dataset_dir), out=str(out), strategy="ub", epochs=2, seed=repeat,
-                      compile=compile_step))
+                      compile=compile_step, precision=precision))
     epochs = read_metrics(out)
     return float(epochs[-1]["samples_per_s"]), float(epochs[0]["seconds"] - epochs[-1]["seconds"])
+
+
+REFERENCE_LOOP = Path(__file__).with_name("reference_loop.py")
+# cfkit's own allocator setting (`keep_large_allocations`), as the environment variables glibc reads at start.
+TUNED_ALLOCATOR = {"MALLOC_MMAP_THRESHOLD_": str(1 << 30), "MALLOC_TRIM_THRESHOLD_": str(1 << 31)}
+
+
+def reference_samples_per_s(python: Path, repo: Path, h5: Path, loop: str, tuned: bool, seconds: float,
+                            workers: int) -> float:
+    """Samples/s of the reference code's loop, in a process of its own venv."""
+    env = {k: v for k, v in os.environ.items() if k not in TUNED_ALLOCATOR}
+    if tuned:
+        env.update(TUNED_ALLOCATOR)
+    done = subprocess.run([str(python), str(REFERENCE_LOOP), "--reference", str(repo), "--h5", str(h5),
+                           "--loop", loop, "--seconds", str(seconds), "--workers", str(workers)],
+                          env=env, check=True, capture_output=True, text=True)
+    return float(json.loads(done.stdout.strip().splitlines()[-1])["samples_per_s"])
 
 
 def matmul_peak_gflops(dtype: torch.dtype) -> float:
@@ -120,14 +150,17 @@ def matmul_peak_gflops(dtype: torch.dtype) -> float:
     return n * 2 * 2048**3 / (time.perf_counter() - started) / 1e9
 
 
-def inference_fps(batch: int, seconds: float = 3.0) -> float:
+def inference_fps(batch: int, folded: bool = True, seconds: float = 3.0) -> float:
+    """Frames/s of the network at 320x320 as `cfkit eval` and the predictors run it (`inference_network`), or of
+    the model as it is (`folded=False`)."""
     model = LedPretextFCN("reference").eval()
-    x = torch.rand(batch, 1, 320, 320)
+    network, memory_format = inference_network(model) if folded else (model, torch.contiguous_format)
+    x = torch.rand(batch, 1, 320, 320).contiguous(memory_format=memory_format)
     with torch.inference_mode():
-        model(x)
+        network(x)
         done, started = 0, time.perf_counter()
         while time.perf_counter() - started < seconds:
-            model(x)
+            network(x)
             done += batch
     return done / (time.perf_counter() - started)
 
@@ -137,7 +170,15 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=512, help="training frames of the benchmark dataset")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=40.0, help="length of each baseline measurement")
+    parser.add_argument("--precision", choices=("fp32", "auto", "bf16"), default="fp32",
+                        help="cfkit's training precision (the reference trains fp32)")
+    parser.add_argument("--reference", type=Path, metavar="REPO", help="clone of idsia-robotics/leds-as-pretext")
+    parser.add_argument("--reference-python", type=Path, metavar="PY",
+                        help="python of the venv benchmarks/reference_env.sh built")
+    parser.add_argument("--reference-workers", type=int, default=0, help="the reference DataLoader's workers")
     args = parser.parse_args()
+    if (args.reference is None) != (args.reference_python is None):
+        parser.error("--reference and --reference-python go together")
     keep_large_allocations()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -145,29 +186,54 @@ def main() -> None:
         generate(GenerateConfig(out=work / "rec", sequences=sequences, fps=10.0,
                                 duration_s=math.ceil(args.frames * 2 / sequences / 10.0), workers=2))
         dataset = build_dataset([work / "rec"], SplitConfig(labeled=64, test_fraction=0.5), work / "ds").path
-        baseline, ours, compiled, compile_s = [], [], [], []
+        h5 = work / "reference.h5"
+        if args.reference is not None:
+            subprocess.run([str(args.reference_python), str(REFERENCE_LOOP), "--reference", str(args.reference),
+                            "--h5", str(h5), "--make-h5", str(dataset), "--frames", str(args.frames)], check=True)
+        peers: dict[str, list[float]] = {}
+        ours, compiled, compile_s = [], [], []
         for repeat in range(args.repeats):  # alternate: the machine's load drifts
-            baseline.append(baseline_samples_per_s(dataset, args.seconds))
-            ours.append(cfkit_samples_per_s(dataset, work, repeat, compile_step=False)[0])
-            rate, extra = cfkit_samples_per_s(dataset, work, repeat, compile_step=True)
+            if args.reference is None:
+                peers.setdefault("stand-in baseline (eager fp32, per-sample augmentation, allocator tuned)",
+                                 []).append(baseline_samples_per_s(dataset, args.seconds))
+            else:
+                for name, loop, tuned in (("reference as published (default allocator)", "reference", False),
+                                          ("reference, allocator tuned", "reference", True),
+                                          ("reference model's bare step on random tensors, tuned", "bare", True)):
+                    peers.setdefault(name, []).append(reference_samples_per_s(
+                        args.reference_python, args.reference, h5, loop, tuned, args.seconds,
+                        args.reference_workers))
+            ours.append(cfkit_samples_per_s(dataset, work, repeat, False, args.precision)[0])
+            rate, extra = cfkit_samples_per_s(dataset, work, repeat, True, args.precision)
             compiled.append(rate)
             compile_s.append(extra)
-            print(f"repeat {repeat + 1}: baseline {baseline[-1]:.1f}, cfkit {ours[-1]:.1f}, cfkit --compile "
-                  f"{compiled[-1]:.1f} samples/s (its first epoch {extra:+.0f} s)", flush=True)
-    b, c, cc = float(np.median(baseline)), float(np.median(ours)), float(np.median(compiled))
+            measured = ", ".join(f"{name} {rates[-1]:.1f}" for name, rates in peers.items())
+            print(f"repeat {repeat + 1}: {measured}; cfkit {ours[-1]:.1f}, cfkit --compile {compiled[-1]:.1f} "
+                  f"samples/s (its first epoch {extra:+.0f} s)", flush=True)
+    c, cc = float(np.median(ours)), float(np.median(compiled))
+    print(f"training at 320x320, batch 64, cfkit in {args.precision} (medians of {args.repeats}):")
+    print(f"  cfkit train            {c:7.1f} samples/s")
+    print(f"  cfkit train --compile  {cc:7.1f} samples/s")
+    for name, rates in peers.items():
+        p = float(np.median(rates))
+        print(f"  {name}: {p:.1f} samples/s; cfkit {c / p:.2f}x, compiled {cc / p:.2f}x")
+    if args.reference is None:
+        print("  (the peer is a stand-in written to resemble the reference code; pass --reference for the real one)")
+    else:
+        print(f"  targets: 6x the reference as published, 2.5x the tuned one (DataLoader workers: "
+              f"{args.reference_workers})")
+    print(f"  the compiled runs' first epochs took up to {max(compile_s):.0f} s longer (compilation; a few s where "
+          f"inductor's on-disk cache already holds the graph)")
     flops_per_sample = 3 * 2 * macs_per_frame("reference", 320, 320)  # forward + backward ~ 3x the forward
-    precision = resolve_precision("auto", torch.device("cpu"))
+    precision = resolve_precision(args.precision, torch.device("cpu"))
     peak = matmul_peak_gflops(torch.bfloat16 if precision == "bf16" else torch.float32)
-    print(f"training at 320x320, batch 64: baseline (eager fp32, per-sample augmentation) {b:.1f} samples/s, "
-          f"cfkit train {c:.1f} samples/s: {c / b:.2f}x; cfkit train --compile {cc:.1f} samples/s: {cc / b:.2f}x "
-          f"(target 4x); the compiled runs' first epochs took up to {max(compile_s):.0f} s longer (compilation; "
-          f"a few s where inductor's on-disk cache already holds the graph)")
     # Emulated bf16 (no AMX or AVX512-BF16) is not a peak anyone trains at, and its 2048^3 matmuls take minutes.
     print(f"{precision} matmul peak of this CPU ({torch.backends.cpu.get_cpu_capability()}): {peak:.0f} GFLOP/s; "
           f"cfkit's training ({precision}) reaches {c * flops_per_sample / 1e9:.1f} GFLOP/s = "
           f"{c * flops_per_sample / 1e9 / peak:.1%} of it, {cc * flops_per_sample / 1e9 / peak:.1%} with --compile")
-    print(f"inference at 320x320 (fp32, eval): batch 1 {inference_fps(1):.0f} frames/s, batch 64 "
-          f"{inference_fps(64):.0f} frames/s")
+    print(f"inference at 320x320 (fp32, eval, batch norms folded): batch 1 {inference_fps(1):.0f} frames/s, batch 64 "
+          f"{inference_fps(64):.0f} frames/s (target 500); the model as it is: batch 1 {inference_fps(1, False):.0f}, "
+          f"batch 64 {inference_fps(64, False):.0f}")
 
 
 if __name__ == "__main__":
