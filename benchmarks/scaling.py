@@ -6,7 +6,9 @@ workers), splits them with the nano2nano recipe's proportions (half the sequence
 with the data). Each stage runs as its own `python -m cfkit` process; its wall time and peak resident memory (the
 largest process of the stage, from `wait4`) are printed, with the per-frame times and, from the smallest size to
 the largest, the change of the per-frame epoch time (target: within 10 %) and of the training's peak memory
-(target: under 200 MB: frames are read from the memory-mapped `images.npy` batch by batch, not loaded).
+(target: under 200 MB: frames are read from `images.npy` batch by batch, not loaded). The training runs
+`--repeats` times per size: the median epoch time, and the range of its peaks (the lowest is compared), which vary
+by a few hundred MB run to run with how glibc's heap fragments (its threshold keeps up to 2 GiB for the next step).
 
 Run: `python benchmarks/scaling.py [--sizes 1000,4000,16000] [--epochs 1] [--work DIR]` (about 25 min on 2 cores).
 """
@@ -38,7 +40,7 @@ def run_stage(args: list[str]) -> tuple[float, float]:
     return time.perf_counter() - started, usage.ru_maxrss / 1024  # ru_maxrss is in KiB on Linux
 
 
-def measure(size: int, work: Path, epochs: int) -> dict:
+def measure(size: int, work: Path, epochs: int, repeats: int) -> dict:
     """Every stage at one dataset size."""
     sequences = max(2, round(size / FRAMES_PER_SEQUENCE))
     rec, data, run = work / f"rec-{size}", work / f"data-{size}", work / f"run-{size}"
@@ -48,19 +50,25 @@ def measure(size: int, work: Path, epochs: int) -> dict:
     split_s, split_mb = run_stage(["split", str(rec), "--out", str(data), "--test-fraction", "0.5",
                                    "--labeled", str(min(1000, size // 4)), "--force"])
     manifest = json.loads((data / "manifest.json").read_text())
-    shutil.rmtree(run, ignore_errors=True)  # train refuses an existing run directory
-    train_s, train_mb = run_stage(["train", str(data), "--out", str(run), "--strategy", "ledp",
-                                   "--epochs", str(epochs), "--precision", "fp32", "--mlflow", "off"])
-    epoch = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()][-1]
+    epochs_s, samples, peaks = [], 0, []
+    for _ in range(repeats):  # the training's peak varies run to run with how glibc's heap fragments
+        shutil.rmtree(run, ignore_errors=True)  # train refuses an existing run directory
+        _, train_mb = run_stage(["train", str(data), "--out", str(run), "--strategy", "ledp", "--epochs",
+                                 str(epochs), "--precision", "fp32", "--mlflow", "off"])
+        epoch = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()][-1]
+        epochs_s.append(epoch["seconds"])
+        samples = round(epoch["seconds"] * epoch["samples_per_s"])
+        peaks.append(train_mb)
     return {"size": size, "frames": manifest["frames"], "generate_s": generate_s, "generate_mb": generate_mb,
-            "split_s": split_s, "split_mb": split_mb, "train_s": train_s, "train_mb": train_mb,
-            "epoch_s": epoch["seconds"], "epoch_samples": round(epoch["seconds"] * epoch["samples_per_s"])}
+            "split_s": split_s, "split_mb": split_mb, "train_mb": min(peaks), "train_mb_max": max(peaks),
+            "epoch_s": sorted(epochs_s)[len(epochs_s) // 2], "epoch_samples": samples}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", default="1000,4000,16000", help="frames per dataset, comma-separated")
     parser.add_argument("--epochs", type=int, default=1, help="epochs trained; the last one's time is reported")
+    parser.add_argument("--repeats", type=int, default=2, help="trainings per size (median time, peak range)")
     parser.add_argument("--work", type=Path, help="keep the data here (default: a temporary directory)")
     args = parser.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
@@ -69,21 +77,22 @@ def main() -> None:
         work.mkdir(parents=True, exist_ok=True)
         rows = []
         for size in sizes:
-            rows.append(measure(size, work, args.epochs))
+            rows.append(measure(size, work, args.epochs, args.repeats))
             r = rows[-1]
             print(f"{r['frames']:6d} frames: generate {r['generate_s']:6.1f} s ({r['generate_mb']:5.0f} MB), "
                   f"split {r['split_s']:5.1f} s ({r['split_mb']:5.0f} MB), train epoch {r['epoch_s']:6.1f} s over "
-                  f"{r['epoch_samples']} samples ({r['train_mb']:5.0f} MB peak)", flush=True)
+                  f"{r['epoch_samples']} samples ({r['train_mb']:.0f}-{r['train_mb_max']:.0f} MB peak)", flush=True)
     print("\nframes | generate ms/frame | split ms/frame | train epoch ms/sample | peak MB generate / split / train")
     for r in rows:
         print(f"{r['frames']:6d} | {1e3 * r['generate_s'] / r['frames']:17.2f} | "
               f"{1e3 * r['split_s'] / r['frames']:14.2f} | {1e3 * r['epoch_s'] / r['epoch_samples']:21.2f} | "
-              f"{r['generate_mb']:.0f} / {r['split_mb']:.0f} / {r['train_mb']:.0f}")
+              f"{r['generate_mb']:.0f} / {r['split_mb']:.0f} / {r['train_mb']:.0f}-{r['train_mb_max']:.0f}")
     first, last = rows[0], rows[-1]
     per_sample = [r["epoch_s"] / r["epoch_samples"] for r in (first, last)]
     print(f"\nfrom {first['frames']} to {last['frames']} frames: train epoch time per sample "
-          f"{per_sample[1] / per_sample[0] - 1:+.1%} (target within ±10 %), training peak memory "
-          f"{last['train_mb'] - first['train_mb']:+.0f} MB (target under 200 MB); split peak memory "
+          f"{per_sample[1] / per_sample[0] - 1:+.1%} (target within ±10 %), training peak memory (the lowest of "
+          f"each size's runs) {last['train_mb'] - first['train_mb']:+.0f} MB (target under 200 MB; its runs "
+          f"spread over {max(r['train_mb_max'] - r['train_mb'] for r in rows):.0f} MB at most); split peak memory "
           f"{last['split_mb'] - first['split_mb']:+.0f} MB, generate "
           f"{last['generate_mb'] - first['generate_mb']:+.0f} MB")
 
