@@ -138,7 +138,8 @@ class FrameReader:
         self.shape = (len(self.rows), *images.shape[1:])
         self._images = images
         self._fd: int | None = None
-        if isinstance(images, np.memmap) and images.filename is not None and images.flags.c_contiguous:
+        if (isinstance(images, np.memmap) and images.filename is not None and images.flags.c_contiguous
+                and hasattr(os, "preadv")):  # not on Windows: there the memory map is indexed
             self._fd = os.open(images.filename, os.O_RDONLY)
             self._offset = int(images.offset)
             self._frame_bytes = int(np.prod(images.shape[1:])) * images.dtype.itemsize
