@@ -23,6 +23,18 @@ second epoch's, so the one-off compilation in the first is left out and printed 
 It also prints the fraction of this CPU's measured matmul peak (in cfkit's precision) that cfkit's training
 reaches, and inference frames/s at batch 1 and 64. Run: `python benchmarks/train_speed.py [--frames 512]
 [--repeats 3] [--reference REPO --reference-python PY]`.
+
+Each change's gain (2-core AVX512 AMD EPYC, fp32, 320x320, batch 64; docs/speed.md has the runs):
+
+| change | before | after |
+|---|---|---|
+| channels-last training on two threads (AVX512 CPUs) | 76.4 samples/s | 86.9 |
+| inference: batch norms folded, channels-last | 320-337 frames/s (batch 64) | 568-658 |
+| first layer's weight gradient as unfold + bmm (not kept) | 83.6 samples/s (bare step) | 75.9 |
+| `--compile` (opt-in) | 94.7 samples/s eager | 90.2 |
+
+With all kept: `cfkit train` 94.7 samples/s against the reference's 22.4 as published (4.23x) and 52.2 with the
+allocator tuned (1.81x); 35.5 % of the fp32 matmul peak.
 """
 
 from __future__ import annotations
