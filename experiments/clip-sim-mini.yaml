@@ -6,7 +6,7 @@
 #   cfkit sweep experiments/clip-sim-mini.yaml --out sweeps/clip && cfkit report sweeps/clip
 recipe: ../datasets/sim-mini.yaml
 seeds: 5
-train: {epochs: 40, subset_seed: 0, encoder_weights: ../weights/clip-vit-b32}
+train: {epochs: 40, subset_seed: 0, encoder_weights: ../weights/clip-vit-b32, precision: fp32}
 rows:
   - {name: DUMMY, strategy: dummy, epochs: 1, encoder_weights: null}
   - {name: CLIP-16, strategy: clip, head_width: 16}

@@ -8,7 +8,7 @@
 recipe: ../datasets/sim-mini.yaml
 seeds: 10
 held_out: [null, mocap-lab, office, warehouse]
-train: {epochs: 40, subset_seed: 0}
+train: {epochs: 40, subset_seed: 0, precision: fp32}
 rows:
   - {name: BAS-30, strategy: bas, labeled_fraction: 0.3}
   - {name: LED-P-30, strategy: ledp, labeled_fraction: 0.3, lambda: 0.001, base: BAS-30}

@@ -4,7 +4,7 @@
 #   cfkit sweep experiments/sensitivity-sim-mini.yaml --out sweeps/sensitivity && cfkit report sweeps/sensitivity
 recipe: ../datasets/sim-mini.yaml
 seeds: 5
-train: {epochs: 40, subset_seed: 0}
+train: {epochs: 40, subset_seed: 0, precision: fp32}
 rows:
   - {name: UB, strategy: ub}
 grid:
