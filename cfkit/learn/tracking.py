@@ -219,10 +219,8 @@ class _Mlflow:
                     return cls(client, store, run_id, end_status)
             run = client.create_run(_experiment_id(client, config.experiment, artifact_location),
                                     run_name=run_name, tags=dict(config.tags))
-        except MlflowException as exc:
-            raise TrackingError(destination, exc.message) from exc
-        except OSError as exc:
-            raise TrackingError(destination, exc.strerror or str(exc)) from exc
+        except store_errors() as exc:
+            raise TrackingError(destination, store_problem(exc)) from exc
         return cls(client, store, run.info.run_id, end_status)
 
     def params(self, params: dict[str, object]) -> None:
@@ -259,16 +257,38 @@ def prepare_experiment(destination: str, experiment: str) -> None:
         TrackingError: the store cannot be opened.
     """
     import_mlflow()
-    from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
     try:
         store, artifact_location = mlflow_store(destination)
         _experiment_id(MlflowClient(store), experiment, artifact_location)
-    except MlflowException as exc:
-        raise TrackingError(destination, exc.message) from exc
-    except OSError as exc:
-        raise TrackingError(destination, exc.strerror or str(exc)) from exc
+    except store_errors() as exc:
+        raise TrackingError(destination, store_problem(exc)) from exc
+
+
+def store_errors() -> tuple[type[BaseException], ...]:
+    """What a failing MLflow store raises: MLflow's own errors, OS errors and, from a SQL store, SQLAlchemy's
+    (a damaged database file, or one an interrupted process left half-migrated)."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        from sqlalchemy.exc import SQLAlchemyError
+    except ImportError:
+        return (MlflowException, OSError)
+    return (MlflowException, OSError, SQLAlchemyError)
+
+
+def store_problem(exc: BaseException) -> str:
+    """One line saying what an error of `store_errors` means for the user."""
+    from mlflow.exceptions import MlflowException
+
+    if isinstance(exc, MlflowException):
+        return exc.message
+    if isinstance(exc, OSError):
+        return exc.strerror or str(exc)
+    cause = str(getattr(exc, "orig", None) or exc).splitlines()[0]
+    return (f"its database cannot be used ({cause}): damaged, or left half-migrated by a process that was stopped "
+            "while creating it; train with --mlflow off or give another store")
 
 
 def _experiment_id(client, name: str, artifact_location: str | None) -> str:
@@ -378,9 +398,7 @@ class RunTracker:
     @staticmethod
     def _failures(sink: _TensorBoard | _Mlflow) -> tuple[type[BaseException], ...]:
         if isinstance(sink, _Mlflow):
-            from mlflow.exceptions import MlflowException
-
-            return (MlflowException, OSError)
+            return store_errors()
         return (OSError,)
 
     def _close(self, status: str) -> None:

@@ -16,7 +16,7 @@ from cfkit.errors import Interrupted
 from cfkit.learn.config import TrainConfig
 from cfkit.learn.figures import FIGURE_FRAMES
 from cfkit.learn.run import EVAL_FILE, METRICS_FILE, TENSORBOARD_DIR, TRACKING_FILE, WEIGHTS_FILE, load_trained
-from cfkit.learn.tracking import TrackingConfig, TrackingError
+from cfkit.learn.tracking import TrackingConfig, TrackingError, prepare_experiment
 from cfkit.learn.train import train
 
 
@@ -129,3 +129,18 @@ def test_mlflow_off_and_a_store_that_cannot_be_made(tiny_dataset, tmp_path, caps
     assert not (tmp_path / "bad" / WEIGHTS_FILE).exists()  # it stopped before the first epoch
     train(config, resume=True, tracking=TrackingConfig(mlflow=str(tmp_path / "store")))  # the same run, trained
     assert (tmp_path / "bad" / WEIGHTS_FILE).is_file() and (tmp_path / "bad" / TRACKING_FILE).is_file()
+
+
+def test_a_damaged_store_is_one_line_naming_it_not_a_traceback(tiny_dataset, tmp_path, capsys):
+    """A store's SQLite file that is damaged (or was left half-migrated by a stopped process) raises SQLAlchemy's
+    errors, not MLflow's: they become the same one-line TrackingError."""
+    store = tmp_path / "store"
+    store.mkdir()
+    (store / "mlflow.db").write_bytes(b"not a SQLite database " * 8)
+    with pytest.raises(TrackingError, match="its database cannot be used"):
+        prepare_experiment(str(store), "sweep")
+    code = main(["train", str(tiny_dataset), "--strategy", "dummy", "--out", str(tmp_path / "run"),
+                 "--mlflow", str(store)])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert f"MLflow store {store}: its database cannot be used" in err and "--mlflow off" in err
