@@ -16,7 +16,6 @@ Run: `python benchmarks/scaling.py [--sizes 1000,4000,16000] [--epochs 1] [--wor
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import subprocess
@@ -24,6 +23,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from cfkit.dataset.format import open_dataset
+from cfkit.learn.run import read_metrics
 
 FRAMES_PER_SEQUENCE = 200
 FPS = 10.0
@@ -49,17 +51,17 @@ def measure(size: int, work: Path, epochs: int, repeats: int) -> dict:
                                          "--workers", "2", "--force"])
     split_s, split_mb = run_stage(["split", str(rec), "--out", str(data), "--test-fraction", "0.5",
                                    "--labeled", str(min(1000, size // 4)), "--force"])
-    manifest = json.loads((data / "manifest.json").read_text())
+    frames = open_dataset(data).manifest["frames"]
     epochs_s, samples, peaks = [], 0, []
     for _ in range(repeats):  # the training's peak varies run to run with how glibc's heap fragments
         shutil.rmtree(run, ignore_errors=True)  # train refuses an existing run directory
         _, train_mb = run_stage(["train", str(data), "--out", str(run), "--strategy", "ledp", "--epochs",
                                  str(epochs), "--precision", "fp32", "--mlflow", "off"])
-        epoch = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()][-1]
+        epoch = read_metrics(run)[-1]
         epochs_s.append(epoch["seconds"])
-        samples = round(epoch["seconds"] * epoch["samples_per_s"])
+        samples = epoch["samples"]
         peaks.append(train_mb)
-    return {"size": size, "frames": manifest["frames"], "generate_s": generate_s, "generate_mb": generate_mb,
+    return {"size": size, "frames": frames, "generate_s": generate_s, "generate_mb": generate_mb,
             "split_s": split_s, "split_mb": split_mb, "train_mb": min(peaks), "train_mb_max": max(peaks),
             "epoch_s": sorted(epochs_s)[len(epochs_s) // 2], "epoch_samples": samples}
 

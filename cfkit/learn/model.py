@@ -146,4 +146,3 @@ def folded_for_inference(model: LedPretextFCN) -> LedPretextFCN:
             kept.append(layer)
     folded.layers = nn.Sequential(*kept)
     return folded
-

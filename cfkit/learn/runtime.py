@@ -1,6 +1,6 @@
 """How a training run uses the machine it runs on: the device, the precision (bf16 only where the hardware
 computes it natively), channels-last memory, glibc's allocation thresholds and `torch.compile`. None of it
-changes what a run computes beyond rounding; measurements: `benchmarks/train_speed.py` and the README.
+changes what a run computes beyond rounding; measurements: `benchmarks/train_speed.py` and docs/speed.md.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import torch
 from cfkit.errors import ConfigError
 
 log = logging.getLogger(__name__)
-
 
 
 @contextlib.contextmanager
@@ -64,7 +63,7 @@ def resolve_precision(name: str, device: torch.device) -> str:
 def channels_last(precision: str, device: torch.device, capability: str | None = None) -> bool:
     """Whether training keeps activations channels-last: fp32 on a CPU running one thread, or on an AVX512 CPU
     (`capability`: torch's word for this CPU's vector unit), where it is faster. On more threads of an AVX2 CPU
-    PyTorch's channels-last batch norm stops scaling and the plain layout wins (measurements in the README)."""
+    PyTorch's channels-last batch norm stops scaling and the plain layout wins (measurements in docs/speed.md)."""
     if precision != "fp32" or device.type != "cpu":
         return False
     capability = torch.backends.cpu.get_cpu_capability() if capability is None else capability

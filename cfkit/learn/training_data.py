@@ -99,7 +99,5 @@ def gather(dataset: DatasetDir, rows: np.ndarray, labelled_rows: np.ndarray, lab
     u = np.where(labelled & visible, labels["u"][rows], np.nan).astype(np.float32)
     v = np.where(labelled & visible, labels["v"][rows], np.nan).astype(np.float32)
     return TrainingData(TrainingFrames(FrameReader(dataset.images, rows)), torch.from_numpy(u), torch.from_numpy(v),
-                        torch.from_numpy(labelled),
-                        torch.from_numpy(labels["led"][rows].astype(np.int64)),
-                        labelled_rows if labeled_rows is None else labeled_rows, rows,
-                        samples_per_epoch or len(rows))
+                        torch.from_numpy(labelled), torch.from_numpy(labels["led"][rows].astype(np.int64)),
+                        labelled_rows if labeled_rows is None else labeled_rows, rows, samples_per_epoch or len(rows))
