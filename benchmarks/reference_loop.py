@@ -45,6 +45,9 @@ def make_h5(dataset: Path, out: Path, frames: int) -> None:
         f["subset"] = np.zeros(len(rows), np.int64)  # TR1
 
 
+_TORCHVISION_SCHEMAS = None  # the operator schemas importable_torchvision declares, kept alive with the process
+
+
 def importable_torchvision() -> str:
     """Lets torchvision import on a CPU-only torch; says what was done.
 
@@ -66,7 +69,7 @@ def importable_torchvision() -> str:
         return "torchvision with its C operators"
     except (OSError, RuntimeError, TypeError):
         global _TORCHVISION_SCHEMAS
-        _TORCHVISION_SCHEMAS = torch.library.Library("torchvision", "DEF")  # kept alive: dropping it undefines
+        _TORCHVISION_SCHEMAS = torch.library.Library("torchvision", "DEF")
         for name in ("nms", "qnms"):
             _TORCHVISION_SCHEMAS.define(f"{name}(Tensor dets, Tensor scores, float iou_threshold) -> Tensor")
         return "torchvision's Python parts (its C operators are a CUDA build; the transforms do not use them)"

@@ -60,7 +60,12 @@ from cfkit.learn.config import TrainConfig
 from cfkit.learn.model import LedPretextFCN, macs_per_frame
 from cfkit.learn.predict import inference_network
 from cfkit.learn.run import read_metrics
-from cfkit.learn.runtime import keep_large_allocations, resolve_precision
+from cfkit.learn.runtime import (
+    MMAP_THRESHOLD_BYTES,
+    TRIM_THRESHOLD_BYTES,
+    keep_large_allocations,
+    resolve_precision,
+)
 from cfkit.learn.train import train
 from cfkit.record.generate import GenerateConfig, generate
 
@@ -135,7 +140,8 @@ def cfkit_samples_per_s(dataset_dir: Path, work: Path, repeat: int, compile_step
 
 REFERENCE_LOOP = Path(__file__).with_name("reference_loop.py")
 # cfkit's own allocator setting (`keep_large_allocations`), as the environment variables glibc reads at start.
-TUNED_ALLOCATOR = {"MALLOC_MMAP_THRESHOLD_": str(1 << 30), "MALLOC_TRIM_THRESHOLD_": str(1 << 31)}
+TUNED_ALLOCATOR = {"MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD_BYTES),
+                   "MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD_BYTES)}
 
 
 def reference_samples_per_s(python: Path, repo: Path, h5: Path, loop: str, tuned: bool, seconds: float,

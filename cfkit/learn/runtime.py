@@ -70,6 +70,10 @@ def channels_last(precision: str, device: torch.device, capability: str | None =
     return torch.get_num_threads() == 1 or capability.startswith("AVX512")
 
 
+MMAP_THRESHOLD_BYTES = 1 << 30  # up to 1 GiB from the heap, not mmap
+TRIM_THRESHOLD_BYTES = 1 << 31  # keep up to 2 GiB of free heap
+
+
 def keep_large_allocations() -> None:
     """Stop glibc from returning each freed activation to the OS and faulting it in again on the next step.
 
@@ -79,8 +83,8 @@ def keep_large_allocations() -> None:
     """
     with contextlib.suppress(OSError, AttributeError):
         libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, 1 << 30)  # M_MMAP_THRESHOLD: up to 1 GiB from the heap, not mmap
-        libc.mallopt(-1, 1 << 31)  # M_TRIM_THRESHOLD: keep up to 2 GiB of free heap
+        libc.mallopt(-3, MMAP_THRESHOLD_BYTES)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, TRIM_THRESHOLD_BYTES)  # M_TRIM_THRESHOLD
 
 
 class CompiledForward:
