@@ -301,10 +301,10 @@ class _EpochLoop:
                 images, u, v = self.augmenter(images, data.u[index], data.v[index])
             with record_function("cfkit.targets"):
                 targets = target_maps(u, v, height, width, profile=mode.target)
+            with record_function("cfkit.forward"):
                 images = images.to(device, non_blocking=True).contiguous(memory_format=self.memory_format)
-            with record_function("cfkit.forward"), torch.autocast(device.type, dtype=torch.bfloat16,
-                                                                  enabled=self.use_bf16):
-                logits = self.forward(images)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.use_bf16):
+                    logits = self.forward(images)
             with record_function("cfkit.loss"):
                 terms = losses(logits, targets.to(device), data.labelled[index].to(device),
                                data.led[index].to(device), config.lam, task_count=len(index) * self.labelled_share,
