@@ -134,15 +134,30 @@ def announce(rank: Rank, error: str | None) -> None:
         raise ConfigError(f"rank 0 could not begin the run: {message[0]}")
 
 
+def leave_group(completed: bool) -> None:
+    """Leave the run's process group (if this process joined one); after a run that `completed`, every rank first
+    meets the others at a barrier.
+
+    The barrier's wait hands the GIL to gloo's worker threads, which free the last collective's tensors: a worker
+    that still needs the GIL once the interpreter has begun to exit aborts the process (pytorch/pytorch#179291).
+    """
+    if not dist.is_initialized():
+        return
+    if completed:
+        dist.barrier()
+    dist.destroy_process_group()
+
+
 def _worker(rank: int, world: int, port: int, run: Callable[[Rank, int], object]) -> None:
     """A spawned rank: train beside rank 0; Ctrl-C (sent to every process) is rank 0's to report."""
+    completed = False
     try:
         run(Rank(rank, world), port)
+        completed = True
     except KeyboardInterrupt:
         pass
     finally:
-        if dist.is_initialized():
-            dist.destroy_process_group()
+        leave_group(completed)
 
 
 def run_ranks(world: int, main: Callable[[Rank, int], T], worker: Callable[[Rank, int], object]) -> T:
@@ -159,15 +174,16 @@ def run_ranks(world: int, main: Callable[[Rank, int], T], worker: Callable[[Rank
     workers = [context.Process(target=_worker, args=(r, world, port, worker), daemon=True) for r in range(1, world)]
     for process in workers:
         process.start()
+    completed = False
     try:
         result = main(Rank(0, world), port)
+        completed = True
     except BaseException:
         for process in workers:
             process.terminate()
         raise
     finally:
-        if dist.is_initialized():
-            dist.destroy_process_group()
+        leave_group(completed)
         for process in workers:
             process.join()
     failed = [f"rank {r}" for r, process in enumerate(workers, start=1) if process.exitcode]

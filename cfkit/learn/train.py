@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.distributed as dist
 from torch.profiler import record_function
 
 from cfkit.dataset.format import open_dataset
@@ -38,7 +37,7 @@ from cfkit.learn.config import (
     first_drop_epoch,
     learning_rate,
 )
-from cfkit.learn.distributed import Rank, announce, join_group, launched_rank, resolve_nproc, run_ranks
+from cfkit.learn.distributed import Rank, announce, join_group, launched_rank, leave_group, resolve_nproc, run_ranks
 from cfkit.learn.figures import figure_frames, position_figure
 from cfkit.learn.losses import losses, position_prior, target_maps
 from cfkit.learn.model import LedPretextFCN, macs_per_frame, parameter_count
@@ -146,20 +145,24 @@ def _train_launched(config: TrainConfig, resume: bool, on_batch: Callable[[int, 
     """One process of a run that torchrun started on every rank: rank 0 begins the run under its lock, then the
     others join it."""
     join_group(rank, None, resolve_device(config.device))
+    completed = False
     try:
         if not rank.main:
             announce(rank, None)
-            return _train(config, join_run(config), resume, None, None, None, rank)
-        with exclusive_lock(Path(config.out)):
-            try:
-                setup = begin_run(config, resume)
-            except CfkitError as exc:
-                announce(rank, str(exc))
-                raise
-            announce(rank, None)
-            return _train(config, setup, resume, on_batch, on_epoch, tracking, rank)
+            out = _train(config, join_run(config), resume, None, None, None, rank)
+        else:
+            with exclusive_lock(Path(config.out)):
+                try:
+                    setup = begin_run(config, resume)
+                except CfkitError as exc:
+                    announce(rank, str(exc))
+                    raise
+                announce(rank, None)
+                out = _train(config, setup, resume, on_batch, on_epoch, tracking, rank)
+        completed = True
+        return out
     finally:
-        dist.destroy_process_group()
+        leave_group(completed)
 
 
 def _train_rank(config: TrainConfig, resume: bool, on_batch: Callable[[int, int, dict], None] | None,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cfkit.errors import InputError
 from cfkit.flight.safety import COMPLETED
 from cfkit.io import recording as rec
 from cfkit.io.recording_reader import open_recording
@@ -120,7 +121,10 @@ def test_ctrl_c_during_tracking_lands_both_drones_and_leaves_a_valid_file(tracki
                    "--camera", sim.camera, "--mocap", sim.mocap, "--model", str(tracking_run), "--duration", "60",
                    "--out", str(out)]
         def tracking() -> bool:
-            return out.exists() and any(True for _ in open_recording(out).messages(rec.TOPIC_TRACKING_ERROR))
+            try:
+                return any(True for _ in open_recording(out).messages(rec.TOPIC_TRACKING_ERROR))
+            except InputError:  # not there yet, or its first bytes not yet written
+                return False
 
         returncode, stdout, stderr = interrupt_cli(command, tracking, 90.0)
         assert returncode == 130, stderr
