@@ -410,6 +410,12 @@ class ServoSetpointC(ctypes.Structure):
         (name, ctypes.c_float) for name in ("vx", "vy", "vz", "x", "y", "z", "yaw", "err_u", "err_v")]
 
 
+class ServoTrackStateC(ctypes.Structure):
+    """Mirror of `cfk_servo_track_state_t`."""
+
+    _fields_ = [("status", ctypes.c_uint8), ("outcome", ctypes.c_uint8), ("u", ctypes.c_float), ("v", ctypes.c_float)]
+
+
 @functools.cache
 def _servo_library(path: str) -> ctypes.CDLL:
     lib = _library(path)
@@ -425,6 +431,7 @@ def _servo_library(path: str) -> ctypes.CDLL:
     lib.cfk_servo_age_ms.argtypes = [ctypes.c_void_p, ctypes.c_uint32]
     lib.cfk_servo_prediction_from_msg.argtypes = [ctypes.POINTER(_Msg), ctypes.c_uint32,
                                                   ctypes.POINTER(ServoPredictionC)]
+    lib.cfk_servo_track_state.argtypes = [ctypes.c_void_p, ctypes.POINTER(ServoTrackStateC)]
     lib.cfk_track_struct_size.restype = ctypes.c_size_t
     lib.cfk_track_default_params.argtypes = [ctypes.POINTER(TrackParamsC)]
     lib.cfk_track_reset.argtypes = [ctypes.POINTER(TrackC), ctypes.POINTER(TrackParamsC)]
@@ -542,6 +549,12 @@ class ServoCore:
     def age_ms(self, now_ms: int) -> int:
         """`cfk_servo_age_ms`: ms since the newest confident (with the tracker: accepted) prediction, or engage."""
         return int(self.lib.cfk_servo_age_ms(self._servo, int(now_ms) & 0xFFFFFFFF))
+
+    def track_state(self) -> dict:
+        """`cfk_servo_track_state`: the tracker's status, the newest prediction's outcome, the filter's point."""
+        out = ServoTrackStateC()
+        self.lib.cfk_servo_track_state(self._servo, ctypes.byref(out))
+        return _as_dict(out)
 
     def update(self, state: dict, prediction: dict | None = None) -> dict:
         """`cfk_servo_on_prediction` (if a prediction arrived) then `cfk_servo_update`."""

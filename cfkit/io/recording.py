@@ -284,11 +284,20 @@ def log_message(text: str, name: str, time_ns: int) -> Log:
 def servo_message(mode: int, kind: int, time_ns: int, *, err_u: float = 0.0, err_v: float = 0.0,
                   velocity: np.ndarray | None = None, position: np.ndarray | None = None, yaw: float = 0.0,
                   prediction_age_s: float = 0.0, frame_id: int = 0, latency_s: float = 0.0,
-                  source: str = "ground") -> ServoState:
-    """`cfkit.ServoState`; `mode` and `kind` are the values of `cfkit.track.servo.Mode` and `SetpointKind`."""
+                  source: str = "ground", track_status: int | None = None, track_outcome: int | None = None,
+                  track_point: tuple[float, float] = (0.0, 0.0)) -> ServoState:
+    """`cfkit.ServoState`; `mode` and `kind` are the values of `cfkit.track.servo.Mode` and `SetpointKind`,
+    `track_status` and `track_outcome` those of `cfkit.track.tracker.Status` and `Outcome` (None: no tracker, or
+    no prediction in this update), `track_point` the filter's image point (px)."""
     message = ServoState(mode=int(mode), kind=int(kind), err_u=float(err_u), err_v=float(err_v), yaw=float(yaw),
                          prediction_age=float(prediction_age_s), frame_id=int(frame_id), latency=float(latency_s),
                          source=source)
+    # The message's enums keep 0 for "none": each is the tracker's value plus one.
+    if track_status is not None:
+        message.track_status = int(track_status) + 1
+        message.track_u, message.track_v = (float(v) for v in track_point)
+    if track_outcome is not None:
+        message.track_outcome = int(track_outcome) + 1
     if velocity is not None:
         message.vx, message.vy, message.vz = (float(v) for v in velocity)
     if position is not None:

@@ -131,7 +131,7 @@ class ServoApp:
         self.engaged = False
         self.next_tick_s: float | None = None
         self.logs = {"mode": 0, "erru": 0.0, "errv": 0.0, "vx": 0.0, "vy": 0.0, "vz": 0.0, "conf": 0.0, "led": 0.0,
-                     "age": 0, "frames": 0, "badcrc": 0}
+                     "age": 0, "frames": 0, "badcrc": 0, "tstat": 0, "tout": 0, "tru": 0.0, "trv": 0.0}
         self.core = self.cores.new_servo()
         while not self._inbox.empty():
             self._inbox.get_nowait()
@@ -139,7 +139,8 @@ class ServoApp:
     # ------------------------------------------------------------------ the TOC entries
 
     def log_vars(self) -> list[LogVar]:
-        types = {"mode": LOG_UINT8, "age": LOG_UINT32, "frames": LOG_UINT32, "badcrc": LOG_UINT32}
+        types = {"mode": LOG_UINT8, "age": LOG_UINT32, "frames": LOG_UINT32, "badcrc": LOG_UINT32,
+                 "tstat": LOG_UINT8, "tout": LOG_UINT8}
         return [LogVar("cfkservo", name, types.get(name, LOG_FLOAT), lambda name=name: float(self.logs[name]))
                 for name in self.logs]
 
@@ -212,6 +213,8 @@ class ServoApp:
         self.logs.update(mode=command["mode"], erru=command["err_u"], errv=command["err_v"], vx=command["vx"],
                          vy=command["vy"], vz=command["vz"])
         self.logs["age"] = self.core.age_ms(now_ms)
+        track = self.core.track_state()
+        self.logs.update(tstat=track["status"], tout=track["outcome"], tru=track["u"], trv=track["v"])
 
 
 class Gap8App:

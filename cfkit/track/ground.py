@@ -25,6 +25,7 @@ from cfkit.io import recording as rec
 from cfkit.io.ports import CameraFrame
 from cfkit.track.inference import FramePrediction, FramePredictor
 from cfkit.track.servo import Mode, ObserverState, Prediction, ServoController, ServoParams, Setpoint, SetpointKind
+from cfkit.track.tracker import Status
 
 log = logging.getLogger(__name__)
 
@@ -175,11 +176,19 @@ class GroundLoop:
             velocity=np.array([setpoint.vx_mps, setpoint.vy_mps, setpoint.vz_mps]),
             position=np.array([setpoint.x_m, setpoint.y_m, setpoint.z_m]), yaw=setpoint.yaw_rad,
             prediction_age_s=age if math.isfinite(age) else 0.0, frame_id=frame.frame_id if frame is not None else 0,
-            latency_s=latency_s, source="ground"), sent_ns, sent_ns)
+            latency_s=latency_s, source="ground", **self._track_fields(prediction is not None)), sent_ns, sent_ns)
         if frame is not None:
             notify("scalar", "track/latency_ms", latency_s * 1000.0, sent_ns)
         notify("scalar", "servo/err_u_px", setpoint.err_u_px, sent_ns)
         notify("scalar", "servo/err_v_px", setpoint.err_v_px, sent_ns)
+
+    def _track_fields(self, predicted: bool) -> dict:
+        """The tracker's part of the servo message: its track, and what this update's prediction did to it."""
+        if not self.servo.params.tracker:
+            return {}
+        tracker = self.servo.tracker
+        return {"track_status": tracker.status, "track_outcome": self.servo.last_outcome if predicted else None,
+                "track_point": tracker.position if tracker.status != Status.NONE else (0.0, 0.0)}
 
     def _send_observer(self, setpoint: Setpoint, state: ObserverState) -> int | None:
         """Send the controller's setpoint over cflib and record it; returns when it was sent (ns)."""

@@ -1,7 +1,8 @@
 """Onboard-mode tracking: the observer's own apps detect and steer; the ground sets them up and records them.
 
 `OnboardApp` writes the servo app's `cfkservo.*` parameters and `cfkservo.enable = 1`, records every sample
-of its two log blocks as the controller state (`/observer/servo`) and its predictions
+of its log blocks (two; a third with the tracker: its track and the newest prediction's outcome, when the app
+logs them) as the controller state (`/observer/servo`) and its predictions
 (`/observer/prediction`), ends the flight when the app lands on a target it lost, and disengages the app
 before the observer's landing so the high-level commander takes over.
 """
@@ -25,11 +26,13 @@ from cfkit.track.servo import Mode, ServoParams, SetpointKind
 log = logging.getLogger(__name__)
 
 APP_PARAM = "cfkservo.enable"
-# The STM32 app's logs (`firmware_app/stm32/src/cfk_servo_app.c`), in two blocks of at most 26 bytes.
+# The STM32 app's logs (`firmware_app/stm32/src/cfk_servo_app.c`), in blocks of at most 26 bytes.
 SERVO_LOG_A = (("cfkservo.mode", "uint8_t"), ("cfkservo.erru", "float"), ("cfkservo.errv", "float"),
                ("cfkservo.conf", "float"), ("cfkservo.led", "float"), ("cfkservo.frames", "uint32_t"))
 SERVO_LOG_B = (("cfkservo.vx", "float"), ("cfkservo.vy", "float"), ("cfkservo.vz", "float"),
                ("cfkservo.age", "uint32_t"))
+SERVO_LOG_TRACK = (("cfkservo.tstat", "uint8_t"), ("cfkservo.tout", "uint8_t"), ("cfkservo.tru", "float"),
+                   ("cfkservo.trv", "float"))
 
 
 class OnboardApp:
@@ -62,6 +65,7 @@ class OnboardApp:
         # the app's log samples (block A, in order) and the latest block B
         self._samples: queue.Queue[tuple[int, dict]] = queue.Queue()
         self._b: dict = {}
+        self._track: dict | None = None  # the latest of the tracker's block; None: not logged
         self._frames: int | None = None
 
     def frame_sink(self) -> Callable[[CameraFrame], None] | None:
@@ -75,6 +79,13 @@ class OnboardApp:
         try:
             link.start_log("cfkit-servo-a", SERVO_LOG_A, self.log_ms, self._on_a)
             link.start_log("cfkit-servo-b", SERVO_LOG_B, self.log_ms, self._on_b)
+            if p.tracker:
+                try:
+                    link.start_log("cfkit-servo-track", SERVO_LOG_TRACK, self.log_ms, self._on_track)
+                    self._track = {}
+                except ConfigError:  # an app built before these logs: it tracks, the file does not say how
+                    log.warning("the observer's servo app does not log its tracker (cfkservo.tstat): rebuild it "
+                                "to record the track")
             values = {"klat": p.k_lateral_mps_per_px, "kvert": p.k_vertical_mps_per_px, "vmax": p.max_speed_mps,
                       "tu": p.target_u_px, "tv": p.target_v_px, "minconf": p.min_confidence,
                       "hoverms": round(p.hover_after_s * 1000), "landms": round(p.land_after_s * 1000),
@@ -110,6 +121,9 @@ class OnboardApp:
     def _on_b(self, timestamp_ms: int, values: dict) -> None:
         self._b = values  # one assignment: safe across threads
 
+    def _on_track(self, timestamp_ms: int, values: dict) -> None:
+        self._track = values  # as block B
+
     def wait(self, timeout_s: float) -> None:
         """Wait for the next control tick (or a stop request)."""
         self.flight.control.wait(timeout_s)
@@ -121,13 +135,14 @@ class OnboardApp:
                 stamp, a = self._samples.get_nowait()
             except queue.Empty:
                 break
-            self.sample(stamp, a, dict(self._b))
+            self.sample(stamp, a, dict(self._b), self._track)
         if self.servo_mode in (Mode.LAND, Mode.LANDED):
             raise AbortFlight(Abort(TARGET_LOST, f"the observer's servo app saw no confident detection for "
                                                  f"{self.params.land_after_s:g} s and lands", "observer"))
 
-    def sample(self, stamp: int, a: dict, b: dict) -> None:
-        """One sample of block A (with the latest of block B): the controller state, and any new prediction."""
+    def sample(self, stamp: int, a: dict, b: dict, track: dict | None = None) -> None:
+        """One sample of block A (with the latest of block B and of the tracker's block, if logged): the
+        controller state, and any new prediction."""
         p = self.params
         writer = self.flight.recorder.writer
         raw_mode = int(a["cfkservo.mode"])
@@ -139,11 +154,13 @@ class OnboardApp:
         kind = {Mode.TRACK: SetpointKind.VELOCITY, Mode.HOVER: SetpointKind.POSITION, Mode.LAND: SetpointKind.DESCEND,
                 Mode.LANDED: SetpointKind.STOP}.get(mode, SetpointKind.NONE)
         age_s = float(b.get("cfkservo.age", 0)) / 1000.0
+        previous, self._frames = self._frames, frames
+        new_results = previous is not None and frames != previous
         writer.write(rec.TOPIC_SERVO, rec.servo_message(
             int(mode), int(kind), stamp, err_u=err_u, err_v=err_v, velocity=velocity, yaw=self.yaw_rad,
-            prediction_age_s=age_s, frame_id=frames, source="onboard"), stamp, stamp)
-        previous, self._frames = self._frames, frames
-        if previous is not None and frames != previous:
+            prediction_age_s=age_s, frame_id=frames, source="onboard", **_track_fields(track, new_results)),
+            stamp, stamp)
+        if new_results:
             # One message per sample with new results: the newest one's confidence and LED probability, and the
             # point the app steers on (its last confident prediction's error; NaN when it is not tracking).
             new = (frames - previous) % (1 << 32)
@@ -168,3 +185,13 @@ class OnboardApp:
             log.warning("could not disengage the observer's servo app: %s", exc)
         except ConfigError:
             pass  # never engaged (no app): nothing to hand back
+
+
+def _track_fields(track: dict | None, new_results: bool) -> dict:
+    """The tracker's part of a servo message from the app's tracker block (none before its first sample); the
+    outcome only where the sample brought new results."""
+    if not track:
+        return {}
+    return {"track_status": int(track["cfkservo.tstat"]),
+            "track_outcome": int(track["cfkservo.tout"]) if new_results else None,
+            "track_point": (float(track["cfkservo.tru"]), float(track["cfkservo.trv"]))}

@@ -3,7 +3,9 @@
 From each recording's `/track/error` messages (the observer against its ideal position on its plane, as
 recorded during the flight) over the trajectory (`trajectory_time >= 0`): the mean and standard deviation of
 the absolute position error on the plane (the paper's 4.2 cm, sigma 4.0 cm for LED-P-30); from
-`/observer/servo`, the capture -> setpoint latency of the ground loop (median and 95th percentile); from
+`/observer/servo`, the capture -> setpoint latency of the ground loop (median and 95th percentile) and, with
+`--tracker kalman`, what the predictions did to the track (accepted, coasted, rejected, ...: every prediction in
+the ground loop; onboard, the newest one at each log sample that brought results); from
 `/observer/prediction`, the share of confident predictions. A figure shows the measured and the ideal `y` and
 `z` of the observer over time (as the paper's Fig. 7), one colour per run; several runs also give a comparison
 table.
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +27,7 @@ from cfkit.flight.flight import FLIGHT_METADATA
 from cfkit.io import recording as rec
 from cfkit.io.recording_reader import open_recording
 from cfkit.text import number, plural
+from cfkit.track.tracker import Outcome
 
 TRACK_METADATA = "cfkit.track"  # the metadata record `cfkit.track.mission` writes
 
@@ -44,6 +48,8 @@ class TrackRun:
         latencies_ms: capture -> setpoint latencies of the ground loop, ms.
         predictions: predictions recorded.
         confident: of which at least the servo's confidence threshold.
+        track_outcomes: the tracker's outcomes by name (`cfkit.track.tracker.Outcome`, lower case), counted over
+            the servo messages that carry one; empty without the tracker.
     """
 
     path: Path
@@ -57,6 +63,7 @@ class TrackRun:
     latencies_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     predictions: int = 0
     confident: int = 0
+    track_outcomes: dict[str, int] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -81,6 +88,7 @@ class TrackRun:
             "latency_median_ms": float(np.median(lat)) if len(lat) else math.nan,
             "latency_p95_ms": float(np.percentile(lat, 95)) if len(lat) else math.nan,
             "latency_count": len(lat), "predictions": self.predictions, "confident": self.confident,
+            **{f"track_{name}": count for name, count in self.track_outcomes.items()},
         }
 
 
@@ -105,14 +113,21 @@ def load_run(path: str | Path) -> TrackRun:
         raise InputError(path, f"no tracking error samples ({rec.TOPIC_TRACKING_ERROR}): not a cfkit fly-track "
                                "recording, or it ended before the target moved")
     data = np.array(samples, dtype=float)
-    latencies = [m.decode().latency * 1000.0 for m in recording.messages(rec.TOPIC_SERVO)]
-    latencies = np.array([x for x in latencies if x > 0], dtype=float)
+    latencies, outcomes = [], Counter()
+    for message in recording.messages(rec.TOPIC_SERVO):
+        m = message.decode()
+        if m.latency > 0:
+            latencies.append(m.latency * 1000.0)
+        if m.track_outcome:  # the message's enum is the tracker's value plus one (recording.servo_message)
+            outcomes[Outcome(m.track_outcome - 1)] += 1
+    track_outcomes = {o.name.lower(): outcomes[o] for o in Outcome} if outcomes else {}
     predictions = confident = 0
     for message in recording.messages(rec.TOPIC_PREDICTION):
         predictions += 1
         confident += message.decode().confidence >= threshold
     return TrackRun(path, path.stem, info, dict(metadata.get(FLIGHT_METADATA, {})), data[:, 0], data[:, 1:3],
-                    data[:, 3:5], data[:, 5], latencies, predictions, confident)
+                    data[:, 3:5], data[:, 5], np.array(latencies, dtype=float), predictions, confident,
+                    track_outcomes)
 
 
 def _cm(value: float) -> str:
@@ -131,6 +146,9 @@ def describe(run: TrackRun) -> str:
                 f"p95 {number(s['latency_p95_ms'], '.1f')} ms"
     if s["predictions"]:
         line += f"; {s['confident'] / s['predictions']:.0%} of {plural(s['predictions'], 'prediction')} confident"
+    if run.track_outcomes:
+        counts = [f"{count} {name}" for name, count in run.track_outcomes.items() if count or name == "accepted"]
+        line += f"; tracker: {', '.join(counts)}"
     return line + f"; {s['reason']}"
 
 

@@ -92,6 +92,8 @@ class FakeLink:
         frozen: it takes commands but does not move.
         link: what `stats()` reports (`connected` follows `dead`).
         on_close: called by `close` (to look at the world as the link closes).
+        log_vars: the variables it logs (None: any); `start_log` of another raises `ConfigError`, as
+            `CflibLink.start_log` does.
     """
 
     def __init__(self, clock: FakeClock, position: Sequence[float] = (0.0, 0.0, 0.0), uri: str = "fake://cf",
@@ -113,6 +115,7 @@ class FakeLink:
         here = np.asarray(position, float)
         self._move = _Move(here, here, clock.now, 0.0)
         self.logs: dict[str, Callable[[int, dict], None]] = {}
+        self.log_vars: set[str] | None = None
 
     # ---------------------------------------------------------------- the model
 
@@ -214,6 +217,9 @@ class FakeLink:
     def start_log(self, name: str, variables: Sequence[tuple[str, str]], period_ms: int,
                   on_data: Callable[[int, dict], None]) -> None:
         self._call("start_log", name)
+        missing = [v for v, _ in variables if self.log_vars is not None and v not in self.log_vars]
+        if missing:
+            raise ConfigError(f"the Crazyflie at {self.uri} does not log what {name} needs: {missing[0]}")
         self.logs[name] = on_data
 
     def stats(self) -> LinkStats:

@@ -5,8 +5,9 @@ from __future__ import annotations
 from cfkit.deploy import ccore
 
 
-def run_scenario(library: str, scenario: dict) -> list[dict]:
-    """The C core's setpoint after every update op of a test-vector scenario."""
+def run_scenario(library: str, scenario: dict, with_track: bool = False) -> list[dict]:
+    """The C core's setpoint after every update op of a test-vector scenario (`with_track`: and under "track"
+    `cfk_servo_track_state`)."""
     core = ccore.ServoCore(library, scenario["params"])
     out = []
     for op in scenario["ops"]:
@@ -16,6 +17,8 @@ def run_scenario(library: str, scenario: dict) -> list[dict]:
             core.disengage()
         else:
             out.append(core.update(op["state"], op.get("prediction")))
+            if with_track:
+                out[-1]["track"] = core.track_state()
     return out
 
 

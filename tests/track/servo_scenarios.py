@@ -16,7 +16,7 @@ from dataclasses import asdict, fields
 from pathlib import Path
 
 from cfkit.track.servo import ObserverState, Prediction, ServoController, ServoParams
-from cfkit.track.tracker import TrackerParams
+from cfkit.track.tracker import Status, TrackerParams
 from tests.track.track_scenarios import C_NAMES, c_params
 
 VECTORS = Path(__file__).resolve().parents[2] / "firmware_app/stm32/test_vectors/servo.json"
@@ -153,8 +153,9 @@ def _check_clear_of_boundaries(scenario: dict) -> None:
         assert abs(op["state"]["z"] - params["landed_height"]) > 1e-3, scenario["name"]
 
 
-def run_python(scenario: dict) -> list[dict]:
-    """The Python twin's setpoint after every update op."""
+def run_python(scenario: dict, with_track: bool = False) -> list[dict]:
+    """The Python twin's setpoint after every update op (`with_track`: and under "track" the tracker's status,
+    the newest prediction's outcome and the filter's point, as `cfk_servo_track_state` gives them)."""
     controller = ServoController(_to_python(scenario["params"]))
     results = []
     for op in scenario["ops"]:
@@ -170,6 +171,10 @@ def run_python(scenario: dict) -> list[dict]:
             sp = controller.update(ObserverState(s["time_ms"] / 1000, s["x"], s["y"], s["z"], s["yaw"]), prediction)
             row = asdict(sp)
             row["mode"], row["kind"] = int(sp.mode), int(sp.kind)
+            if with_track:
+                tracker = controller.tracker
+                u, v = tracker.position if tracker.status != Status.NONE else (0.0, 0.0)
+                row["track"] = {"status": int(tracker.status), "outcome": int(controller.last_outcome), "u": u, "v": v}
             results.append(row)
     return results
 

@@ -10,10 +10,12 @@ import pytest
 from cfkit.flight.safety import FAILED, TARGET_LOST, AbortFlight
 from cfkit.io import recording as rec
 from cfkit.io.ports import CameraFrame
+from cfkit.io.proto.cfkit.servo_state_pb2 import ServoState
 from cfkit.track.ground import GroundLoop
 from cfkit.track.inference import FramePrediction
-from cfkit.track.onboard import APP_PARAM, SERVO_LOG_A, OnboardApp
+from cfkit.track.onboard import APP_PARAM, SERVO_LOG_A, SERVO_LOG_B, OnboardApp
 from cfkit.track.servo import Mode, ServoParams, SetpointKind
+from cfkit.track.tracker import Outcome, Status
 from tests.fakes.flight import fake_flight
 
 TICK_S = 0.05  # the control loop's period at 20 Hz
@@ -103,6 +105,29 @@ def test_a_confident_jump_beyond_the_gate_holds_the_observer_instead_of_chasing(
     assert loop.servo_mode == Mode.TRACK and link.calls[-1][0] == "send_velocity_setpoint"
 
 
+def test_with_the_tracker_each_servo_message_says_what_its_prediction_did_to_the_track():
+    flight, loop = ground_loop(tracker=True)
+    for u in (170.0, 170.0, 170.0, 171.0):  # acquired over N = 3 frames, then followed
+        flight.clock.advance(TICK_S)
+        see(flight, loop, u, 160.0)
+    flight.clock.advance(TICK_S)
+    see(flight, loop, 20.0, 300.0, confidence=0.95)  # beyond the gate
+    flight.clock.advance(TICK_S)
+    loop.tick()  # a timer update: no prediction, so no outcome
+    servo = [message for message, _ in flight.recorder.writer.topic(rec.TOPIC_SERVO)]
+    outcomes = [ServoState.TrackOutcome.Name(m.track_outcome) for m in servo]
+    assert outcomes == ["OUTCOME_ACQUIRING", "OUTCOME_ACQUIRING", "OUTCOME_ACCEPTED", "OUTCOME_ACCEPTED",
+                        "OUTCOME_REJECTED", "NO_OUTCOME"]
+    statuses = [ServoState.TrackStatus.Name(m.track_status) for m in servo]
+    assert statuses == ["TENTATIVE", "TENTATIVE", "CONFIRMED", "CONFIRMED", "CONFIRMED", "CONFIRMED"]
+    assert 169.0 < servo[3].track_u < 172.0 and 159.0 < servo[3].track_v < 161.0  # the filter, not the jump
+    assert (servo[-1].track_u, servo[-1].track_v) == pytest.approx(loop.servo.tracker.position)
+    flight, loop = ground_loop()  # without the tracker the fields stay unset
+    see(flight, loop, 170.0, 160.0)
+    (message, _), = flight.recorder.writer.topic(rec.TOPIC_SERVO)
+    assert (message.track_status, message.track_outcome, message.track_u) == (0, 0, 0.0)
+
+
 def test_no_state_from_the_observer_ends_the_flight():
     flight, loop = ground_loop()
     flight.links["observer"].dead = True
@@ -168,6 +193,31 @@ def test_the_onboard_app_is_set_up_then_engaged_and_its_logs_are_recorded():
     tracking, hovering = (message for message, _ in writer.topic(rec.TOPIC_PREDICTION_ANNOTATIONS))
     assert tracking.points[0].points[0].x == pytest.approx(164.0) and not hovering.points
     assert hovering.texts[0].text.startswith("conf 0.10") and hovering.texts[0].position.x < 10
+
+
+def test_with_the_tracker_the_apps_track_is_recorded_and_an_app_without_its_logs_still_flies(caplog):
+    flight, app = onboard_app(tracker=True)
+    app.start()
+    link = flight.links["observer"]
+    on_a, on_track = link.logs["cfkit-servo-a"], link.logs["cfkit-servo-track"]
+    on_a(0, sample(Mode.TRACK, 7))
+    app.tick()  # before the tracker's first sample: no track fields
+    on_track(10, {"cfkservo.tstat": 2, "cfkservo.tout": int(Outcome.ACCEPTED), "cfkservo.tru": 171.5,
+                  "cfkservo.trv": 158.0})
+    on_a(50, sample(Mode.TRACK, 8))  # a new result: its outcome
+    on_a(100, sample(Mode.TRACK, 8))  # nothing new: the track, no outcome
+    app.tick()
+    servo = [message for message, _ in flight.recorder.writer.topic(rec.TOPIC_SERVO)]
+    assert [(m.track_status, m.track_outcome) for m in servo] == [
+        (0, 0), (Status.CONFIRMED + 1, Outcome.ACCEPTED + 1), (Status.CONFIRMED + 1, 0)]
+    assert (servo[1].track_u, servo[1].track_v) == (171.5, 158.0)
+    # An app built before these logs: a warning, and it flies with the tracker all the same.
+    flight, app = onboard_app(tracker=True)
+    flight.links["observer"].log_vars = {name for name, _ in SERVO_LOG_A + SERVO_LOG_B}
+    app.start()
+    assert "does not log its tracker" in caplog.text and app.servo_mode == Mode.HOVER
+    assert flight.links["observer"].params["cfkservo.track"] == 1 and "cfkit-servo-track" not in flight.links[
+        "observer"].logs
 
 
 def test_a_landing_app_ends_the_flight_and_the_app_is_handed_back_before_the_landing():

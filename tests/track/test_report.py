@@ -16,14 +16,16 @@ from cfkit.io import recording as rec
 from cfkit.io.recording import RecordingWriter, SequenceMetadata
 from cfkit.track.report import load_run, plot_title, track_report
 from cfkit.track.servo import Mode, SetpointKind
+from cfkit.track.tracker import Outcome, Status
 
 T0 = 1_800_000_000_000_000_000
 
 
 def craft(path, errors_y, errors_z, latencies_s=(), confidences=(), network="float", settle_samples=3,
-          model="runs/led-p-30"):
+          model="runs/led-p-30", outcomes=()):
     """A fly-track-like recording: `settle_samples` error samples before the trajectory (negative trajectory
-    time, excluded from the figures), then one per given error, 20 Hz; servo and prediction messages."""
+    time, excluded from the figures), then one per given error, 20 Hz; servo messages (one per latency, then one
+    per tracker outcome, None for a timer update) and prediction messages."""
     meta = SequenceMetadata("crafted", "normal", "on", 0, True, CameraCalibration.aideck(), camera_extrinsics())
     with RecordingWriter(path, meta, fsync=False) as writer:
         writer.add_metadata("cfkit.track", {"trajectory": "sweep", "mode": "ground", "network": network,
@@ -41,6 +43,11 @@ def craft(path, errors_y, errors_z, latencies_s=(), confidences=(), network="flo
             stamp = T0 + i * 50_000_000
             writer.write(rec.TOPIC_SERVO, rec.servo_message(int(Mode.TRACK), int(SetpointKind.VELOCITY), stamp,
                                                             latency_s=latency), stamp, stamp)
+        for i, outcome in enumerate(outcomes):
+            stamp = T0 + i * 50_000_000
+            writer.write(rec.TOPIC_SERVO, rec.servo_message(int(Mode.TRACK), int(SetpointKind.VELOCITY), stamp,
+                                                            track_status=Status.CONFIRMED, track_outcome=outcome,
+                                                            track_point=(160.0, 150.0)), stamp, stamp)
         for i, confidence in enumerate(confidences):
             stamp = T0 + i * 50_000_000
             writer.write(rec.TOPIC_PREDICTION, rec.prediction_message(i, 160, 160, confidence, 0.5, network, 0.01,
@@ -63,6 +70,17 @@ def test_figures_are_the_mean_and_std_of_the_error_on_the_plane_over_the_traject
     uneven = load_run(craft(tmp_path / "b.mcap", [0.1, 0.0, 0.0], [0.0, 0.0, 0.02])).summary()
     assert uneven["error_mean_m"] == pytest.approx(0.04) and uneven["error_std_m"] == pytest.approx(
         np.std([0.1, 0.0, 0.02]))
+
+
+def test_the_trackers_outcomes_are_counted_and_printed(tmp_path, capsys):
+    outcomes = [Outcome.ACQUIRING] * 3 + [Outcome.ACCEPTED] * 5 + [None, Outcome.COASTED, Outcome.REJECTED] * 2
+    run = load_run(craft(tmp_path / "kalman.mcap", [0.03] * 3, [0.04] * 3, outcomes=outcomes))
+    assert run.track_outcomes == {"idle": 0, "acquiring": 3, "accepted": 5, "coasted": 2, "rejected": 2, "dropped": 0}
+    assert run.summary()["track_rejected"] == 2
+    assert main(["track-report", str(run.path), "--plot", str(tmp_path / "k.png")]) == 0
+    assert "; tracker: 3 acquiring, 5 accepted, 2 coasted, 2 rejected; completed" in capsys.readouterr().out
+    plain = load_run(craft(tmp_path / "none.mcap", [0.03] * 3, [0.04] * 3, latencies_s=[0.01]))
+    assert plain.track_outcomes == {} and "track_accepted" not in plain.summary()
 
 
 def test_cli_prints_each_run_a_comparison_table_a_plot_and_json(tmp_path, capsys):

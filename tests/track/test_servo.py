@@ -13,7 +13,7 @@ from cfkit.deploy.message import ResultMessage
 from cfkit.track.servo import Mode, ObserverState, Prediction, ServoController, ServoParams, SetpointKind
 from cfkit.track.tracker import Outcome, TrackerParams
 from tests.track import cworkers
-from tests.track.servo_scenarios import VECTORS, build_vectors
+from tests.track.servo_scenarios import VECTORS, build_vectors, run_python
 from tests.track.track_scenarios import c_params
 
 
@@ -139,6 +139,23 @@ def test_c_core_reproduces_the_test_vectors(stm32_asan, sanitized_stm32):
             for c_name, py_name in (("vx", "vx_mps"), ("vy", "vy_mps"), ("vz", "vz_mps"), ("x", "x_m"), ("y", "y_m"),
                                     ("z", "z_m"), ("yaw", "yaw_rad"), ("err_u", "err_u_px"), ("err_v", "err_v_px")):
                 assert c[c_name] == pytest.approx(py[py_name], rel=1e-5, abs=1e-5), f"{where}: {c_name}"
+
+
+def test_c_core_reports_the_track_as_the_python_twin_does(stm32_asan, sanitized_stm32):
+    """`cfk_servo_track_state` (the app's tstat, tout, tru, trv logs) against the Python servo's tracker, every update
+    of the tracker's scenarios."""
+    scenarios = [s for s in json.loads(VECTORS.read_text())["scenarios"] if s["params"]["tracker"]]
+    assert len(scenarios) >= 2
+    seen = set()
+    for scenario in scenarios:
+        got = sanitized_stm32.submit(cworkers.run_scenario, stm32_asan, scenario, True).result(timeout=60)
+        for i, (c, py) in enumerate(zip(got, run_python(scenario, with_track=True), strict=True)):
+            c, py = c["track"], py["track"]
+            where = f"{scenario['name']} update {i}"
+            assert (c["status"], c["outcome"]) == (py["status"], py["outcome"]), where
+            assert (c["u"], c["v"]) == pytest.approx((py["u"], py["v"]), rel=1e-5, abs=1e-4), where
+            seen.add(Outcome(c["outcome"]))
+    assert {Outcome.ACQUIRING, Outcome.ACCEPTED, Outcome.REJECTED} <= seen
 
 
 def test_c_and_python_defaults_agree(stm32_asan, sanitized_stm32):

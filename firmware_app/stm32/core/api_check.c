@@ -17,6 +17,7 @@ int main(void)
     cfk_servo_state_t state = {1000u, 0.0f, 1.0f, 1.5f, 0.0f};
     cfk_servo_prediction_t prediction;
     cfk_servo_setpoint_t sp;
+    cfk_servo_track_state_t track_state;
     cfk_msg_t msg = {7u, 200u * 16u, 160u * 16u, 30000u, 60000u}, back;
     cfk_msg_parser_t parser;
     uint8_t wire[CFK_MSG_SIZE];
@@ -46,6 +47,8 @@ int main(void)
     /* 40 px right of centre at yaw 0: move right (-y), 0.16 m/s */
     failures += sp.mode != CFK_SERVO_TRACK || sp.vy > -0.15f || sp.vy < -0.17f || sp.vz != 0.0f;
     failures += cfk_servo_age_ms(&servo, 1020u) != 10u;
+    cfk_servo_track_state(&servo, &track_state); /* the tracker off: no track */
+    failures += track_state.status != CFK_TRACK_NONE || track_state.u != 0.0f;
 
     failures += cfk_track_struct_size() != sizeof(cfk_track_t);
     cfk_track_default_params(&track_params);

@@ -138,6 +138,15 @@ uint32_t cfk_servo_age_ms(const cfk_servo_t *s, uint32_t now_ms)
     return now_ms - (s->have_valid ? s->last_valid.time_ms : s->engage_ms);
 }
 
+void cfk_servo_track_state(const cfk_servo_t *s, cfk_servo_track_state_t *out)
+{
+    const int tracking = s->track.status != CFK_TRACK_NONE;
+    out->status = s->track.status;
+    out->outcome = s->last_outcome;
+    out->u = tracking ? s->track.axis[0].p : 0.0f;
+    out->v = tracking ? s->track.axis[1].p : 0.0f;
+}
+
 void cfk_servo_update(cfk_servo_t *s, const cfk_servo_state_t *state, cfk_servo_setpoint_t *sp)
 {
     const cfk_servo_params_t *p = &s->params;

@@ -93,6 +93,13 @@ typedef struct {
     uint8_t last_outcome;       /* cfk_track_outcome_t of the newest prediction */
 } cfk_servo_t;
 
+/* The tracker's part of the servo's state (the app's tstat, tout, tru, trv logs). */
+typedef struct {
+    uint8_t status;  /* cfk_track_status_t */
+    uint8_t outcome; /* cfk_track_outcome_t of the newest prediction */
+    float u, v;      /* the filter's image point, px (0 without a track) */
+} cfk_servo_track_state_t;
+
 /* The defaults of cfkit.track.servo.ServoParams, as an initializer for static parameter blocks. */
 #define CFK_SERVO_DEFAULT_PARAMS \
     {0.004f, 0.004f, 0.5f, 160.0f, 160.0f, 0.2f, 750u, 5000u, 0.3f, 0.1f, 0u, CFK_TRACK_DEFAULT_PARAMS}
@@ -107,6 +114,8 @@ void cfk_servo_on_prediction(cfk_servo_t *servo, const cfk_servo_prediction_t *p
 void cfk_servo_update(cfk_servo_t *servo, const cfk_servo_state_t *state, cfk_servo_setpoint_t *setpoint);
 /* ms from the newest confident prediction (with the tracker: accepted one), or from engage, to now_ms. */
 uint32_t cfk_servo_age_ms(const cfk_servo_t *servo, uint32_t now_ms);
+/* The tracker's track and the newest prediction's outcome. */
+void cfk_servo_track_state(const cfk_servo_t *servo, cfk_servo_track_state_t *out);
 /* The prediction a GAP8 message carries, received at now_ms. */
 void cfk_servo_prediction_from_msg(const cfk_msg_t *msg, uint32_t now_ms, cfk_servo_prediction_t *prediction);
 

@@ -15,7 +15,8 @@
  * tracc [px^2/s^3], trvel [px/s], trgate [chi-square], trmiss (K), trconf (N). Logs (group cfkservo): mode (0 idle, 1 track, 2 hover, 3 land,
  * 4 landed), erru, errv [px], vx, vy, vz [m/s], conf, led, age [ms since the last confident prediction;
  * with the tracker, accepted],
- * frames (results received), badcrc (UART frames with a bad CRC).
+ * frames (results received), badcrc (UART frames with a bad CRC); the tracker's tstat (0 none, 1 tentative,
+ * 2 confirmed), tout (the newest prediction's cfk_track_outcome_t), tru, trv [px, the filter's point].
  *
  * Not compiled or run by cfkit's tests: it needs the crazyflie-firmware tree (see docs/deploy.md).
  */
@@ -68,6 +69,7 @@ static QueueHandle_t queue;
 static uint8_t log_mode;
 static float log_err_u, log_err_v, log_vx, log_vy, log_vz, log_conf, log_led;
 static uint32_t log_age_ms, log_frames, log_bad_crc;
+static cfk_servo_track_state_t log_track;
 
 static uint32_t now_ms(void)
 {
@@ -203,6 +205,7 @@ void appMain(void)
         log_vy = command.vy;
         log_vz = command.vz;
         log_age_ms = cfk_servo_age_ms(&servo, state.time_ms);
+        cfk_servo_track_state(&servo, &log_track);
     }
 }
 
@@ -239,4 +242,8 @@ LOG_ADD(LOG_FLOAT, led, &log_led)
 LOG_ADD(LOG_UINT32, age, &log_age_ms)
 LOG_ADD(LOG_UINT32, frames, &log_frames)
 LOG_ADD(LOG_UINT32, badcrc, &log_bad_crc)
+LOG_ADD(LOG_UINT8, tstat, &log_track.status)
+LOG_ADD(LOG_UINT8, tout, &log_track.outcome)
+LOG_ADD(LOG_FLOAT, tru, &log_track.u)
+LOG_ADD(LOG_FLOAT, trv, &log_track.v)
 LOG_GROUP_STOP(cfkservo)

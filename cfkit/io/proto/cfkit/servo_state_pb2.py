@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from google.protobuf import timestamp_pb2 as google_dot_protobuf_dot_timestamp__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17\x63\x66kit/servo_state.proto\x12\x05\x63\x66kit\x1a\x1fgoogle/protobuf/timestamp.proto\"\xc5\x03\n\nServoState\x12-\n\ttimestamp\x18\x01 \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12$\n\x04mode\x18\x02 \x01(\x0e\x32\x16.cfkit.ServoState.Mode\x12$\n\x04kind\x18\x03 \x01(\x0e\x32\x16.cfkit.ServoState.Kind\x12\r\n\x05\x65rr_u\x18\x04 \x01(\x01\x12\r\n\x05\x65rr_v\x18\x05 \x01(\x01\x12\n\n\x02vx\x18\x06 \x01(\x01\x12\n\n\x02vy\x18\x07 \x01(\x01\x12\n\n\x02vz\x18\x08 \x01(\x01\x12\t\n\x01x\x18\t \x01(\x01\x12\t\n\x01y\x18\n \x01(\x01\x12\t\n\x01z\x18\x0b \x01(\x01\x12\x0b\n\x03yaw\x18\x0c \x01(\x01\x12\x16\n\x0eprediction_age\x18\r \x01(\x01\x12\x10\n\x08\x66rame_id\x18\x0e \x01(\x04\x12\x0f\n\x07latency\x18\x0f \x01(\x01\x12\x0e\n\x06source\x18\x10 \x01(\t\"<\n\x04Mode\x12\x08\n\x04IDLE\x10\x00\x12\t\n\x05TRACK\x10\x01\x12\t\n\x05HOVER\x10\x02\x12\x08\n\x04LAND\x10\x03\x12\n\n\x06LANDED\x10\x04\"C\n\x04Kind\x12\x08\n\x04NONE\x10\x00\x12\x0c\n\x08VELOCITY\x10\x01\x12\x0c\n\x08POSITION\x10\x02\x12\x0b\n\x07\x44\x45SCEND\x10\x03\x12\x08\n\x04STOP\x10\x04\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17\x63\x66kit/servo_state.proto\x12\x05\x63\x66kit\x1a\x1fgoogle/protobuf/timestamp.proto\"\xbd\x06\n\nServoState\x12-\n\ttimestamp\x18\x01 \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12$\n\x04mode\x18\x02 \x01(\x0e\x32\x16.cfkit.ServoState.Mode\x12$\n\x04kind\x18\x03 \x01(\x0e\x32\x16.cfkit.ServoState.Kind\x12\r\n\x05\x65rr_u\x18\x04 \x01(\x01\x12\r\n\x05\x65rr_v\x18\x05 \x01(\x01\x12\n\n\x02vx\x18\x06 \x01(\x01\x12\n\n\x02vy\x18\x07 \x01(\x01\x12\n\n\x02vz\x18\x08 \x01(\x01\x12\t\n\x01x\x18\t \x01(\x01\x12\t\n\x01y\x18\n \x01(\x01\x12\t\n\x01z\x18\x0b \x01(\x01\x12\x0b\n\x03yaw\x18\x0c \x01(\x01\x12\x16\n\x0eprediction_age\x18\r \x01(\x01\x12\x10\n\x08\x66rame_id\x18\x0e \x01(\x04\x12\x0f\n\x07latency\x18\x0f \x01(\x01\x12\x0e\n\x06source\x18\x10 \x01(\t\x12\x33\n\x0ctrack_status\x18\x11 \x01(\x0e\x32\x1d.cfkit.ServoState.TrackStatus\x12\x35\n\rtrack_outcome\x18\x12 \x01(\x0e\x32\x1e.cfkit.ServoState.TrackOutcome\x12\x0f\n\x07track_u\x18\x13 \x01(\x01\x12\x0f\n\x07track_v\x18\x14 \x01(\x01\"<\n\x04Mode\x12\x08\n\x04IDLE\x10\x00\x12\t\n\x05TRACK\x10\x01\x12\t\n\x05HOVER\x10\x02\x12\x08\n\x04LAND\x10\x03\x12\n\n\x06LANDED\x10\x04\"C\n\x04Kind\x12\x08\n\x04NONE\x10\x00\x12\x0c\n\x08VELOCITY\x10\x01\x12\x0c\n\x08POSITION\x10\x02\x12\x0b\n\x07\x44\x45SCEND\x10\x03\x12\x08\n\x04STOP\x10\x04\"H\n\x0bTrackStatus\x12\r\n\tUNTRACKED\x10\x00\x12\x0c\n\x08NO_TRACK\x10\x01\x12\r\n\tTENTATIVE\x10\x02\x12\r\n\tCONFIRMED\x10\x03\"\x9d\x01\n\x0cTrackOutcome\x12\x0e\n\nNO_OUTCOME\x10\x00\x12\x10\n\x0cOUTCOME_IDLE\x10\x01\x12\x15\n\x11OUTCOME_ACQUIRING\x10\x02\x12\x14\n\x10OUTCOME_ACCEPTED\x10\x03\x12\x13\n\x0fOUTCOME_COASTED\x10\x04\x12\x14\n\x10OUTCOME_REJECTED\x10\x05\x12\x13\n\x0fOUTCOME_DROPPED\x10\x06\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,9 +33,13 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'cfkit.servo_state_pb2', _gl
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_SERVOSTATE']._serialized_start=68
-  _globals['_SERVOSTATE']._serialized_end=521
-  _globals['_SERVOSTATE_MODE']._serialized_start=392
-  _globals['_SERVOSTATE_MODE']._serialized_end=452
-  _globals['_SERVOSTATE_KIND']._serialized_start=454
-  _globals['_SERVOSTATE_KIND']._serialized_end=521
+  _globals['_SERVOSTATE']._serialized_end=897
+  _globals['_SERVOSTATE_MODE']._serialized_start=534
+  _globals['_SERVOSTATE_MODE']._serialized_end=594
+  _globals['_SERVOSTATE_KIND']._serialized_start=596
+  _globals['_SERVOSTATE_KIND']._serialized_end=663
+  _globals['_SERVOSTATE_TRACKSTATUS']._serialized_start=665
+  _globals['_SERVOSTATE_TRACKSTATUS']._serialized_end=737
+  _globals['_SERVOSTATE_TRACKOUTCOME']._serialized_start=740
+  _globals['_SERVOSTATE_TRACKOUTCOME']._serialized_end=897
 # @@protoc_insertion_point(module_scope)

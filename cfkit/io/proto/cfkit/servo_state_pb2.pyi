@@ -10,7 +10,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class ServoState(_message.Message):
-    __slots__ = ("timestamp", "mode", "kind", "err_u", "err_v", "vx", "vy", "vz", "x", "y", "z", "yaw", "prediction_age", "frame_id", "latency", "source")
+    __slots__ = ("timestamp", "mode", "kind", "err_u", "err_v", "vx", "vy", "vz", "x", "y", "z", "yaw", "prediction_age", "frame_id", "latency", "source", "track_status", "track_outcome", "track_u", "track_v")
     class Mode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         IDLE: _ClassVar[ServoState.Mode]
@@ -35,6 +35,32 @@ class ServoState(_message.Message):
     POSITION: ServoState.Kind
     DESCEND: ServoState.Kind
     STOP: ServoState.Kind
+    class TrackStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        UNTRACKED: _ClassVar[ServoState.TrackStatus]
+        NO_TRACK: _ClassVar[ServoState.TrackStatus]
+        TENTATIVE: _ClassVar[ServoState.TrackStatus]
+        CONFIRMED: _ClassVar[ServoState.TrackStatus]
+    UNTRACKED: ServoState.TrackStatus
+    NO_TRACK: ServoState.TrackStatus
+    TENTATIVE: ServoState.TrackStatus
+    CONFIRMED: ServoState.TrackStatus
+    class TrackOutcome(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        NO_OUTCOME: _ClassVar[ServoState.TrackOutcome]
+        OUTCOME_IDLE: _ClassVar[ServoState.TrackOutcome]
+        OUTCOME_ACQUIRING: _ClassVar[ServoState.TrackOutcome]
+        OUTCOME_ACCEPTED: _ClassVar[ServoState.TrackOutcome]
+        OUTCOME_COASTED: _ClassVar[ServoState.TrackOutcome]
+        OUTCOME_REJECTED: _ClassVar[ServoState.TrackOutcome]
+        OUTCOME_DROPPED: _ClassVar[ServoState.TrackOutcome]
+    NO_OUTCOME: ServoState.TrackOutcome
+    OUTCOME_IDLE: ServoState.TrackOutcome
+    OUTCOME_ACQUIRING: ServoState.TrackOutcome
+    OUTCOME_ACCEPTED: ServoState.TrackOutcome
+    OUTCOME_COASTED: ServoState.TrackOutcome
+    OUTCOME_REJECTED: ServoState.TrackOutcome
+    OUTCOME_DROPPED: ServoState.TrackOutcome
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
     MODE_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
@@ -51,6 +77,10 @@ class ServoState(_message.Message):
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     LATENCY_FIELD_NUMBER: _ClassVar[int]
     SOURCE_FIELD_NUMBER: _ClassVar[int]
+    TRACK_STATUS_FIELD_NUMBER: _ClassVar[int]
+    TRACK_OUTCOME_FIELD_NUMBER: _ClassVar[int]
+    TRACK_U_FIELD_NUMBER: _ClassVar[int]
+    TRACK_V_FIELD_NUMBER: _ClassVar[int]
     timestamp: _timestamp_pb2.Timestamp
     mode: ServoState.Mode
     kind: ServoState.Kind
@@ -67,4 +97,8 @@ class ServoState(_message.Message):
     frame_id: int
     latency: float
     source: str
-    def __init__(self, timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., mode: _Optional[_Union[ServoState.Mode, str]] = ..., kind: _Optional[_Union[ServoState.Kind, str]] = ..., err_u: _Optional[float] = ..., err_v: _Optional[float] = ..., vx: _Optional[float] = ..., vy: _Optional[float] = ..., vz: _Optional[float] = ..., x: _Optional[float] = ..., y: _Optional[float] = ..., z: _Optional[float] = ..., yaw: _Optional[float] = ..., prediction_age: _Optional[float] = ..., frame_id: _Optional[int] = ..., latency: _Optional[float] = ..., source: _Optional[str] = ...) -> None: ...
+    track_status: ServoState.TrackStatus
+    track_outcome: ServoState.TrackOutcome
+    track_u: float
+    track_v: float
+    def __init__(self, timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., mode: _Optional[_Union[ServoState.Mode, str]] = ..., kind: _Optional[_Union[ServoState.Kind, str]] = ..., err_u: _Optional[float] = ..., err_v: _Optional[float] = ..., vx: _Optional[float] = ..., vy: _Optional[float] = ..., vz: _Optional[float] = ..., x: _Optional[float] = ..., y: _Optional[float] = ..., z: _Optional[float] = ..., yaw: _Optional[float] = ..., prediction_age: _Optional[float] = ..., frame_id: _Optional[int] = ..., latency: _Optional[float] = ..., source: _Optional[str] = ..., track_status: _Optional[_Union[ServoState.TrackStatus, str]] = ..., track_outcome: _Optional[_Union[ServoState.TrackOutcome, str]] = ..., track_u: _Optional[float] = ..., track_v: _Optional[float] = ...) -> None: ...
