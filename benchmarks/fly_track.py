@@ -3,12 +3,13 @@ and seeds (the paper: 4.2 cm vs 11.9 cm), and the ground loop's latency from fra
 under 50 ms).
 
 Each run flies `cfkit fly-track` (the library call, ground mode, float network) against `cfkit sim serve` in
-this process (mocap lab, 15 fps, over UDP, TCP and sim://), once per seed, then `cfkit track-report`'s figures
-of every flight. Give the two trained run directories (`cfkit train` on a dataset of the mocap lab, e.g. the
+this process (the mocap lab unless `--env` names another room, 15 fps, over UDP, TCP and sim://), once per seed,
+then `cfkit track-report`'s figures of every flight (with `--tracker kalman`, what the tracker did). Give the
+two trained run directories (`cfkit train` on a dataset of the mocap lab, e.g. the
 sim-mini recipe, with `--labeled-fraction 0.3`):
 
     python benchmarks/fly_track.py --ledp runs/led-p-30 --bas runs/bas-30 [--seeds 0 1 2] [--duration 30]
-        [--distance 0.8] [--tracker kalman|none]
+        [--distance 0.8] [--tracker kalman|none] [--env mocap-lab|office|warehouse]
 
 The figures are medians over the seeds of each run's mean error; the ratio is BAS-30 / LED-P-30 (the paper:
 2.8). Nothing here trains: the comparison is only as good as the two networks given.
@@ -24,12 +25,13 @@ from pathlib import Path
 from cfkit.track.config import TRACKERS, TrackConfig
 
 
-def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, distance_m: float, tracker: str):
-    """One tracking flight on a fresh simulator; its `TrackResult`."""
+def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, distance_m: float, tracker: str,
+        env: str = "mocap-lab"):
+    """One tracking flight on a fresh simulator in room `env`; its `TrackResult`."""
     from cfkit.sim.serve import ServeConfig, serve
     from cfkit.track.fly_track import fly_track
 
-    with serve(ServeConfig(base_port=0, camera_port=0, mocap_port=0, env="mocap-lab", seed=seed, fps=15.0,
+    with serve(ServeConfig(base_port=0, camera_port=0, mocap_port=0, env=env, seed=seed, fps=15.0,
                            inprocess=False)) as sim:
         config = TrackConfig(target=sim.crazyflies["target"], observer=sim.crazyflies["observer"],
                              camera=sim.camera, mocap=sim.mocap, out=out, model=run, trajectory=trajectory,
@@ -49,10 +51,12 @@ def main() -> None:
     parser.add_argument("--distance", type=float, default=TrackConfig.distance_m,
                         help="the target's distance from the camera at the start, m (keep it within the distances "
                              "the networks were trained on: sim-mini's are 0.15-0.6 m)")
+    parser.add_argument("--env", default="mocap-lab", help="the simulated room (office and warehouse have lamps "
+                                                             "and screens that draw a network's peak away)")
     parser.add_argument("--out", type=Path, default=None, help="keep the recordings here (default: a temp dir)")
     args = parser.parse_args()
 
-    from cfkit.track.report import format_table, load_run
+    from cfkit.track.report import describe, format_table, load_run
 
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
@@ -62,15 +66,18 @@ def main() -> None:
         for name, run in (("led-p-30", args.ledp), ("bas-30", args.bas)):
             for seed in args.seeds:
                 path = out / f"{name}-seed{seed}.mcap"
-                result = fly(run, path, seed, args.duration, args.trajectory, args.distance, args.tracker)
+                result = fly(run, path, seed, args.duration, args.trajectory, args.distance, args.tracker, args.env)
                 paths.append(path)
                 figures.setdefault(name, []).append(result)
                 print(f"{name} seed {seed}: {result.reason}; error mean {result.error_mean_m * 100:.1f} cm, std "
                       f"{result.error_std_m * 100:.1f} cm; latency median {result.latency_ms(50):.1f} ms, p95 "
                       f"{result.latency_ms(95):.1f} ms; {result.confident}/{result.predictions} confident",
                       flush=True)
+        runs = [load_run(p) for p in paths]
+        print(f"\n{args.env}, --tracker {args.tracker}:")
+        print("\n".join(describe(run) for run in runs))
         print()
-        print(format_table([load_run(p) for p in paths]))
+        print(format_table(runs))
         print()
         medians = {name: statistics.median(r.error_mean_m for r in results) for name, results in figures.items()}
         latencies = [lat for results in figures.values() for r in results for lat in r.latencies_ms]
