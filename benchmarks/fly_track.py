@@ -9,7 +9,7 @@ two trained run directories (`cfkit train` on a dataset of the mocap lab, e.g. t
 sim-mini recipe, with `--labeled-fraction 0.3`):
 
     python benchmarks/fly_track.py --ledp runs/led-p-30 --bas runs/bas-30 [--seeds 0 1 2] [--duration 30]
-        [--distance 0.8] [--tracker kalman|none] [--env mocap-lab|office|warehouse]
+        [--distance 0.8] [--tracker kalman|none] [--track-accel PSD] [--env mocap-lab|office|warehouse]
 
 The figures are medians over the seeds of each run's mean error; the ratio is BAS-30 / LED-P-30 (the paper:
 2.8). Nothing here trains: the comparison is only as good as the two networks given.
@@ -26,7 +26,7 @@ from cfkit.track.config import TRACKERS, TrackConfig
 
 
 def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, distance_m: float, tracker: str,
-        env: str = "mocap-lab"):
+        env: str = "mocap-lab", track_accel_psd: float = TrackConfig.track_accel_psd):
     """One tracking flight on a fresh simulator in room `env`; its `TrackResult`."""
     from cfkit.sim.serve import ServeConfig, serve
     from cfkit.track.fly_track import fly_track
@@ -35,7 +35,8 @@ def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, dis
                            inprocess=False)) as sim:
         config = TrackConfig(target=sim.crazyflies["target"], observer=sim.crazyflies["observer"],
                              camera=sim.camera, mocap=sim.mocap, out=out, model=run, trajectory=trajectory,
-                             duration_s=duration_s, distance_m=distance_m, seed=seed, tracker=tracker, fsync=False)
+                             duration_s=duration_s, distance_m=distance_m, seed=seed, tracker=tracker,
+                             track_accel_psd=track_accel_psd, fsync=False)
         return fly_track(config)
 
 
@@ -51,6 +52,8 @@ def main() -> None:
     parser.add_argument("--distance", type=float, default=TrackConfig.distance_m,
                         help="the target's distance from the camera at the start, m (keep it within the distances "
                              "the networks were trained on: sim-mini's are 0.15-0.6 m)")
+    parser.add_argument("--track-accel", type=float, default=TrackConfig.track_accel_psd,
+                        help="the tracker's process noise, px^2/s^3 (fly-track --track-accel)")
     parser.add_argument("--env", default="mocap-lab", help="the simulated room (office and warehouse have lamps "
                                                              "and screens that draw a network's peak away)")
     parser.add_argument("--out", type=Path, default=None, help="keep the recordings here (default: a temp dir)")
@@ -66,7 +69,8 @@ def main() -> None:
         for name, run in (("led-p-30", args.ledp), ("bas-30", args.bas)):
             for seed in args.seeds:
                 path = out / f"{name}-seed{seed}.mcap"
-                result = fly(run, path, seed, args.duration, args.trajectory, args.distance, args.tracker, args.env)
+                result = fly(run, path, seed, args.duration, args.trajectory, args.distance, args.tracker, args.env,
+                             args.track_accel)
                 paths.append(path)
                 figures.setdefault(name, []).append(result)
                 print(f"{name} seed {seed}: {result.reason}; error mean {result.error_mean_m * 100:.1f} cm, std "

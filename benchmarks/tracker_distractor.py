@@ -9,7 +9,7 @@ else), and the median steering error in view. The
 network's own confidently-wrong share is printed beside them. The closed loop is `benchmarks/fly_track.py`.
 
     python benchmarks/tracker_distractor.py --model RUN [--env office warehouse] [--sequences 4] [--duration 10]
-        [--fps 21] [--seed 0]
+        [--fps 21] [--seed 0] [--accel-psd Q]
 """
 
 from __future__ import annotations
@@ -50,6 +50,8 @@ def main() -> None:
     parser.add_argument("--distance", type=float, nargs=2, default=(0.35, 0.9), help="target distance range, m")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--wrong-px", type=float, default=30.0, help="a steering point this far off is wrong")
+    parser.add_argument("--accel-psd", type=float, default=None,
+                        help="the tracker's process noise, px^2/s^3 (default: TrackerParams')")
     args = parser.parse_args()
 
     from cfkit.dataset.labels import read_sequence
@@ -70,6 +72,8 @@ def main() -> None:
         predictor = make_predictor(args.model, frame_size)
         residuals = held_out_residuals(args.model, frame_size)  # as fly-track: the run's, else the default
         track = params.track if residuals is None else TrackerParams(meas_noise_px=noise_from_residuals(residuals))
+        if args.accel_psd is not None:
+            track = replace(track, accel_psd_px2_per_s3=args.accel_psd)
         twins = {"kalman": ServoController(replace(params, tracker=True, track=track)),
                  "none": ServoController(replace(params, tracker=False))}
         for path in paths:

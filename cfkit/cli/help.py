@@ -38,7 +38,7 @@ METAVARS: dict[str | tuple[str, str], str] = {
     **dict.fromkeys(("--distance", "--height", "--amplitude-y", "--amplitude-z"), "METRES"),
     **dict.fromkeys(("--fps", "--mocap-hz", "--gap8-fps"), "HZ"),
     "--latency": "MS", "--address": "ADDRESS", "--gap8-console": "DEVICE", "port": "DEVICE", "--baud": "BAUD",
-    "--gap8-baud": "BAUD",
+    "--gap8-baud": "BAUD", "--track-accel": "PSD",
 }
 
 

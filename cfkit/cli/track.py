@@ -65,6 +65,9 @@ def fly_track_command(
     tracker: str = option(TRACK, "tracker", "--tracker", help="What the servo steers on: kalman (a gated "
                           "constant-velocity filter on the detections; a confident jump beyond its gate holds the "
                           "observer) or none (the newest confident detection)."),
+    track_accel: float = option(TRACK, "track_accel_psd", "--track-accel", help="With --tracker kalman: the "
+                                "filter's process noise, px^2/s^3 (the image point's acceleration it allows; "
+                                "larger gates looser and lags less)."),
     land_after: float = option(TRACK, "land_after_s", "--land-after", help="Land when the target stays unseen this "
                                "long, s."),
     led_mode: str = option(TRACK, "led_mode", "--led-mode", help="Target LEDs: on, off, toggle or independent."),
@@ -101,7 +104,8 @@ def fly_track_command(
         target=target, observer=observer, camera=camera, mocap=mocap, out=out if out is not None else default_out(),
         model=model, mode=mode, int8=int8, blob=blob, trajectory=trajectory, duration_s=duration,
         distance_m=distance, height_m=height, amplitude_y_m=amplitude_y, amplitude_z_m=amplitude_z, period_s=period,
-        time_constant_s=time_constant, min_confidence=min_confidence, tracker=tracker, land_after_s=land_after,
+        time_constant_s=time_constant, min_confidence=min_confidence, tracker=tracker,
+        track_accel_psd=track_accel, land_after_s=land_after,
         led_mode=led_mode, seed=seed, bodies=parse_bodies(bodies),
         geofence=parse_geofence(geofence) if geofence else None, simulated=simulated, calibration=calibration,
         environment=environment, connect_timeout_s=connect_timeout, gap8_console=gap8_console, gap8_baud=gap8_baud,

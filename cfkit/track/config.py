@@ -10,7 +10,7 @@ from cfkit.errors import ConfigError
 from cfkit.flight.config import MAX_DURATION_S, FlightConfig
 from cfkit.flight.led_schedule import LED_MODES
 from cfkit.track.servo import ServoParams
-from cfkit.track.tracker import TrackerParams
+from cfkit.track.tracker import ACCEL_PSD_PX2_PER_S3, TrackerParams
 from cfkit.track.trajectories import TRAJECTORIES
 
 MODES = ("ground", "onboard")
@@ -56,6 +56,8 @@ class TrackConfig(FlightConfig):
         min_confidence: detections below this confidence count as "not seen".
         tracker: `kalman`: the servo steers on the gated Kalman filter of `cfkit.track.tracker`; `none`: on the
             newest confident peak.
+        track_accel_psd: the tracker's process noise, the image point's white-noise acceleration, px^2/s^3
+            (`TrackerParams.accel_psd_px2_per_s3`; larger: a looser gate that lags less).
         settle_s: after the approach, the servo holds the observer this long before the target starts, s.
         servo_log_ms: onboard mode: period of the `cfkservo` log blocks, ms.
         gap8_console: onboard mode: the serial port on the GAP8's UART (a USB-serial adapter on the AI-deck);
@@ -85,6 +87,7 @@ class TrackConfig(FlightConfig):
     land_after_s: float = 5.0
     min_confidence: float = 0.2
     tracker: str = "none"  # as ServoParams.tracker (a test keeps them equal); a constant for the CLI's help
+    track_accel_psd: float = ACCEL_PSD_PX2_PER_S3
     settle_s: float = 1.0
     servo_log_ms: int = 20
     gap8_console: str = ""
@@ -122,7 +125,8 @@ class TrackConfig(FlightConfig):
             raise ConfigError(f"--height must be positive, got {self.height_m}")
         if self.amplitude_y_m < 0 or self.amplitude_z_m < 0 or self.margin_m < 0:
             raise ConfigError("trajectory amplitudes and the margin must not be negative")
-        for name in ("period_s", "step_s", "time_constant_s", "max_speed_mps", "hover_after_s", "land_after_s"):
+        for name in ("period_s", "step_s", "time_constant_s", "max_speed_mps", "hover_after_s", "land_after_s",
+                     "track_accel_psd"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if self.land_after_s <= self.hover_after_s:
@@ -137,10 +141,12 @@ class TrackConfig(FlightConfig):
     def servo_params(self, fx_px: float, fy_px: float, cx_px: float, cy_px: float,
                      meas_noise_px: float | None = None) -> ServoParams:
         """The controller's parameters: `servo` if given, else derived (see `time_constant_s`), with the
-        tracker's measurement noise `meas_noise_px` (px) if given (`TrackerParams`' default if None)."""
+        tracker's measurement noise `meas_noise_px` (px) if given (`TrackerParams`' default if None) and its process
+        noise `track_accel_psd`."""
         if self.servo is not None:
             return self.servo
-        track = TrackerParams() if meas_noise_px is None else TrackerParams(meas_noise_px=meas_noise_px)
+        track = TrackerParams(accel_psd_px2_per_s3=self.track_accel_psd,
+                              **({} if meas_noise_px is None else {"meas_noise_px": meas_noise_px}))
         return ServoParams(
             k_lateral_mps_per_px=self.distance_m / (fx_px * self.time_constant_s),
             k_vertical_mps_per_px=self.distance_m / (fy_px * self.time_constant_s),

@@ -38,6 +38,7 @@ CHI2_95_2DOF = 5.99  # chi-square 0.95 quantile, 2 degrees of freedom
 MIN_NOISE_PX = 1.0  # floor of a measured noise: a network exact on its held-out frames is not exact in flight
 MAD_TO_STD = 1.4826  # a normal distribution's standard deviation per median absolute deviation
 OUTLIER_SIGMAS = 3.0  # residuals further than this from the median, in rough standard deviations, are gross
+ACCEL_PSD_PX2_PER_S3 = 10000.0  # `TrackerParams` default: matched to flown tracks (docs/fly-track.md)
 
 
 class Outcome(IntEnum):
@@ -77,7 +78,7 @@ class TrackerParams:
     """
 
     meas_noise_px: float = 10.0
-    accel_psd_px2_per_s3: float = 10000.0
+    accel_psd_px2_per_s3: float = ACCEL_PSD_PX2_PER_S3
     init_speed_px_per_s: float = 100.0
     gate_chi2: float = CHI2_95_2DOF
     max_misses: int = 5
