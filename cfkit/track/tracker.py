@@ -38,7 +38,7 @@ CHI2_95_2DOF = 5.99  # chi-square 0.95 quantile, 2 degrees of freedom
 MIN_NOISE_PX = 1.0  # floor of a measured noise: a network exact on its held-out frames is not exact in flight
 MAD_TO_STD = 1.4826  # a normal distribution's standard deviation per median absolute deviation
 OUTLIER_SIGMAS = 3.0  # residuals further than this from the median, in rough standard deviations, are gross
-ACCEL_PSD_PX2_PER_S3 = 10000.0  # `TrackerParams` default: matched to flown tracks (docs/fly-track.md)
+ACCEL_PSD_PX2_PER_S3 = 30000.0  # `TrackerParams` default: matched to flown tracks (docs/fly-track.md)
 
 
 class Outcome(IntEnum):

@@ -58,7 +58,7 @@ typedef struct {
 } cfk_track_t;
 
 /* The defaults of cfkit.track.tracker.TrackerParams, as an initializer. */
-#define CFK_TRACK_DEFAULT_PARAMS {10.0f, 10000.0f, 100.0f, 5.99f, 5u, 3u}
+#define CFK_TRACK_DEFAULT_PARAMS {10.0f, 30000.0f, 100.0f, 5.99f, 5u, 3u}
 
 size_t cfk_track_struct_size(void);
 void cfk_track_default_params(cfk_track_params_t *params);
