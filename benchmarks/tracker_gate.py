@@ -5,12 +5,17 @@ Reads `cfkit fly-track` recordings (any tracker): each prediction (`/observer/pr
 true image point of the same frame (`/observer/camera/annotations/truth`, from the motion capture), and replays
 the predictions, at their capture times, through `cfkit.track.tracker.TargetTracker` for each process noise
 `--accel-psd` given (the measurement noise is the recording's own `track_meas_noise_px`, else `--noise`). Per
-value: the share of peaks rejected and how many of the rejected were more than `--wrong-px` off the truth. A gate
+value: the share of peaks rejected, how many of the rejected were more than `--wrong-px` off the truth, and how
+many such wrong peaks the track accepted. A gate
 matched to the flight rejects about 5 % of good peaks (the chi-square 0.95 bound) and keeps the wrong ones out;
 far more than 5 % of good peaks rejected means the process model is too tight for the image motion in flight.
 With `--tracker kalman` recordings the in-flight outcome counts are printed beside the replay.
 
     python benchmarks/tracker_gate.py FLIGHT.mcap [...] [--accel-psd 1e4 3e4 1e5] [--wrong-px 30]
+        [--max-misses K] [--confirm-frames N]
+
+`--max-misses` and `--confirm-frames` replay another track life (the defaults: `TrackerParams`'); each replay
+also prints its outcomes. A replay is open loop: the flight's images came from the servo that flew it.
 """
 
 from __future__ import annotations
@@ -59,6 +64,8 @@ def main() -> None:
                         help="measurement noise for recordings that do not name theirs, px")
     parser.add_argument("--min-confidence", type=float, default=0.2)
     parser.add_argument("--wrong-px", type=float, default=30.0, help="a peak this far off the truth is wrong")
+    parser.add_argument("--max-misses", type=int, default=TrackerParams().max_misses, help="K of the replays")
+    parser.add_argument("--confirm-frames", type=int, default=TrackerParams().confirm_frames, help="N of the replays")
     args = parser.parse_args()
 
     flights = [flown_predictions(path) for path in args.recordings]
@@ -76,16 +83,20 @@ def main() -> None:
               + ", ".join(f"{count} {name}" for name, count in flown.items() if count))
     default = TrackerParams().accel_psd_px2_per_s3
     for q in args.accel_psd:
-        rejected = rejected_wrong = 0
+        outcomes, rejected_wrong, accepted_wrong = Counter(), 0, 0
         for predictions, noise in flights:
-            tracker = TargetTracker(TrackerParams(meas_noise_px=noise or args.noise, accel_psd_px2_per_s3=q))
+            tracker = TargetTracker(TrackerParams(meas_noise_px=noise or args.noise, accel_psd_px2_per_s3=q,
+                                                  max_misses=args.max_misses, confirm_frames=args.confirm_frames))
             for stamp, u, v, confidence, off in predictions:
                 outcome = tracker.step(round(stamp / 1e6) & 0xFFFFFFFF, u, v, confidence >= args.min_confidence)
-                if outcome == Outcome.REJECTED:
-                    rejected += 1
-                    rejected_wrong += off > args.wrong_px
-        print(f"replayed at accel_psd {q:g} px^2/s^3{' (the default)' if q == default else ''}: {rejected} of "
-              f"{peaks} rejected ({rejected / peaks:.1%}), {rejected_wrong} of them wrong")
+                outcomes[outcome.name.lower()] += 1
+                rejected_wrong += outcome == Outcome.REJECTED and off > args.wrong_px
+                accepted_wrong += outcome == Outcome.ACCEPTED and off > args.wrong_px
+        rejected = outcomes["rejected"]
+        counts = ", ".join(f"{outcomes[o.name.lower()]} {o.name.lower()}" for o in Outcome)
+        print(f"replayed at accel_psd {q:g} px^2/s^3{' (the default)' if q == default else ''}, K {args.max_misses}, "
+              f"N {args.confirm_frames}: {rejected} of {peaks} rejected ({rejected / peaks:.1%}), {rejected_wrong} of "
+              f"them wrong; {accepted_wrong} wrong peaks accepted; {counts}")
 
 
 if __name__ == "__main__":
