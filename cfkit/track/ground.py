@@ -25,7 +25,6 @@ from cfkit.io import recording as rec
 from cfkit.io.ports import CameraFrame
 from cfkit.track.inference import FramePrediction, FramePredictor
 from cfkit.track.servo import Mode, ObserverState, Prediction, ServoController, ServoParams, Setpoint, SetpointKind
-from cfkit.track.tracker import Status
 
 log = logging.getLogger(__name__)
 
@@ -186,9 +185,9 @@ class GroundLoop:
         """The tracker's part of the servo message: its track, and what this update's prediction did to it."""
         if not self.servo.params.tracker:
             return {}
-        tracker = self.servo.tracker
-        return {"track_status": tracker.status, "track_outcome": self.servo.last_outcome if predicted else None,
-                "track_point": tracker.position if tracker.status != Status.NONE else (0.0, 0.0)}
+        track = self.servo.track_state()
+        return {"track_status": track.status, "track_outcome": track.outcome if predicted else None,
+                "track_point": (track.u_px, track.v_px)}
 
     def _send_observer(self, setpoint: Setpoint, state: ObserverState) -> int | None:
         """Send the controller's setpoint over cflib and record it; returns when it was sent (ns)."""

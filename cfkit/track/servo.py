@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 from cfkit.deploy.message import ResultMessage
-from cfkit.track.tracker import Outcome, TargetTracker, TrackerParams
+from cfkit.track.tracker import Outcome, Status, TargetTracker, TrackerParams
 
 
 class Mode(IntEnum):
@@ -146,6 +146,17 @@ class Setpoint:
     err_v_px: float = 0.0
 
 
+@dataclass(frozen=True)
+class TrackState:
+    """The tracker's part of the servo's state (the C core's `cfk_servo_track_state_t`): the track, the newest
+    prediction's outcome and the filter's image point, px (0, 0 without a track)."""
+
+    status: Status
+    outcome: Outcome
+    u_px: float
+    v_px: float
+
+
 class ServoController:
     """State in, setpoint out: call `update` at the control rate (100 Hz on the STM32) with the newest state
     estimate and the prediction that arrived since the last call, if any."""
@@ -202,6 +213,12 @@ class ServoController:
             # Steer on the filter's point; the age stays that of the last accepted peak.
             u, v = self.tracker.position
             self._last_valid = replace(self._last_valid, u_px=u, v_px=v)
+
+    def track_state(self) -> TrackState:
+        """The tracker's track and the newest prediction's outcome (the twin of `cfk_servo_track_state`)."""
+        tracker = self.tracker
+        u, v = tracker.position if tracker.status != Status.NONE else (0.0, 0.0)
+        return TrackState(tracker.status, self.last_outcome, u, v)
 
     def _steerable(self) -> bool:
         if self._last_valid is None:

@@ -16,7 +16,7 @@ from dataclasses import asdict, fields
 from pathlib import Path
 
 from cfkit.track.servo import ObserverState, Prediction, ServoController, ServoParams
-from cfkit.track.tracker import Status, TrackerParams
+from cfkit.track.tracker import TrackerParams
 from tests.track.track_scenarios import C_NAMES, c_params
 
 VECTORS = Path(__file__).resolve().parents[2] / "firmware_app/stm32/test_vectors/servo.json"
@@ -172,9 +172,9 @@ def run_python(scenario: dict, with_track: bool = False) -> list[dict]:
             row = asdict(sp)
             row["mode"], row["kind"] = int(sp.mode), int(sp.kind)
             if with_track:
-                tracker = controller.tracker
-                u, v = tracker.position if tracker.status != Status.NONE else (0.0, 0.0)
-                row["track"] = {"status": int(tracker.status), "outcome": int(controller.last_outcome), "u": u, "v": v}
+                track = controller.track_state()
+                row["track"] = {"status": int(track.status), "outcome": int(track.outcome), "u": track.u_px,
+                                "v": track.v_px}
             results.append(row)
     return results
 
