@@ -306,6 +306,11 @@ def servo_message(mode: int, kind: int, time_ns: int, *, err_u: float = 0.0, err
     return message
 
 
+def servo_track_outcome(message: ServoState) -> int | None:
+    """The `cfkit.track.tracker.Outcome` value a `servo_message` carries (None: no tracker or no prediction)."""
+    return message.track_outcome - 1 if message.track_outcome else None
+
+
 def tracking_error_message(time_ns: int, trajectory_time_s: float, target: np.ndarray, observer: np.ndarray,
                            ideal: np.ndarray, observer_plane: np.ndarray, ideal_plane: np.ndarray,
                            off_plane_m: float) -> TrackingError:

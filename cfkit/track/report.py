@@ -118,8 +118,9 @@ def load_run(path: str | Path) -> TrackRun:
         m = message.decode()
         if m.latency > 0:
             latencies.append(m.latency * 1000.0)
-        if m.track_outcome:  # the message's enum is the tracker's value plus one (recording.servo_message)
-            outcomes[Outcome(m.track_outcome - 1)] += 1
+        outcome = rec.servo_track_outcome(m)
+        if outcome is not None:
+            outcomes[Outcome(outcome)] += 1
     track_outcomes = {o.name.lower(): outcomes[o] for o in Outcome} if outcomes else {}
     predictions = confident = 0
     for message in recording.messages(rec.TOPIC_PREDICTION):
