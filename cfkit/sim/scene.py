@@ -35,6 +35,7 @@ class Scene:
         observer_velocity: m/s, world.
         observer_angular_velocity: rad/s, world.
         target_velocity: m/s, world.
+        others: more drones in view, drawn but not labelled (a lit decoy beside the target, `SimWorld.decoys`).
     """
 
     T_world_observer: Transform
@@ -44,6 +45,7 @@ class Scene:
     observer_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
     observer_angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
     target_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    others: tuple[TargetView, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -108,13 +110,13 @@ class SceneRenderer:
         Args:
             scene: the scene.
             rng: the sensor noise's random source.
-            others: more drones in the room beside the scene's target.
+            others: more drones in the room beside the scene's target and its `others`.
             backdrop: radiance of the renderer's canvas drawn instead of the room (`Renderer.render`).
         """
         exposure = EXPOSURES[scene.exposure]
         result = self.renderer.render(
             self.camera_pose(scene),
-            [TargetView(scene.T_world_target, scene.leds, scene.target_velocity), *others],
+            [TargetView(scene.T_world_target, scene.leds, scene.target_velocity), *scene.others, *others],
             CameraMotion(scene.observer_velocity, scene.observer_angular_velocity),
             exposure_s=exposure.exposure_ms / 1000.0,
             backdrop=backdrop,

@@ -13,6 +13,7 @@ from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
 from cfkit.leds import ALL_OFF, led_states
 from cfkit.sim.dynamics import DroneDynamics, DynamicsParams
+from cfkit.sim.renderer import TargetView
 from cfkit.sim.scene import GroundTruth, Scene, SceneRenderer
 
 
@@ -54,6 +55,9 @@ class SimWorld:
         self.led_bitmask = ALL_OFF
         self.exposure = exposure
         self.time_s = 0.0
+        # Drones that stand in the room without flying: drawn in every frame, never labelled (distractors a
+        # benchmark places, e.g. a lit decoy beside the target's path).
+        self.decoys: list[TargetView] = []
 
     @property
     def calibration(self) -> CameraCalibration:
@@ -79,6 +83,7 @@ class SimWorld:
             observer_velocity=self.observer.state.velocity.copy(),
             observer_angular_velocity=self.observer.angular_velocity_world,
             target_velocity=self.target.state.velocity.copy(),
+            others=tuple(self.decoys),
         )
 
     def render(self, scene: Scene | None = None) -> np.ndarray:

@@ -232,3 +232,23 @@ def test_other_drones_are_drawn_beside_the_scenes_target(office):
     pair = office.render(scene, np.random.default_rng(1), (other,))
     changed = np.argwhere(alone != pair)
     assert len(changed) > 50 and np.hypot(changed[:, 1] - u, changed[:, 0] - v).max() < 60  # 0.1 m at 0.4 m: 46 px
+
+
+def test_a_decoy_in_the_world_is_in_every_frame_and_not_in_the_ground_truth():
+    from cfkit.leds import ALL_ON, led_states
+    from cfkit.sim.world import SimWorld
+
+    world = SimWorld("mocap-lab", seed=0)
+    camera = world.scene_renderer.camera_pose(world.scene())
+    truth = world.ground_truth()
+    u, v = (60.0, 200.0) if truth.u > 160 else (260.0, 200.0)
+    position = place_in_view(world.calibration, camera, u, v, 0.6)
+    plain = world.scene()
+    world.decoys.append(TargetView(Transform(np.eye(3), position), led_states(ALL_ON)))
+    scene = world.scene()
+    assert scene.others == tuple(world.decoys) and plain.others == ()
+    rng = np.random.default_rng
+    changed = np.argwhere(world.scene_renderer.render(plain, rng(1)) != world.scene_renderer.render(scene, rng(1)))
+    assert len(changed) > 50 and np.hypot(changed[:, 1] - u, changed[:, 0] - v).max() < 60
+    after = world.ground_truth()
+    assert (after.u, after.v, after.visible) == (truth.u, truth.v, truth.visible)  # the label is the target's alone
