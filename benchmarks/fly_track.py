@@ -10,6 +10,11 @@ sim-mini recipe, with `--labeled-fraction 0.3`):
 
     python benchmarks/fly_track.py --ledp runs/led-p-30 --bas runs/bas-30 [--seeds 0 1 2] [--duration 30]
         [--distance 0.8] [--tracker kalman|none] [--track-accel PSD] [--env mocap-lab|office|warehouse]
+        [--decoy LATERAL_M UP_M]
+
+`--decoy` is the stress case of a distractor placed on purpose: when the tracking begins, a second Crazyflie
+with its four LEDs lit stands still beside the target's start (offset along the observer's plane and up, m),
+in every camera frame from then on and never labelled; a network that finds lit drones puts a peak on it too.
 
 The figures are medians over the seeds of each run's mean error; the ratio is BAS-30 / LED-P-30 (the paper:
 2.8). Nothing here trains: the comparison is only as good as the two networks given.
@@ -25,9 +30,28 @@ from pathlib import Path
 from cfkit.track.config import TRACKERS, TrackConfig
 
 
+def place_decoy(sim, offset_m: tuple[float, float]) -> None:
+    """A lit Crazyflie standing `offset_m` (along the observer's plane, up) from the target, facing the observer."""
+    import numpy as np
+
+    from cfkit.geometry.transforms import Transform
+    from cfkit.leds import ALL_ON, led_states
+    from cfkit.sim.renderer import TargetView
+
+    with sim.runtime.lock:
+        world = sim.world
+        target, observer = world.target.pose, world.observer.pose.translation
+        across = target.translation[:2] - observer[:2]
+        lateral = np.array([-across[1], across[0], 0.0]) / np.linalg.norm(across)
+        position = target.translation + offset_m[0] * lateral + np.array([0.0, 0.0, offset_m[1]])
+        world.decoys.append(TargetView(Transform(target.rotation, position), led_states(ALL_ON)))
+
+
 def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, distance_m: float, tracker: str,
-        env: str = "mocap-lab", track_accel_psd: float = TrackConfig.track_accel_psd):
-    """One tracking flight on a fresh simulator in room `env`; its `TrackResult`."""
+        env: str = "mocap-lab", track_accel_psd: float = TrackConfig.track_accel_psd,
+        decoy_m: tuple[float, float] | None = None):
+    """One tracking flight on a fresh simulator in room `env` (with a lit decoy placed when the tracking begins,
+    `decoy_m` from the target); its `TrackResult`."""
     from cfkit.sim.serve import ServeConfig, serve
     from cfkit.track.fly_track import fly_track
 
@@ -37,7 +61,12 @@ def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, dis
                              camera=sim.camera, mocap=sim.mocap, out=out, model=run, trajectory=trajectory,
                              duration_s=duration_s, distance_m=distance_m, seed=seed, tracker=tracker,
                              track_accel_psd=track_accel_psd, fsync=False)
-        return fly_track(config)
+
+        def on_status(status) -> None:
+            if decoy_m is not None and status.phase == "tracking" and not sim.world.decoys:
+                place_decoy(sim, decoy_m)
+
+        return fly_track(config, on_status=on_status)
 
 
 def main() -> None:
@@ -56,6 +85,8 @@ def main() -> None:
                         help="the tracker's process noise, px^2/s^3 (fly-track --track-accel)")
     parser.add_argument("--env", default="mocap-lab", help="the simulated room (office and warehouse have lamps "
                                                              "and screens that draw a network's peak away)")
+    parser.add_argument("--decoy", type=float, nargs=2, default=None, metavar=("LATERAL_M", "UP_M"),
+                        help="a lit decoy drone this far from the target's start when the tracking begins")
     parser.add_argument("--out", type=Path, default=None, help="keep the recordings here (default: a temp dir)")
     args = parser.parse_args()
 
@@ -70,7 +101,7 @@ def main() -> None:
             for seed in args.seeds:
                 path = out / f"{name}-seed{seed}.mcap"
                 result = fly(run, path, seed, args.duration, args.trajectory, args.distance, args.tracker, args.env,
-                             args.track_accel)
+                             args.track_accel, args.decoy)
                 paths.append(path)
                 figures.setdefault(name, []).append(result)
                 print(f"{name} seed {seed}: {result.reason}; error mean {result.error_mean_m * 100:.1f} cm, std "
@@ -78,7 +109,8 @@ def main() -> None:
                       f"{result.latency_ms(95):.1f} ms; {result.confident}/{result.predictions} confident",
                       flush=True)
         runs = [load_run(p) for p in paths]
-        print(f"\n{args.env}, --tracker {args.tracker}:")
+        decoy = "" if args.decoy is None else f", a lit decoy at {args.decoy[0]:g} m beside, {args.decoy[1]:g} m up"
+        print(f"\n{args.env}, --tracker {args.tracker}{decoy}:")
         print("\n".join(describe(run) for run in runs))
         print()
         print(format_table(runs))
