@@ -79,6 +79,26 @@ def decode_multi(
     return found
 
 
+def decode_peaks(position_map: np.ndarray, count: int = 4, stride: int = STRIDE) -> list[tuple[float, float, float]]:
+    """The `count` highest local maxima of one map (a cell at least as high as its 8 neighbours; of a plateau the
+    first cell in row-major order), highest first, each as `(u, v, value)`: its centre in input pixels and the
+    map's value there. The first is `decode_argmax`'s cell. A tracker picks among them the peak that continues
+    its track when another drone's peak is higher."""
+    m = np.asarray(position_map, dtype=np.float64)
+    padded = np.pad(m, 1, constant_values=-np.inf)
+    h, w = m.shape
+    neighbours = np.stack([padded[1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+                           for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0)])
+    # Strictly above the neighbours before it in row-major order, at least as high as those after: a plateau
+    # gives one peak.
+    before, after = neighbours[:4], neighbours[4:]
+    is_peak = np.all(m > before, axis=0) & np.all(m >= after, axis=0)
+    rows, cols = np.nonzero(is_peak)
+    order = np.argsort(-m[rows, cols], kind="stable")[:count]
+    u_centres, v_centres = cell_centres(h, w, stride)
+    return [(float(u_centres[cols[i]]), float(v_centres[rows[i]]), float(m[rows[i], cols[i]])) for i in order]
+
+
 def led_probability(led_logits: np.ndarray) -> np.ndarray:
     """Scalar LED-on probability per map: the mean of the sigmoid LED map (as the pretext loss uses it)."""
     maps = sigmoid(led_logits)

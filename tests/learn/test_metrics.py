@@ -1,7 +1,14 @@
 import numpy as np
 import pytest
 
-from cfkit.learn.decode import cell_centres, decode_argmax, decode_barycenter, decode_multi, led_probability
+from cfkit.learn.decode import (
+    cell_centres,
+    decode_argmax,
+    decode_barycenter,
+    decode_multi,
+    decode_peaks,
+    led_probability,
+)
 from cfkit.learn.metrics import (
     confidence_interval_95,
     detection_metrics,
@@ -42,6 +49,18 @@ def test_multi_drone_decoding_finds_two_and_drops_weak_blobs():
     found = sorted(decode_multi(p, percentile=99.0))
     assert len(found) == 2
     assert found[0] == pytest.approx((5.5 * 8 + 3.5, 5.5 * 8 + 3.5))
+
+
+def test_peaks_are_the_local_maxima_highest_first_and_a_plateau_is_one():
+    p = np.random.default_rng(1).uniform(0.0, 0.05, (40, 40))
+    p[30, 20] = 0.6  # the target
+    p[5:7, 5:7] = 0.9  # a brighter drone: a 2x2 plateau
+    p[5, 8] = 0.3  # a lower shoulder beside it, its own local maximum
+    peaks = decode_peaks(p, count=3)
+    assert [value for _, _, value in peaks] == [0.9, 0.6, 0.3]
+    assert peaks[0][:2] == decode_argmax(p) == (5 * 8 + 3.5, 5 * 8 + 3.5)  # the plateau's first cell, once
+    assert peaks[1][:2] == (20 * 8 + 3.5, 30 * 8 + 3.5)
+    assert len(decode_peaks(p, count=100)) > 3 and len(decode_peaks(np.ones((4, 4)))) == 1
 
 
 def test_led_probability_is_the_mean_of_the_sigmoid_map():
