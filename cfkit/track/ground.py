@@ -142,7 +142,7 @@ class GroundLoop:
         if self.show:
             self.flight.notify("predicted", frame, prediction)
         self._servo_update(Prediction(done_ns / 1e9, prediction.u_px, prediction.v_px, prediction.confidence,
-                                      prediction.led_probability, frame.frame_id), frame)
+                                      prediction.led_probability, frame.frame_id, prediction.peaks), frame)
 
     def _observer_state(self) -> ObserverState:
         flight = self.flight

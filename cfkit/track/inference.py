@@ -4,8 +4,9 @@ GAP8 core), both answering with what the GAP8 sends.
 
 A `FramePredictor` takes one uint8 camera frame and returns a `FramePrediction` in the frame's pixels:
 the argmax cell's centre, the confidence (sigmoid of the position map's maximum: the servo's "seen" test),
-and the LED probability (mean of the sigmoid LED map). Both networks get the frame as the GAP8 does
-(`cfkit.learn.predict.camera_input`) and map the point back with `to_frame`.
+the LED probability (mean of the sigmoid LED map), and the map's highest local peaks (`decode_peaks`), from
+which the tracker takes the one that continues its track (the GAP8 sends the argmax alone). Both networks get
+the frame as the GAP8 does (`cfkit.learn.predict.camera_input`) and map the point back with `to_frame`.
 
 torch is imported when a float predictor is built, not with this module.
 """
@@ -21,6 +22,8 @@ import numpy as np
 
 from cfkit.deploy.intmodel import POSITION_FRAC, Q16_ONE, IntegerModel, decode_integer, run_integer, sigmoid_q16
 from cfkit.errors import ConfigError, InputError
+from cfkit.learn.decode import decode_peaks
+from cfkit.learn.model import STRIDE
 from cfkit.learn.predict import FloatPredictor, camera_input, check_aspect, to_frame
 
 CAMERA_FRAMES = "the camera sends"  # how an aspect-ratio error names the frames
@@ -37,6 +40,8 @@ class FramePrediction:
         led_probability: LED-on probability, 0-1.
         inference_s: time the prediction took on this host, s.
         position_prob: the position map (sigmoid, `(h, w)` cells) for viewers, or None.
+        peaks: the map's highest local peaks `(u_px, v_px, confidence)`, highest first (the first is the argmax);
+            empty where the predictor has no map.
     """
 
     u_px: float
@@ -45,6 +50,15 @@ class FramePrediction:
     led_probability: float
     inference_s: float = 0.0
     position_prob: np.ndarray | None = None
+    peaks: tuple[tuple[float, float, float], ...] = ()
+
+
+def frame_peaks(position_prob: np.ndarray, frame_size: tuple[int, int], model_size: tuple[int, int],
+                stride: int = STRIDE) -> tuple[tuple[float, float, float], ...]:
+    """`decode_peaks` of a position map (probabilities) in the frame's pixels."""
+    (frame_h, frame_w), (model_h, model_w) = frame_size, model_size
+    return tuple((to_frame(u, frame_w, model_w), to_frame(v, frame_h, model_h), p)
+                 for u, v, p in decode_peaks(position_prob, stride=stride))
 
 
 class FramePredictor(Protocol):
@@ -78,7 +92,9 @@ class FloatFramePredictor:
         p = self.predictor(np.asarray(frame)[None])
         return FramePrediction(u_px=float(p.u[0]), v_px=float(p.v[0]), confidence=float(p.confidence[0]),
                                led_probability=float(p.led_prob[0]), inference_s=time.perf_counter() - began,
-                               position_prob=p.position_prob[0])
+                               position_prob=p.position_prob[0],
+                               peaks=frame_peaks(p.position_prob[0], self.predictor.frame_size,
+                                                 self.predictor.model_size))
 
 
 class Int8Predictor:
@@ -111,6 +127,7 @@ class Int8Predictor:
             v_px=to_frame(result.v_q4 / POSITION_FRAC, frame_h, model_h),
             confidence=result.confidence_q16 / Q16_ONE, led_probability=result.led_q16 / Q16_ONE,
             inference_s=time.perf_counter() - began, position_prob=prob.astype(np.float32),
+            peaks=frame_peaks(prob, self.frame_size, self.model_size, self.model.stride),
         )
 
 

@@ -24,7 +24,9 @@ LAND (no such prediction for `land_after_s`: hold x, y and descend at `land_spee
 With `ServoParams.tracker` the predictions go through the Kalman filter of `cfkit.track.tracker`: the servo
 steers on the filter's image point, only a confirmed track's accepted peaks count as seeing the target, and a
 confident peak beyond the gate holds the position (HOVER) until the track accepts one again, instead of chasing
-it. The filter takes millisecond times, as the C core does: seconds are rounded to ms.
+it. The filter takes millisecond times, as the C core does: seconds are rounded to ms. Where a prediction
+carries the frame's peaks (ground mode), a track takes the confident peak nearest to it rather than the
+argmax (`TargetTracker.nearest`), so a second lit drone with the higher peak does not make it lose the target.
 """
 
 from __future__ import annotations
@@ -105,7 +107,8 @@ class ObserverState:
 
 @dataclass(frozen=True)
 class Prediction:
-    """One result from the GAP8, stamped with its arrival time (s, the observer's clock)."""
+    """One result from the GAP8, stamped with its arrival time (s, the observer's clock); in ground mode also the
+    frame's other peaks (`FramePrediction.peaks`: `(u_px, v_px, confidence)`, the first the argmax)."""
 
     time_s: float
     u_px: float
@@ -113,6 +116,7 @@ class Prediction:
     confidence: float
     led_probability: float = 0.5
     frame_id: int = 0
+    peaks: tuple[tuple[float, float, float], ...] = ()
 
     @classmethod
     def from_message(cls, msg: ResultMessage, time_s: float) -> Prediction:
@@ -202,8 +206,9 @@ class ServoController:
             if confident:
                 self._last_valid = prediction
             return
-        self.last_outcome = self.tracker.step(round(prediction.time_s * 1000), prediction.u_px, prediction.v_px,
-                                              confident)
+        time_ms = round(prediction.time_s * 1000)
+        prediction = self._continuing_peak(time_ms, prediction)
+        self.last_outcome = self.tracker.step(time_ms, prediction.u_px, prediction.v_px, confident)
         if self.last_outcome == Outcome.ACCEPTED:
             self._last_valid = prediction
             self.held = False
@@ -213,6 +218,16 @@ class ServoController:
             # Steer on the filter's point; the age stays that of the last accepted peak.
             u, v = self.tracker.position
             self._last_valid = replace(self._last_valid, u_px=u, v_px=v)
+
+    def _continuing_peak(self, time_ms: int, prediction: Prediction) -> Prediction:
+        """The prediction at the frame's confident peak nearest the track (the argmax where it has none): another
+        drone's higher peak does not hide the target's from a track that follows it."""
+        points = [(u, v) for u, v, confidence in prediction.peaks if confidence >= self.params.min_confidence]
+        chosen = self.tracker.nearest(time_ms, points)
+        if chosen is None:
+            return prediction
+        u, v = points[chosen]
+        return replace(prediction, u_px=u, v_px=v)
 
     def track_state(self) -> TrackState:
         """The tracker's track and the newest prediction's outcome (the twin of `cfk_servo_track_state`)."""

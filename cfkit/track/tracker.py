@@ -202,6 +202,22 @@ class TargetTracker:
             return Outcome.DROPPED
         return outcome
 
+    def nearest(self, time_ms: int, points: list[tuple[float, float]]) -> int | None:
+        """Which of several peaks of one frame continues the track: the index of the one nearest the filter's
+        prediction at `time_ms` by the gate's distance (`y_u^2 / S_u + y_v^2 / S_v`), or None without a track
+        or points. The filter does not change; `step` then gates the chosen peak as any other. (Ground mode
+        only: the GAP8 sends one peak a frame, so the C core has no twin of this.)"""
+        if self.status == Status.NONE or not points:
+            return None
+        dt = F32(((time_ms & 0xFFFFFFFF) - self.last_ms) & 0xFFFFFFFF) * _MS_TO_S
+        predicted = []
+        for a in self._axes:
+            p00 = a.p00 + dt * (a.p01 + a.p01 + dt * a.p11) + self._q * dt * dt * dt / _THREE
+            predicted.append((a.p + dt * a.v, p00 + self._r2))
+        (pu, su), (pv, sv) = predicted
+        d2 = [(F32(u) - pu) ** 2 / su + (F32(v) - pv) ** 2 / sv for u, v in points]
+        return int(np.argmin(d2))
+
     def step(self, time_ms: int, u_px: float, v_px: float, confident: bool) -> Outcome:
         """Take one network result.
 

@@ -1,4 +1,5 @@
-"""What fly-track reads of a run besides its network: the held-out residuals that set the tracker's noise."""
+"""What fly-track reads of a run: the held-out residuals that set the tracker's noise, and the frame predictors'
+answers (argmax and peaks in the camera frame's pixels)."""
 
 import json
 
@@ -31,3 +32,17 @@ def test_a_run_not_evaluated_has_none_and_a_damaged_table_is_an_input_error(tmp_
     with pytest.raises(InputError, match="no v_hat, visible"):
         held_out_residuals(evaluated_run(tmp_path / "odd", u=np.zeros(2), v=np.zeros(2), u_hat=np.zeros(2)),
                            (320, 320))
+
+
+def test_both_predictors_give_the_argmax_as_the_first_of_the_maps_peaks(tracking_run):
+    from cfkit.deploy.blob import load_blob
+    from cfkit.sim.world import SimWorld
+    from cfkit.track.inference import FloatFramePredictor, Int8Predictor
+
+    frame = SimWorld("mocap-lab", seed=0).render()
+    for predictor in (FloatFramePredictor(tracking_run, frame.shape),
+                      Int8Predictor(load_blob(tracking_run / "model_int8.bin"), frame.shape)):
+        answer = predictor(frame)
+        assert 1 < len(answer.peaks) <= 4
+        assert answer.peaks[0] == pytest.approx((answer.u_px, answer.v_px, answer.confidence), abs=1e-6)
+        assert [c for *_, c in answer.peaks] == sorted((c for *_, c in answer.peaks), reverse=True)

@@ -102,6 +102,24 @@ def test_with_the_tracker_a_confident_jump_beyond_the_gate_holds_the_position_in
     assert servo.update(_at(t + 0.02)).err_u_px == pytest.approx(-140.0, abs=0.5)
 
 
+def test_with_the_tracker_a_brighter_decoy_does_not_hide_the_targets_peak():
+    params = ServoParams(tracker=True, track=TrackerParams(confirm_frames=2, max_misses=2))
+    for peaks_given in (True, False):
+        servo = ServoController(params)
+        servo.engage(_at(0.0))
+        for i in range(1, 5):
+            servo.update(_at(0.05 * i), Prediction(0.05 * i, 180, 160, 0.9))
+        # A lit drone 100 px left has the frame's highest peak; the target's is the second, unconfident one third.
+        peaks = ((80.0, 160.0, 0.95), (181.0, 161.0, 0.8), (300.0, 300.0, 0.1)) if peaks_given else ()
+        modes = [servo.update(_at(0.25 + 0.05 * i), Prediction(0.25 + 0.05 * i, 80, 160, 0.95, peaks=peaks)).mode
+                 for i in range(3)]
+        if peaks_given:  # the track takes the target's peak: tracking goes on, on the target
+            assert servo.last_outcome == Outcome.ACCEPTED and modes == [Mode.TRACK] * 3
+            assert servo.tracker.position[0] == pytest.approx(180.5, abs=1.0)
+        else:  # the argmax alone: rejected, held, and after K misses the track is gone
+            assert modes[:2] == [Mode.HOVER] * 2 and servo.last_outcome == Outcome.ACQUIRING
+
+
 def test_with_the_tracker_unconfident_frames_coast_on_the_filter_then_land_as_before():
     servo = ServoController(ServoParams(land_after_s=1.0, tracker=True,
                                         track=TrackerParams(confirm_frames=1, max_misses=4)))

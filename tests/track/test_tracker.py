@@ -65,6 +65,18 @@ def test_an_outlier_beyond_the_gate_is_rejected_and_the_track_goes_on():
     assert tracker.step(1050, tracker.position[0] + np.sqrt(5.9 * s), tracker.position[1], True) == Outcome.ACCEPTED
 
 
+def test_of_several_peaks_the_one_nearest_the_prediction_continues_the_track():
+    tracker = TargetTracker(TrackerParams(confirm_frames=1))
+    assert tracker.nearest(0, [(10.0, 10.0)]) is None  # no track yet
+    for i in range(10):  # moving right at 100 px/s
+        tracker.step(50 * i, 100.0 + 5.0 * i, 160.0, True)
+    state = (tracker.position, tracker.velocity, tracker.covariance())
+    # At 500 ms the filter expects about u = 150: the decoy at 120 is nearer the last peak, but behind the motion.
+    assert tracker.nearest(500, [(120.0, 160.0), (151.0, 161.0), (300.0, 40.0)]) == 1
+    assert (tracker.position, tracker.velocity, tracker.covariance()) == state  # nothing changed
+    assert tracker.nearest(500, []) is None
+
+
 def test_reacquisition_after_k_misses_needs_n_persistent_confident_frames():
     params = TrackerParams(max_misses=4, confirm_frames=3)
     tracker = TargetTracker(params)
