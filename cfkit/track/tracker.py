@@ -125,10 +125,13 @@ class _Axis:
         self.p, self.v = position, F32(0.0)
         self.p00, self.p01, self.p11 = var_position, F32(0.0), var_velocity
 
+    def ahead(self, dt: np.float32, q: np.float32) -> tuple[np.float32, np.float32]:
+        """The position and its variance `dt` s ahead, as `predict` makes them."""
+        return self.p + dt * self.v, self.p00 + dt * (self.p01 + self.p01 + dt * self.p11) + q * (dt * dt) * dt / _THREE
+
     def predict(self, dt: np.float32, q: np.float32) -> None:
         dt2 = dt * dt
-        self.p = self.p + dt * self.v
-        self.p00 = self.p00 + dt * (self.p01 + self.p01 + dt * self.p11) + q * dt2 * dt / _THREE
+        self.p, self.p00 = self.ahead(dt, q)
         self.p01 = self.p01 + dt * self.p11 + q * dt2 / _TWO
         self.p11 = self.p11 + q * dt
 
@@ -209,14 +212,15 @@ class TargetTracker:
         only: the GAP8 sends one peak a frame, so the C core has no twin of this.)"""
         if self.status == Status.NONE or not points:
             return None
-        dt = F32(((time_ms & 0xFFFFFFFF) - self.last_ms) & 0xFFFFFFFF) * _MS_TO_S
-        predicted = []
-        for a in self._axes:
-            p00 = a.p00 + dt * (a.p01 + a.p01 + dt * a.p11) + self._q * dt * dt * dt / _THREE
-            predicted.append((a.p + dt * a.v, p00 + self._r2))
-        (pu, su), (pv, sv) = predicted
+        dt = self._since_last(time_ms & 0xFFFFFFFF)
+        (pu, pu00), (pv, pv00) = (axis.ahead(dt, self._q) for axis in self._axes)
+        su, sv = pu00 + self._r2, pv00 + self._r2
         d2 = [(F32(u) - pu) ** 2 / su + (F32(v) - pv) ** 2 / sv for u, v in points]
         return int(np.argmin(d2))
+
+    def _since_last(self, time_ms: int) -> np.float32:
+        """Seconds from the newest frame to `time_ms` on the wrapping millisecond clock."""
+        return F32((time_ms - self.last_ms) & 0xFFFFFFFF) * _MS_TO_S
 
     def step(self, time_ms: int, u_px: float, v_px: float, confident: bool) -> Outcome:
         """Take one network result.
@@ -234,7 +238,7 @@ class TargetTracker:
         u, v = F32(u_px), F32(v_px)
         if self.status == Status.NONE:
             return self._start(time_ms, u, v) if confident else Outcome.IDLE
-        dt = F32((time_ms - self.last_ms) & 0xFFFFFFFF) * _MS_TO_S
+        dt = self._since_last(time_ms)
         self.last_ms = time_ms
         for axis in self._axes:
             axis.predict(dt, self._q)
