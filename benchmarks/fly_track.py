@@ -30,23 +30,6 @@ from pathlib import Path
 from cfkit.track.config import TRACKERS, TrackConfig
 
 
-def place_decoy(sim, offset_m: tuple[float, float]) -> None:
-    """A lit Crazyflie standing `offset_m` (along the observer's plane, up) from the target, facing the observer."""
-    import numpy as np
-
-    from cfkit.geometry.transforms import Transform
-    from cfkit.leds import ALL_ON, led_states
-    from cfkit.sim.renderer import TargetView
-
-    with sim.runtime.lock:
-        world = sim.world
-        target, observer = world.target.pose, world.observer.pose.translation
-        across = target.translation[:2] - observer[:2]
-        lateral = np.array([-across[1], across[0], 0.0]) / np.linalg.norm(across)
-        position = target.translation + offset_m[0] * lateral + np.array([0.0, 0.0, offset_m[1]])
-        world.decoys.append(TargetView(Transform(target.rotation, position), led_states(ALL_ON)))
-
-
 def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, distance_m: float, tracker: str,
         env: str = "mocap-lab", track_accel_psd: float = TrackConfig.track_accel_psd,
         decoy_m: tuple[float, float] | None = None):
@@ -64,7 +47,8 @@ def fly(run: Path, out: Path, seed: int, duration_s: float, trajectory: str, dis
 
         def on_status(status) -> None:
             if decoy_m is not None and status.phase == "tracking" and not sim.world.decoys:
-                place_decoy(sim, decoy_m)
+                with sim.runtime.lock:
+                    sim.world.place_decoy(*decoy_m)
 
         return fly_track(config, on_status=on_status)
 

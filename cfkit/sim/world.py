@@ -11,7 +11,7 @@ import numpy as np
 
 from cfkit.geometry.camera import CameraCalibration
 from cfkit.geometry.transforms import Transform
-from cfkit.leds import ALL_OFF, led_states
+from cfkit.leds import ALL_OFF, ALL_ON, led_states
 from cfkit.sim.dynamics import DroneDynamics, DynamicsParams
 from cfkit.sim.renderer import TargetView
 from cfkit.sim.scene import GroundTruth, Scene, SceneRenderer
@@ -85,6 +85,18 @@ class SimWorld:
             target_velocity=self.target.state.velocity.copy(),
             others=tuple(self.decoys),
         )
+
+    def place_decoy(self, beside_m: float, up_m: float = 0.0) -> TargetView:
+        """Stand a Crazyflie with its four LEDs lit `beside_m` from the target across the observer's line of sight
+        (to the observer's left for positive values) and `up_m` above it, turned as the target is; drawn in
+        every frame from now on, never flown or labelled. Call under the runtime's lock while the world runs."""
+        target, observer = self.target.pose, self.observer.pose.translation
+        across = target.translation[:2] - observer[:2]
+        left = np.array([-across[1], across[0], 0.0]) / np.linalg.norm(across)
+        decoy = TargetView(Transform(target.rotation, target.translation + beside_m * left + [0.0, 0.0, up_m]),
+                           led_states(ALL_ON))
+        self.decoys.append(decoy)
+        return decoy
 
     def render(self, scene: Scene | None = None) -> np.ndarray:
         """The observer's uint8 camera frame of `scene` (default: the current instant)."""

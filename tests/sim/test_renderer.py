@@ -252,3 +252,20 @@ def test_a_decoy_in_the_world_is_in_every_frame_and_not_in_the_ground_truth():
     assert len(changed) > 50 and np.hypot(changed[:, 1] - u, changed[:, 0] - v).max() < 60
     after = world.ground_truth()
     assert (after.u, after.v, after.visible) == (truth.u, truth.v, truth.visible)  # the label is the target's alone
+
+
+def test_a_placed_decoy_stands_beside_the_target_across_the_line_of_sight_with_its_leds_lit():
+    from cfkit.sim.world import SimWorld
+
+    world = SimWorld("mocap-lab", seed=0)
+    decoy = world.place_decoy(0.3, 0.1)
+    target, observer = world.target.pose.translation, world.observer.pose.translation
+    offset = decoy.T_world_body.translation - target
+    sight = (target - observer)[:2]
+    assert offset == pytest.approx([*(0.3 * np.array([-sight[1], sight[0]]) / np.linalg.norm(sight)), 0.1])
+    assert decoy.leds == (True, True, True, True) and world.decoys == [decoy]
+    np.testing.assert_array_equal(decoy.T_world_body.rotation, world.target.pose.rotation)
+    u_target = world.ground_truth().u
+    u_decoy = world.calibration.project(world.scene_renderer.camera_pose(world.scene()).inverse().apply(
+        decoy.T_world_body.translation)[None])[0][0]
+    assert u_decoy < u_target  # the observer's left is the image's left
