@@ -220,8 +220,9 @@ class ServoController:
             self._last_valid = replace(self._last_valid, u_px=u, v_px=v)
 
     def _continuing_peak(self, time_ms: int, prediction: Prediction) -> Prediction:
-        """The prediction at the frame's confident peak nearest the track (the argmax where it has none): another
-        drone's higher peak does not hide the target's from a track that follows it."""
+        """The prediction at the frame's confident peak that continues the track (`TargetTracker.nearest`; the
+        argmax before the first track): another drone's higher peak does not hide the target's from a track that
+        follows it, nor take over a track lost for a moment."""
         points = [(u, v) for u, v, confidence in prediction.peaks if confidence >= self.params.min_confidence]
         chosen = self.tracker.nearest(time_ms, points)
         if chosen is None:

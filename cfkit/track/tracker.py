@@ -168,6 +168,7 @@ class TargetTracker:
         self.misses = 0  # misses in a row of a confirmed track
         self.last_ms = 0
         self.d2 = F32(0.0)  # squared Mahalanobis distance of the newest gated peak
+        self.lost = False  # a track was dropped since the reset: `position` is where it was last
         self._axes = (_Axis(F32(0.0), self._r2, self._s2), _Axis(F32(0.0), self._r2, self._s2))
 
     @property
@@ -202,16 +203,21 @@ class TargetTracker:
         self.misses += 1
         if self.misses >= self.params.max_misses:
             self.status = Status.NONE
+            self.lost = True
             return Outcome.DROPPED
         return outcome
 
     def nearest(self, time_ms: int, points: list[tuple[float, float]]) -> int | None:
         """Which of several peaks of one frame continues the track: the index of the one nearest the filter's
-        prediction at `time_ms` by the gate's distance (`y_u^2 / S_u + y_v^2 / S_v`), or None without a track
-        or points. The filter does not change; `step` then gates the chosen peak as any other. (Ground mode
-        only: the GAP8 sends one peak a frame, so the C core has no twin of this.)"""
-        if self.status == Status.NONE or not points:
+        prediction at `time_ms` by the gate's distance (`y_u^2 / S_u + y_v^2 / S_v`); with no track, after one
+        was dropped, the one nearest (in pixels) where it was last, so it is re-acquired there; None before any
+        track or without points. The filter does not change; `step` then gates the chosen peak as any other.
+        (Ground mode only: the GAP8 sends one peak a frame, so the C core has no twin of this.)"""
+        if not points or (self.status == Status.NONE and not self.lost):
             return None
+        if self.status == Status.NONE:
+            u0, v0 = self.position
+            return int(np.argmin([(u - u0) ** 2 + (v - v0) ** 2 for u, v in points]))
         dt = self._since_last(time_ms & 0xFFFFFFFF)
         (pu, pu00), (pv, pv00) = (axis.ahead(dt, self._q) for axis in self._axes)
         su, sv = pu00 + self._r2, pv00 + self._r2

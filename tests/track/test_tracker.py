@@ -75,6 +75,13 @@ def test_of_several_peaks_the_one_nearest_the_prediction_continues_the_track():
     assert tracker.nearest(500, [(120.0, 160.0), (151.0, 161.0), (300.0, 40.0)]) == 1
     assert (tracker.position, tracker.velocity, tracker.covariance()) == state  # nothing changed
     assert tracker.nearest(500, []) is None
+    # Dropped (K unconfident frames), the track is re-acquired on the peak nearest where it was last.
+    for i in range(10, 10 + tracker.params.max_misses):
+        tracker.step(50 * i, 0.0, 0.0, False)
+    assert tracker.status == Status.NONE and tracker.lost
+    assert tracker.nearest(800, [(300.0, 40.0), (160.0, 158.0)]) == 1
+    tracker.reset()
+    assert not tracker.lost and tracker.nearest(800, [(300.0, 40.0), (160.0, 158.0)]) is None
 
 
 def test_reacquisition_after_k_misses_needs_n_persistent_confident_frames():
