@@ -64,7 +64,8 @@ def fly_track_command(
         "map's peak; a perfect network gives 0.2-0.8, by where the target falls in its 8-px cell)."),
     tracker: str = option(TRACK, "tracker", "--tracker", help="What the servo steers on: kalman (a gated "
                           "constant-velocity filter on the detections; a confident jump beyond its gate holds the "
-                          "observer) or none (the newest confident detection)."),
+                          "observer; in ground mode it follows the peak that continues its track, not a higher one "
+                          "elsewhere) or none (the newest confident detection)."),
     track_accel: float = option(TRACK, "track_accel_psd", "--track-accel", help="With --tracker kalman: the "
                                 "filter's process noise, px^2/s^3 (the image point's acceleration it allows; "
                                 "larger gates looser and lags less)."),
