@@ -116,6 +116,11 @@ def noise_from_residuals(err_px: np.ndarray) -> float:
     return max(float(np.sqrt(np.mean(std**2))), MIN_NOISE_PX)
 
 
+def _gate_distance(yu: np.float32, su: np.float32, yv: np.float32, sv: np.float32) -> np.float32:
+    """The squared Mahalanobis distance of innovations `(yu, yv)` with variances `(su, sv)`: what the gate bounds."""
+    return yu * yu / su + yv * yv / sv
+
+
 class _Axis:
     """One axis of the filter: position (px), velocity (px/s) and their covariance, float32."""
 
@@ -221,8 +226,7 @@ class TargetTracker:
         dt = self._since_last(time_ms & 0xFFFFFFFF)
         (pu, pu00), (pv, pv00) = (axis.ahead(dt, self._q) for axis in self._axes)
         su, sv = pu00 + self._r2, pv00 + self._r2
-        d2 = [(F32(u) - pu) ** 2 / su + (F32(v) - pv) ** 2 / sv for u, v in points]
-        return int(np.argmin(d2))
+        return int(np.argmin([_gate_distance(F32(u) - pu, su, F32(v) - pv, sv) for u, v in points]))
 
     def _since_last(self, time_ms: int) -> np.float32:
         """Seconds from the newest frame to `time_ms` on the wrapping millisecond clock."""
@@ -256,7 +260,7 @@ class TargetTracker:
         au, av = self._axes
         yu, yv = u - au.p, v - av.p
         su, sv = au.p00 + self._r2, av.p00 + self._r2
-        self.d2 = yu * yu / su + yv * yv / sv
+        self.d2 = _gate_distance(yu, su, yv, sv)
         if self.d2 > self._gate:
             if self.status == Status.TENTATIVE:  # not the same peak: start again from this one
                 return self._start(time_ms, u, v)
